@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Creates .venv in the checkout and installs eiknn-hil with its test tools.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+# torch first and pinned: 2.13.0 is a local CPU wheel; anything else pulls a multi-GB CUDA build
+.venv/bin/pip install -q torch==2.13.0
+.venv/bin/pip install -q -e ".[test]"
