@@ -13,16 +13,23 @@ from hil.leg.params import LEG, Leg
 Array = NDArray[np.float64]
 
 
-def _constants(leg: Leg) -> tuple[Array, Array, Array, Array]:
+def drive_constants(leg: Leg = LEG) -> tuple[Array, Array, Array, Array]:
+    """(a, b, κ, σ) arrays of the three HDU triangles, for :func:`drive_kernel`."""
     levers = np.asarray(leg.geometry.levers)
     return levers[:, 0], levers[:, 1], np.asarray(leg.geometry.kappa), np.asarray(leg.geometry.sigma)
 
 
+def drive_kernel(theta: Array, a: Array, b: Array, kappa: Array, sigma: Array) -> tuple[Array, Array, Array]:
+    """(s, J_s, H_s) from plain arrays. Only numpy arithmetic, so numba can compile it for the plant."""
+    phi = kappa + sigma * theta
+    s = np.sqrt(a * a + b * b - 2.0 * a * b * np.cos(phi))
+    j = sigma * a * b * np.sin(phi) / s
+    return s, j, (a * b * np.cos(phi) - j * j) / s
+
+
 def hdu_length(theta: ArrayLike, leg: Leg = LEG) -> Array:
     """Pin-to-pin length s_i(θ_i) in m."""
-    a, b, kappa, sigma = _constants(leg)
-    phi = kappa + sigma * np.asarray(theta, dtype=float)
-    return np.sqrt(a * a + b * b - 2.0 * a * b * np.cos(phi))
+    return drive_kernel(np.asarray(theta, dtype=float), *drive_constants(leg))[0]
 
 
 def hdu_displacement(theta: ArrayLike, leg: Leg = LEG) -> Array:
@@ -32,7 +39,7 @@ def hdu_displacement(theta: ArrayLike, leg: Leg = LEG) -> Array:
 
 def joint_angle(s: ArrayLike, leg: Leg = LEG) -> Array:
     """Inverse map θ_i(s_i); unique because φ_i stays inside (0, π) over the stroke. NaN outside the triangle."""
-    a, b, kappa, sigma = _constants(leg)
+    a, b, kappa, sigma = drive_constants(leg)
     s = np.asarray(s, dtype=float)
     c = (a * a + b * b - s * s) / (2.0 * a * b)
     with np.errstate(invalid="ignore"):
@@ -41,19 +48,12 @@ def joint_angle(s: ArrayLike, leg: Leg = LEG) -> Array:
 
 def moment_arm(theta: ArrayLike, leg: Leg = LEG) -> Array:
     """J_s,i = ds_i/dθ_i in m/rad: ṡ = J_s·θ̇."""
-    a, b, kappa, sigma = _constants(leg)
-    phi = kappa + sigma * np.asarray(theta, dtype=float)
-    s = np.sqrt(a * a + b * b - 2.0 * a * b * np.cos(phi))
-    return sigma * a * b * np.sin(phi) / s
+    return drive_kernel(np.asarray(theta, dtype=float), *drive_constants(leg))[1]
 
 
 def moment_arm_derivative(theta: ArrayLike, leg: Leg = LEG) -> Array:
     """H_s,i = d²s_i/dθ_i² in m/rad²: s̈ = J_s·θ̈ + H_s·θ̇²."""
-    a, b, kappa, sigma = _constants(leg)
-    phi = kappa + sigma * np.asarray(theta, dtype=float)
-    s = np.sqrt(a * a + b * b - 2.0 * a * b * np.cos(phi))
-    j = sigma * a * b * np.sin(phi) / s
-    return (a * b * np.cos(phi) - j * j) / s
+    return drive_kernel(np.asarray(theta, dtype=float), *drive_constants(leg))[2]
 
 
 def hdu_velocity(theta: ArrayLike, theta_dot: ArrayLike, leg: Leg = LEG) -> Array:
