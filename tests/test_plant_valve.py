@@ -1,0 +1,80 @@
+"""Servo-valve flow law (hil.leg.valve): inverse round trip, no-load speeds, numba kernel agreement."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from hil.leg.params import LEG
+from hil.leg.valve import (
+    flow_gain,
+    no_load_speeds,
+    spool_position,
+    valve_command_for_flow,
+    valve_flow_kernel,
+    valve_flows,
+)
+
+H = LEG.hdu
+
+
+def test_inverse_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    v = rng.uniform(-0.2, 0.2, 2000)
+    p1 = rng.uniform(0.0, 7.0e6, 2000)
+    p2 = rng.uniform(0.0, 7.0e6, 2000)
+    u = valve_command_for_flow(v, p1, p2)
+    assert np.all(np.abs(u) < H.u_max)  # inside range, so the round trip is exact
+    q1, q2 = valve_flows(u, p1, p2)
+    receiving = np.where(v >= 0, q1, -q2)
+    want = np.where(v >= 0, H.A1 * v, H.A2 * np.abs(v))
+    np.testing.assert_allclose(receiving, want, rtol=0, atol=1e-9 * H.A1)
+    np.testing.assert_allclose(receiving / np.where(v >= 0, H.A1, H.A2), np.abs(v), rtol=1e-9, atol=1e-12)
+
+
+def test_inverse_is_finite_at_supply_pressure() -> None:
+    u = valve_command_for_flow([0.05, -0.05], [H.p_s + 1e5, 0.0], [0.0, H.p_s + 1e5])
+    assert np.all(np.isfinite(u))
+    assert u[0] > 0 > u[1]
+
+
+def test_no_load_speeds_match_model_md() -> None:
+    v_ext, v_ret = no_load_speeds()
+    assert v_ext == pytest.approx(0.408, abs=5e-4)
+    assert v_ret == pytest.approx(-0.326, abs=5e-4)
+
+
+def test_no_load_speeds_from_flow_equations() -> None:
+    """Steady state found from the forward law alone: q1 = A1 v, q2 = A2 v, p1 A1 = p2 A2 (p1 from q1)."""
+
+    def imbalance(v: float, u: float) -> float:
+        # For the given v, the chamber pressures that pass q1 = A1 v and q2 = A2 v through the valve:
+        p1 = brentq(lambda p: valve_flows(u, p, 0.0)[0] - H.A1 * v, -1e10, 1e10)
+        p2 = brentq(lambda p: valve_flows(u, 0.0, p)[1] - H.A2 * v, -1e10, 1e10)
+        return p1 * H.A1 - p2 * H.A2
+
+    v_ext = brentq(imbalance, 0.01, 1.0, args=(H.u_max,))
+    v_ret = brentq(imbalance, -1.0, -0.01, args=(-H.u_max,))
+    assert v_ext == pytest.approx(0.408, rel=2e-3)
+    assert v_ret == pytest.approx(-0.326, rel=2e-3)
+
+
+def test_kernel_matches_vectorised_and_compiles() -> None:
+    kernel = numba.njit(cache=False)(valve_flow_kernel)
+    rng = np.random.default_rng(2)
+    K_q = flow_gain()
+    for _ in range(200):
+        u, p1, p2 = rng.uniform(-12, 12), rng.uniform(-1e6, 1.1e7), rng.uniform(-1e6, 1.1e7)
+        want = valve_flows(u, p1, p2)
+        x_v = float(spool_position(u))
+        assert kernel(x_v, p1, p2, K_q, H.p_s, H.p_0) == pytest.approx((float(want[0]), float(want[1])), rel=1e-12)
+        compiled = kernel(x_v, p1, p2, K_q, H.p_s, H.p_0)
+        assert valve_flow_kernel(x_v, p1, p2, K_q, H.p_s, H.p_0) == pytest.approx(compiled, rel=1e-12)
+
+
+def test_null_command_gives_no_flow_and_saturation() -> None:
+    assert valve_flows(0.0, 3e6, 2e6) == (0.0, 0.0)
+    np.testing.assert_allclose(valve_flows(25.0, 3e6, 2e6), valve_flows(H.u_max, 3e6, 2e6))
+    assert flow_gain() == pytest.approx(1.98e-5, rel=2e-3)
