@@ -1,0 +1,47 @@
+"""CRC-8 SAE J1850, the checksum of every frame (AUTOSAR E2E profiles 1 and 2 use the same CRC).
+
+Polynomial 0x1D, initial value 0xFF, final XOR 0xFF, no reflection. Check value: crc8_sae_j1850(b"123456789") == 0x4B.
+"""
+
+from collections.abc import Iterable
+
+POLYNOMIAL = 0x1D
+INITIAL = 0xFF
+XOR_OUT = 0xFF
+
+
+def _table(polynomial: int) -> tuple[int, ...]:
+    # One entry per possible byte value: the remainder of that byte shifted through the MSB-first division.
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ polynomial) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+TABLE = _table(POLYNOMIAL)
+
+
+def crc8_sae_j1850(data: Iterable[int], crc: int = INITIAL) -> int:
+    """CRC-8 SAE J1850 of `data` (bytes or any iterable of 0..255)."""
+    table = TABLE
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ XOR_OUT
+
+
+def frame_crc(arbitration_id: int, data: bytes, crc_byte: int = 0) -> int:
+    """Checksum of one frame: the 11-bit id as two bytes (low, high), then every data byte except the CRC byte.
+
+    Folding the id in makes a payload that arrives under another id (frames with the same layout, such as the cap
+    and rod pressure frames) fail the check.
+    """
+    table = TABLE
+    crc = table[INITIAL ^ (arbitration_id & 0xFF)]
+    crc = table[crc ^ ((arbitration_id >> 8) & 0xFF)]
+    for index, byte in enumerate(data):
+        if index != crc_byte:
+            crc = table[crc ^ byte]
+    return crc ^ XOR_OUT
