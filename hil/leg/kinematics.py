@@ -1,0 +1,224 @@
+"""Planar kinematics of the 3-link leg (MODEL.md §2.3-2.4): FK, Jacobian, J̇θ̇ and the parameterised IK cases.
+
+Hip frame: x forward, y up, angles counter-clockwise. θ1 is the thigh's absolute angle, θ2 and θ3 are relative.
+Everything is vectorised: ``theta`` (..., 3), foot positions ``X`` (..., 2). IK returns NaN where no solution exists.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hil.leg.drive import hdu_length
+from hil.leg.params import LEG, Leg
+
+Array = NDArray[np.float64]
+
+
+def _wrap(angle: Array) -> Array:
+    """Wrap to (−π, π]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def _arccos_or_nan(c: Array) -> Array:
+    with np.errstate(invalid="ignore"):
+        return np.arccos(np.where(np.abs(c) <= 1.0, c, np.nan))
+
+
+def _broadcast(X: ArrayLike, angle: ArrayLike) -> tuple[Array, Array]:
+    """Broadcast foot positions (..., 2) against a given joint angle (...)."""
+    X = np.asarray(X, dtype=float)
+    angle = np.asarray(angle, dtype=float)
+    shape = np.broadcast_shapes(X.shape[:-1], angle.shape)
+    return np.broadcast_to(X, (*shape, 2)), np.broadcast_to(angle, shape)
+
+
+def _cumulative(theta: ArrayLike) -> tuple[Array, Array, Array]:
+    th = np.asarray(theta, dtype=float)
+    t1 = th[..., 0]
+    t12 = t1 + th[..., 1]
+    return t1, t12, t12 + th[..., 2]
+
+
+def foot_position(theta: ArrayLike, leg: Leg = LEG) -> Array:
+    """Foot tip I in the hip frame, m."""
+    l1, l2, l3 = leg.geometry.links
+    t1, t12, t123 = _cumulative(theta)
+    x = l1 * np.cos(t1) + l2 * np.cos(t12) + l3 * np.cos(t123)
+    y = l1 * np.sin(t1) + l2 * np.sin(t12) + l3 * np.sin(t123)
+    return np.stack([x, y], axis=-1)
+
+
+def jacobian(theta: ArrayLike, leg: Leg = LEG) -> Array:
+    """J = ∂X/∂θ, shape (..., 2, 3)."""
+    l1, l2, l3 = leg.geometry.links
+    t1, t12, t123 = _cumulative(theta)
+    s3, c3 = l3 * np.sin(t123), l3 * np.cos(t123)
+    s2, c2 = l2 * np.sin(t12) + s3, l2 * np.cos(t12) + c3
+    s1, c1 = l1 * np.sin(t1) + s2, l1 * np.cos(t1) + c2
+    return np.stack([np.stack([-s1, -s2, -s3], axis=-1), np.stack([c1, c2, c3], axis=-1)], axis=-2)
+
+
+def jacobian_dot_qdot(theta: ArrayLike, theta_dot: ArrayLike, leg: Leg = LEG) -> Array:
+    """J̇θ̇, the velocity-product part of the foot acceleration Ẍ = Jθ̈ + J̇θ̇, shape (..., 2)."""
+    l1, l2, l3 = leg.geometry.links
+    t1, t12, t123 = _cumulative(theta)
+    w1, w12, w123 = _cumulative(theta_dot)
+    x = -(l1 * np.cos(t1) * w1**2 + l2 * np.cos(t12) * w12**2 + l3 * np.cos(t123) * w123**2)
+    y = -(l1 * np.sin(t1) * w1**2 + l2 * np.sin(t12) * w12**2 + l3 * np.sin(t123) * w123**2)
+    return np.stack([x, y], axis=-1)
+
+
+def ik_hip(X: ArrayLike, theta1: ArrayLike, branch: int = 1, leg: Leg = LEG) -> Array:
+    """IK case 1: θ1 given, knee and ankle from the two-link law of cosines. Branch +1 has θ3 ≥ 0 (the physical one)."""
+    l1, l2, l3 = leg.geometry.links
+    X, th1 = _broadcast(X, theta1)
+    dx = X[..., 0] - l1 * np.cos(th1)
+    dy = X[..., 1] - l1 * np.sin(th1)
+    th3 = branch * _arccos_or_nan((dx * dx + dy * dy - l2 * l2 - l3 * l3) / (2.0 * l2 * l3))
+    th2 = _wrap(np.arctan2(dy, dx) - th1 - np.arctan2(l3 * np.sin(th3), l2 + l3 * np.cos(th3)))
+    return np.stack([th1, th2, th3], axis=-1)
+
+
+def ik_knee(X: ArrayLike, theta2: ArrayLike, branch: int = 1, leg: Leg = LEG) -> Array:
+    """IK case 2: θ2 given. Both branches are physical; they meet at the O-H-I collinear pose."""
+    l1, l2, l3 = leg.geometry.links
+    X, th2 = _broadcast(X, theta2)
+    hx, hy = l1 + l2 * np.cos(th2), l2 * np.sin(th2)
+    R = np.hypot(hx, hy)
+    delta = np.arctan2(hy, hx)
+    r2 = X[..., 0] ** 2 + X[..., 1] ** 2
+    gamma = branch * _arccos_or_nan((r2 - R * R - l3 * l3) / (2.0 * R * l3))
+    psi = np.arctan2(X[..., 1], X[..., 0])
+    th1 = _wrap(psi - np.arctan2(l3 * np.sin(gamma), R + l3 * np.cos(gamma)) - delta)
+    th3 = _wrap(gamma + delta - th2)
+    return np.stack([th1, th2, th3], axis=-1)
+
+
+def ik_ankle(X: ArrayLike, theta3: ArrayLike, branch: int = -1, leg: Leg = LEG) -> Array:
+    """IK case 3: θ3 given. Branch −1 (knee folded backward) is the physical one."""
+    l1, l2, l3 = leg.geometry.links
+    X, th3 = _broadcast(X, theta3)
+    ix, iy = l2 + l3 * np.cos(th3), l3 * np.sin(th3)
+    R = np.hypot(ix, iy)
+    eps = np.arctan2(iy, ix)
+    r2 = X[..., 0] ** 2 + X[..., 1] ** 2
+    th2p = branch * _arccos_or_nan((r2 - l1 * l1 - R * R) / (2.0 * l1 * R))
+    psi = np.arctan2(X[..., 1], X[..., 0])
+    th1 = _wrap(psi - np.arctan2(R * np.sin(th2p), l1 + R * np.cos(th2p)))
+    th2 = _wrap(th2p - eps)
+    return np.stack([th1, th2, th3], axis=-1)
+
+
+def joint_limits(leg: Leg = LEG) -> tuple[Array, Array]:
+    """(θ_min, θ_max) joint boxes, the images of the HDU stroke ends."""
+    return np.asarray(leg.limits.theta_min), np.asarray(leg.limits.theta_max)
+
+
+def within_limits(theta: ArrayLike, margin: float = 0.0, leg: Leg = LEG) -> NDArray[np.bool_]:
+    """True where the pose exists and every HDU lies in [s_min + margin, s_max − margin].
+
+    Checked in HDU space (MODEL.md §1.3 [R]); the joint box is checked too, so a pose on the far side of a drive
+    triangle (same length, mirrored angle) is not accepted.
+    """
+    th = np.asarray(theta, dtype=float)
+    lo, hi = joint_limits(leg)
+    tol = 1e-9
+    with np.errstate(invalid="ignore"):
+        s = hdu_length(th, leg)
+        in_stroke = (s >= leg.limits.s_min + margin - tol) & (s <= leg.limits.s_max - margin + tol)
+        in_box = (th >= lo - 1e-6) & (th <= hi + 1e-6)
+    return np.all(in_stroke & in_box & np.isfinite(th), axis=-1)
+
+
+def _hip_grid(leg: Leg, resolution: int) -> Array:
+    lo, hi = joint_limits(leg)
+    return np.linspace(lo[0], hi[0], resolution)
+
+
+def _bisect_edge(X: Array, inside: Array, outside: Array, margin: float, leg: Leg) -> Array:
+    """Move ``inside`` (feasible θ1) as close as 1e-12 rad to the edge towards ``outside`` (infeasible)."""
+    for _ in range(40):
+        mid = 0.5 * (inside + outside)
+        good = within_limits(ik_hip(X, mid, leg=leg), margin, leg)
+        inside, outside = np.where(good, mid, inside), np.where(good, outside, mid)
+    return inside
+
+
+def hip_band(X: ArrayLike, margin: float = 0.0, resolution: int = 2048, leg: Leg = LEG) -> tuple[Array, Array]:
+    """Feasible θ1 interval (case 1, branch +1) at each foot position: (lo, hi), NaN where none.
+
+    The feasible set is one interval almost everywhere; near the ankle's upper limit it can split in two, and then
+    the widest interval is returned. Scanned on ``resolution`` hip angles, edges refined by bisection.
+    """
+    X = np.asarray(X, dtype=float)
+    flat = X.reshape(-1, 2)
+    grid = _hip_grid(leg, resolution)
+    ok = within_limits(ik_hip(flat[:, None, :], grid[None, :], leg=leg), margin, leg)
+    first = np.zeros(len(flat), dtype=int)
+    last = np.zeros(len(flat), dtype=int)
+    for row, mask in enumerate(ok):
+        # runs of feasible grid points: starts where mask rises, ends where it falls
+        edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+        starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        if len(starts):
+            widest = np.argmax(stops - starts)
+            first[row], last[row] = starts[widest], stops[widest]
+    any_ok = ok.any(axis=1)
+    step = grid[1] - grid[0]
+    lo = _bisect_edge(flat, grid[first], np.maximum(grid[first] - step, grid[0] - 1e-3), margin, leg)
+    hi = _bisect_edge(flat, grid[last], np.minimum(grid[last] + step, grid[-1] + 1e-3), margin, leg)
+    shape = X.shape[:-1]
+    return np.where(any_ok, lo, np.nan).reshape(shape), np.where(any_ok, hi, np.nan).reshape(shape)
+
+
+def nearest_feasible_hip(
+    X: ArrayLike, theta1: ArrayLike, margin: float = 0.0, resolution: int = 1024, leg: Leg = LEG
+) -> Array:
+    """The feasible θ1 nearest to ``theta1`` at each foot position (itself when already feasible); NaN where none.
+
+    Exact-closure EIKNN clamps the network's hip angle with this. The common case (already feasible) costs one IK.
+    """
+    X, th1 = _broadcast(X, theta1)
+    flat, th1 = X.reshape(-1, 2), th1.reshape(-1).copy()
+    bad = ~within_limits(ik_hip(flat, th1, leg=leg), margin, leg)
+    if bad.any():
+        grid = _hip_grid(leg, resolution)
+        Xb = flat[bad]
+        ok = within_limits(ik_hip(Xb[:, None, :], grid[None, :], leg=leg), margin, leg)
+        dist = np.where(ok, np.abs(grid[None, :] - th1[bad, None]), np.inf)
+        best = np.argmin(dist, axis=1)
+        toward = np.clip(best + np.sign(th1[bad] - grid[best]).astype(int), 0, resolution - 1)
+        fixed = _bisect_edge(Xb, grid[best], np.where(toward == best, grid[best], grid[toward]), margin, leg)
+        th1[bad] = np.where(ok.any(axis=1), fixed, np.nan)
+    return th1.reshape(X.shape[:-1])
+
+
+def sample_joint_box(n: int, rng: np.random.Generator, leg: Leg = LEG) -> Array:
+    """n poses drawn uniformly in the joint box (all within limits)."""
+    lo, hi = joint_limits(leg)
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+def sample_workspace(n: int, rng: np.random.Generator, leg: Leg = LEG) -> tuple[Array, Array]:
+    """n foot positions reachable within limits, with a pose that reaches each: (X (n,2), theta (n,3)).
+
+    Uniform over the reachable area (rejection sampling in the workspace bounding box), not over joint space, so the
+    crescent's edges are as well covered as its middle.
+    """
+    probe = sample_joint_box(20000, rng, leg)
+    pts = foot_position(probe, leg)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    out_X: list[Array] = []
+    out_th: list[Array] = []
+    have = 0
+    while have < n:
+        cand = lo + (hi - lo) * rng.random((4 * (n - have) + 64, 2))
+        band_lo, band_hi = hip_band(cand, resolution=256, leg=leg)
+        keep = np.isfinite(band_lo)
+        cand, band_lo, band_hi = cand[keep], band_lo[keep], band_hi[keep]
+        th1 = band_lo + (band_hi - band_lo) * rng.random(len(cand))
+        out_X.append(cand)
+        out_th.append(ik_hip(cand, th1, leg=leg))
+        have += len(cand)
+    return np.concatenate(out_X)[:n], np.concatenate(out_th)[:n]
