@@ -115,6 +115,11 @@ class Hdu:
     throttle_index: float = 0.5  # m of Eq. 36 [A]
     A0: float = 3.05e-6  # m² fixed throttle area per metering edge [A]
     valve_bandwidth: float = 2.0 * math.pi * 100.0  # rad/s, optional first-order spool lag [A]
+    V_d1: float = 0.0  # m³ extra dead volume, chamber 1 (MODEL.md §4.2, default 0) [A]
+    V_d2: float = 0.0  # m³ extra dead volume, chamber 2 [A]
+    k_stop: float = 1.0e8  # N/m end-stop stiffness outside [0, L] (MODEL.md §4.2) [A]
+    c_stop: float = 1.0e5  # N·s/m end-stop damping outside [0, L] [A]
+    p_max: float = 1.2e7  # Pa ceiling of the simulated chamber pressures (no relief/cavitation model) [A]
 
     @property
     def area_gradient(self) -> float:
