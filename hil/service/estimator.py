@@ -1,0 +1,258 @@
+"""Kalman estimate of each HDU's piston position and velocity from its quantised, noisy displacement sensor.
+
+Model: constant velocity, x = [x_p, v], driven by piecewise-constant white acceleration of standard deviation
+``accel_sigma`` (MODEL.md Table 2: |s̈| ≤ a_max, so a_max is the natural default). For a step dt:
+
+    F = [[1, dt], [0, 1]],   Q = σ_a²·G·Gᵀ with G = [dt²/2, dt],   H = [1, 0],   R = q²/12 + σ_n²
+
+(q: the CAN displacement quantum, σ_n: the sensor's own noise). dt is the difference of measurement timestamps,
+so jitter and dropped frames are handled exactly rather than assumed away.
+
+Robustness, in the order the cycle meets it:
+- *gating*: a measurement whose normalised innovation squared y²/S exceeds ``gate`` is rejected (a spike) and
+  counted; the filter keeps its prediction.
+- *re-initialisation*: after ``reinit_after`` consecutive rejections the filter restarts at the measurement: a
+  genuine jump (a re-zeroed sensor, a slipped encoder) must not be rejected forever.
+- *predict-only*: with no frame the filter only predicts; its covariance grows, so the gate widens on its own.
+- *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
+  the lifecycle decides what a stale estimate means (MODEL.md-free policy lives there, not here).
+
+filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs (a dozen tiny ``numpy.dot`` calls
+and defensive copies); :func:`measure` prints the figure for the three HDUs of a leg.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
+
+from hil.leg.params import LEG
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Tuning of one HDU filter. Units: m, m/s, m/s², s."""
+
+    quantum: float = 1.25e-6  # displacement LSB; the lead passes the CAN database's scale (one source)
+    noise_sigma: float = 2.0e-6  # sensor noise on top of quantisation
+    accel_sigma: float = LEG.limits.a_max  # process noise: expected acceleration
+    gate: float = 25.0  # NIS threshold (5 σ): false rejections ~6e-7 per sample
+    reinit_after: int = 5  # consecutive rejections that mean "a real jump"
+    max_age_s: float = 0.005  # older accepted measurement -> stale
+    v_sigma0: float = LEG.limits.v_max  # initial velocity uncertainty
+
+    @property
+    def measurement_variance(self) -> float:
+        """R = q²/12 + σ_n²: uniform quantisation error plus white sensor noise."""
+        return self.quantum**2 / 12.0 + self.noise_sigma**2
+
+
+@dataclass(frozen=True)
+class HduEstimate:
+    """State of one HDU at the requested time, with the health the lifecycle needs."""
+
+    position: float  # m, piston displacement x_p
+    velocity: float  # m/s
+    position_sigma: float  # m, 1-σ of the position estimate
+    initialised: bool  # False until the first measurement
+    stale: bool  # last accepted measurement older than max_age_s (or none yet)
+    age_s: float  # time since the last accepted measurement (inf before the first)
+
+
+@dataclass
+class EstimatorCounters:
+    accepted: int = 0
+    rejected: int = 0  # spikes: innovation outside the gate
+    reinitialised: int = 0
+    out_of_order: int = 0  # timestamp older than the filter's: applied without prediction
+
+
+def fill_process_noise(Q: Array, dt: float, accel_sigma: float) -> Array:
+    """Q (in place, 2×2) for a step of dt under piecewise-constant white acceleration of σ_a: filterpy's
+    ``Q_discrete_white_noise(2, dt, σ_a²)``, written out because that helper costs more than the filter step."""
+    g0 = 0.5 * dt * dt
+    var = accel_sigma * accel_sigma
+    Q[0, 0] = g0 * g0 * var
+    Q[0, 1] = Q[1, 0] = g0 * dt * var
+    Q[1, 1] = dt * dt * var
+    return Q
+
+
+class HduEstimator:
+    """Filter of one HDU. Feed it ``update(t, z)`` for each decoded displacement, ``predict(t)`` when none came."""
+
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
+        self.settings = settings
+        self.counters = EstimatorCounters()
+        self.consecutive_rejections = 0
+        self._kf = KalmanFilter(dim_x=2, dim_z=1)
+        self._kf.H = np.array([[1.0, 0.0]])
+        self._kf.R = np.array([[settings.measurement_variance]])
+        self._kf.inv = np.reciprocal  # S is 1×1: skip the general matrix inverse
+        self._Q = np.zeros((2, 2))  # filled in place each step: allocation costs more than the arithmetic
+        self._t: float | None = None  # time of the filter state
+        self._t_accepted = -math.inf
+
+    @property
+    def initialised(self) -> bool:
+        return self._t is not None
+
+    def reset(self, t: float, z: float) -> None:
+        """Start over at measurement z taken at time t, velocity unknown (σ = v_sigma0)."""
+        self._kf.x = np.array([[z], [0.0]])
+        self._kf.P = np.diag([self.settings.measurement_variance, self.settings.v_sigma0**2])
+        self._t = t
+        self._t_accepted = t
+        self.consecutive_rejections = 0
+
+    def predict(self, t: float) -> None:
+        """Advance the state to time t without a measurement (no-op before the first one or for t ≤ now)."""
+        if self._t is None or t <= self._t:
+            return
+        dt = t - self._t
+        self._kf.F[0, 1] = dt
+        self._kf.predict(Q=fill_process_noise(self._Q, dt, self.settings.accel_sigma))
+        self._t = t
+
+    def normalised_innovation(self, z: float) -> float:
+        """y²/S of measurement z against the current prediction (call after :meth:`predict`)."""
+        x, P = self._kf.x, self._kf.P
+        y = z - x[0, 0]
+        return y * y / (P[0, 0] + self._kf.R[0, 0])
+
+    def update(self, t: float, z: float) -> bool:
+        """Fold in displacement z (m) measured at t (s). Returns False when the gate rejected it as a spike."""
+        if not math.isfinite(z):
+            raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
+        if self._t is None:
+            self.reset(t, z)
+            self.counters.accepted += 1
+            return True
+        if t < self._t:
+            self.counters.out_of_order += 1
+        else:
+            self.predict(t)
+        if self.normalised_innovation(z) > self.settings.gate:
+            self.counters.rejected += 1
+            self.consecutive_rejections += 1
+            if self.consecutive_rejections >= self.settings.reinit_after:
+                self.counters.reinitialised += 1
+                self.reset(self._t, z)
+                self.counters.accepted += 1
+                return True
+            return False
+        self._kf.update(z)
+        self.consecutive_rejections = 0
+        self.counters.accepted += 1
+        self._t_accepted = max(self._t_accepted, t)
+        return True
+
+    def estimate(self, t: float) -> HduEstimate:
+        """The state extrapolated to time t (read-only: the filter itself stays at its last step)."""
+        age = t - self._t_accepted
+        if self._t is None:
+            return HduEstimate(math.nan, math.nan, math.inf, False, True, math.inf)
+        x, P = self._kf.x, self._kf.P
+        h = max(t - self._t, 0.0)
+        x0, x1 = float(x[0, 0]), float(x[1, 0])
+        g0 = 0.5 * h * h * self.settings.accel_sigma
+        var = float(P[0, 0] + 2.0 * h * P[0, 1] + h * h * P[1, 1]) + g0 * g0
+        return HduEstimate(
+            position=x0 + h * x1,
+            velocity=x1,
+            position_sigma=math.sqrt(var),
+            initialised=True,
+            stale=age > self.settings.max_age_s,
+            age_s=age,
+        )
+
+    @property
+    def covariance(self) -> Array:
+        """P at the filter's own time (a copy)."""
+        return self._kf.P.copy()
+
+
+@dataclass(frozen=True)
+class LegEstimate:
+    """The three HDUs at one instant: what the servo law and the lifecycle read each cycle."""
+
+    positions: Array  # (3,) m
+    velocities: Array  # (3,) m/s
+    stale: NDArray[np.bool_]  # (3,)
+    rejected: NDArray[np.bool_]  # (3,) this cycle's measurement was gated out
+    hdus: tuple[HduEstimate, HduEstimate, HduEstimate] = field(repr=False)
+
+    @property
+    def healthy(self) -> bool:
+        """Every HDU initialised and fresh."""
+        return not bool(self.stale.any())
+
+
+class LegEstimator:
+    """Three :class:`HduEstimator` (hip, knee, ankle) stepped together once per control cycle."""
+
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
+        self.hdus = tuple(HduEstimator(settings) for _ in range(3))
+
+    def step(
+        self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None
+    ) -> LegEstimate:
+        """One cycle: fold in the displacement frame (taken at ``t_meas``; None when no frame came this cycle),
+        skipping HDUs whose ``valid`` entry is False (sensor fault flag), predict the rest, and return the
+        estimate extrapolated to ``t_now``."""
+        rejected = np.zeros(3, dtype=bool)
+        for i, hdu in enumerate(self.hdus):
+            if t_meas is not None and displacements is not None and (valid is None or valid[i]):
+                rejected[i] = not hdu.update(t_meas, float(displacements[i]))
+            else:
+                hdu.predict(t_now)
+        est = tuple(hdu.estimate(t_now) for hdu in self.hdus)
+        return LegEstimate(
+            positions=np.array([e.position for e in est]),
+            velocities=np.array([e.velocity for e in est]),
+            stale=np.array([e.stale for e in est]),
+            rejected=rejected,
+            hdus=est,  # type: ignore[arg-type]
+        )
+
+    @property
+    def counters(self) -> tuple[EstimatorCounters, EstimatorCounters, EstimatorCounters]:
+        return tuple(h.counters for h in self.hdus)  # type: ignore[return-value]
+
+
+def measure(cycles: int = 20000, rate_hz: float = 1000.0) -> dict[str, float]:
+    """Per-cycle cost (µs) of :meth:`LegEstimator.step` for three HDUs on a noisy 1 kHz ramp."""
+    rng = np.random.default_rng(0)
+    est = LegEstimator()
+    dt = 1.0 / rate_hz
+    z = 0.035 + 0.05 * dt * np.arange(cycles)[:, None] + rng.normal(0.0, 2e-6, (cycles, 3))
+    costs = np.empty(cycles)
+    for k in range(cycles):
+        t = k * dt
+        t0 = time.perf_counter()
+        est.step(t + 0.2 * dt, t, z[k])
+        costs[k] = time.perf_counter() - t0
+    costs *= 1e6
+    single = HduEstimator()
+    single.update(0.0, 0.0)
+    t0 = time.perf_counter()
+    for k in range(1, cycles):
+        single.update(k * dt, 0.0)
+    per_hdu = (time.perf_counter() - t0) / (cycles - 1) * 1e6
+    return {
+        "estimator_leg_step_us_median": float(np.median(costs)),
+        "estimator_leg_step_us_p99": float(np.percentile(costs, 99)),
+        "estimator_hdu_update_us_mean": per_hdu,
+    }
+
+
+if __name__ == "__main__":
+    for key, value in measure().items():
+        print(f"{key}: {value:.1f}")
