@@ -38,10 +38,19 @@ def frame_crc(arbitration_id: int, data: bytes, crc_byte: int = 0) -> int:
     Folding the id in makes a payload that arrives under another id (frames with the same layout, such as the cap
     and rod pressure frames) fail the check.
     """
-    table = TABLE
-    crc = table[INITIAL ^ (arbitration_id & 0xFF)]
-    crc = table[crc ^ ((arbitration_id >> 8) & 0xFF)]
-    for index, byte in enumerate(data):
-        if index != crc_byte:
-            crc = table[crc ^ byte]
-    return crc ^ XOR_OUT
+    crc = crc_seed(arbitration_id)
+    if crc_byte == 0:
+        return crc8_sae_j1850(data[1:], crc)
+    return crc8_sae_j1850(data[:crc_byte] + data[crc_byte + 1 :], crc)
+
+
+def crc_seed(arbitration_id: int) -> int:
+    """The CRC register after the id's two bytes (low, high); cached because a bus has only a handful of ids."""
+    seed = _SEEDS.get(arbitration_id)
+    if seed is None:
+        seed = TABLE[TABLE[INITIAL ^ (arbitration_id & 0xFF)] ^ ((arbitration_id >> 8) & 0xFF)]
+        _SEEDS[arbitration_id] = seed
+    return seed
+
+
+_SEEDS: dict[int, int] = {}
