@@ -1,0 +1,197 @@
+"""Servo law of the three HDUs: position loop with velocity feed-forward through the inverted valve flow law.
+
+Per HDU and cycle (arrays of 3, SI):
+
+    v* = ff·v_ref + Kp·(x_ref − x̂) + Kv·(v_ref − v̂) + I,      I ← I + Ki·(x_ref − x̂)·dt  (|I| ≤ i_max)
+    u  = valve_command_for_flow(v*, p1, p2)                     (hil/leg/valve.py, the plant's own law inverted)
+
+The inversion makes the valve deliver q1 = A1·v* through P→A (extension) or −q2 = A2·|v*| through P→B (retraction)
+at the *measured* supply-side drop p_s − p1 or p_s − p2, floored at ``dp_floor``; so area asymmetry and load pressure
+are compensated and the loop sees the piston as a near-ideal integrator ẋ ≈ v*. With failed pressure sensors the
+no-load steady-state pressures (:func:`nominal_pressures`) stand in. The command saturates at ±u_max.
+
+Gain choice (linear analysis). With the valve inverted, the open loop from x_ref to x is Kp/s times the hydraulic
+resonance ω_h²/(s² + 2ζ_h ω_h s + ω_h²) times the one-period delay of the sampled loop.
+- Hydraulic limit: the gain margin of an integrator + resonance is 2ζ_h ω_h / Kp. The worst case is the valve at
+  null (no flow-pressure damping) and the heaviest reflected mass, where only the viscous term damps:
+  ζ_h = B_p/(2·m·ω_h), hence 2ζ_h ω_h = B_p/m. With MODEL.md §4.3-4.4 (knee, m = 149.4 kg, ω_h,min = 379 rad/s)
+  that is 2000/149.4 = 13.4 s⁻¹; hip (52.1 kg) 38 s⁻¹; ankle (7.9 kg) 253 s⁻¹. An open valve adds damping.
+- Sampling limit: x_{k+1} = x_k + Kp·T·(x_ref − x_{k−1}) is stable only for Kp·T < 1 and well damped (real poles)
+  for Kp·T ≤ 0.25. At 1 kHz that allows 250 s⁻¹, far above the hydraulic limit; at 5 Hz it allows only 1.25 s⁻¹, so
+  the configuration refuses Kp ≥ rate (``hil.service.config``).
+- Default Kp = 8 s⁻¹: gain margin 1.7 (4.5 dB) on the knee in its worst case. Tracking relies on the feed-forward
+  (ff = 1): a 10 % flow-model error at v_max = 0.1 m/s leaves 0.01/8 = 1.3 mm of lag. Ki and Kv default to 0: the
+  critically centred valve holds a static load without an integrator, and v̂ from the filter lags.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.leg.params import LEG, Hdu, Leg, Limits, Oil
+from hil.leg.valve import valve_command_for_flow
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    """Gains of the servo law (same for the three HDUs). See the module docstring for the defaults."""
+
+    kp: float = 8.0  # 1/s position error → velocity demand
+    kv: float = 0.0  # velocity error gain (dimensionless)
+    ki: float = 0.0  # 1/s² integral of position error
+    ff: float = 1.0  # velocity feed-forward weight
+    dp_floor: float = 5.0e5  # Pa smallest drop the valve inversion divides by
+    i_max: float = 0.01  # m/s largest integrator contribution (anti-windup clamp)
+    position_margin: float = 0.5e-3  # m kept clear of each stroke end
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """HDU-space setpoints of one cycle, (3,) each: piston displacement x_p (m), velocity (m/s), acceleration."""
+
+    position: Array
+    velocity: Array
+    acceleration: Array
+
+
+@dataclass(frozen=True)
+class ServoOutput:
+    u: Array  # (3,) V valve commands, within ±u_max, always finite
+    v_star: Array  # (3,) m/s demanded piston velocity
+    integral: Array  # (3,) m/s integrator state after this cycle
+    saturated: NDArray[np.bool_]  # (3,) command hit ±u_max
+    finite: bool  # False when some input was NaN/inf: those commands were set to 0
+
+
+def nominal_pressures(hdu: Hdu = LEG.hdu) -> tuple[tuple[float, float], tuple[float, float]]:
+    """No-load steady-state (p1, p2) while extending and while retracting, in Pa.
+
+    From flow continuity through the two metering edges and the force balance p1·A1 = p2·A2 (r = A1/A2):
+    extending p1 = (p_s + r²·p_0)/(1 + r³), p2 = r·p1; retracting p2 = r·(r²·p_s + p_0)/(1 + r³), p1 = p2/r.
+    Used when the pressure sensors are flagged failed. Independent of the valve opening.
+    """
+    r = hdu.A1 / hdu.A2
+    p1_ext = (hdu.p_s + r * r * hdu.p_0) / (1.0 + r**3)
+    p2_ret = r * (r * r * hdu.p_s + hdu.p_0) / (1.0 + r**3)
+    return (p1_ext, r * p1_ext), (p2_ret / r, p2_ret)
+
+
+def hydraulic_natural_frequency(x_p: float, m: float, hdu: Hdu = LEG.hdu, stroke: float = LEG.limits.stroke) -> float:
+    """ω_h = sqrt(β_e/m·(A1²/V1 + A2²/V2)) in rad/s at piston position x_p with moving mass m (MODEL.md §4.3)."""
+    V1 = hdu.V_g1 + hdu.V_d1 + hdu.A1 * x_p
+    V2 = hdu.V_g2 + hdu.V_d2 + hdu.A2 * (stroke - x_p)
+    return math.sqrt(hdu.beta_e / m * (hdu.A1**2 / V1 + hdu.A2**2 / V2))
+
+
+def hydraulic_gain_limit(m: float, hdu: Hdu = LEG.hdu) -> float:
+    """Largest Kp (1/s) with gain margin 1 at the valve null: 2ζ_h·ω_h = B_p/m (see module docstring)."""
+    return hdu.B_p / m
+
+
+def limit_setpoint(sp: Setpoint, limits: Limits = LEG.limits, margin: float = ServoGains.position_margin) -> Setpoint:
+    """Clip to the stroke [margin, stroke − margin], |v| ≤ v_max, |a| ≤ a_max; no motion pushing into a clipped end.
+    Non-finite entries stay non-finite (the servo law and the lifecycle report them)."""
+    lo, hi = margin, limits.stroke - margin
+    x = np.clip(sp.position, lo, hi)
+    v = np.clip(sp.velocity, -limits.v_max, limits.v_max)
+    a = np.clip(sp.acceleration, -limits.a_max, limits.a_max)
+    outward = ((x >= hi) & (v > 0.0)) | ((x <= lo) & (v < 0.0))
+    v = np.where(outward, 0.0, v)
+    a = np.where(outward, 0.0, a)
+    return Setpoint(x, v, a)
+
+
+def servo_law(
+    gains: ServoGains,
+    sp: Setpoint,
+    x_hat: Array,
+    v_hat: Array,
+    p1: Array,
+    p2: Array,
+    pressures_ok: NDArray[np.bool_],
+    integral: Array,
+    dt: float,
+    hdu: Hdu = LEG.hdu,
+    oil: Oil = LEG.oil,
+) -> ServoOutput:
+    """Valve commands for one cycle (pure). ``sp`` should already be limited (:func:`limit_setpoint`);
+    ``pressures_ok[i]`` False makes HDU i use :func:`nominal_pressures`; ``integral`` is last cycle's state."""
+    e = sp.position - x_hat
+    v_star = gains.ff * sp.velocity + gains.kp * e + gains.kv * (sp.velocity - v_hat) + integral
+    (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(hdu)
+    ext = v_star >= 0.0
+    p1 = np.where(pressures_ok, p1, np.where(ext, p1_ext, p1_ret))
+    p2 = np.where(pressures_ok, p2, np.where(ext, p2_ext, p2_ret))
+    u = valve_command_for_flow(v_star, p1, p2, hdu, oil, gains.dp_floor)
+    finite = np.isfinite(u)
+    all_finite = bool(finite.all())
+    if not all_finite:
+        u = np.where(finite, u, 0.0)
+    saturated = np.abs(u) >= hdu.u_max
+    # conditional integration: freeze while the valve is saturated in the direction the error asks for
+    if gains.ki != 0.0:
+        winding = saturated & (np.sign(e) == np.sign(u))
+        step = np.where(winding | ~np.isfinite(e), 0.0, gains.ki * e * dt)
+        integral = np.clip(integral + step, -gains.i_max, gains.i_max)
+    return ServoOutput(u=u, v_star=v_star, integral=integral, saturated=saturated, finite=all_finite)
+
+
+class LegServo:
+    """The servo law with its integrator state, for the three HDUs of a leg."""
+
+    def __init__(self, gains: ServoGains = ServoGains(), leg: Leg = LEG) -> None:
+        self.gains = gains
+        self.leg = leg
+        self.integral = np.zeros(3)
+
+    def reset(self) -> None:
+        """Forget the integrator (call whenever commands stop: inactive, fault)."""
+        self.integral = np.zeros(3)
+
+    def command(
+        self,
+        sp: Setpoint,
+        x_hat: Array,
+        v_hat: Array,
+        p1: Array,
+        p2: Array,
+        pressures_ok: NDArray[np.bool_],
+        dt: float,
+    ) -> ServoOutput:
+        """Limit the setpoint to the HDU limits, run the law, keep the integrator."""
+        sp = limit_setpoint(sp, self.leg.limits, self.gains.position_margin)
+        out = servo_law(self.gains, sp, x_hat, v_hat, p1, p2, pressures_ok, self.integral, dt, self.leg.hdu,
+                        self.leg.oil)
+        self.integral = out.integral
+        return out
+
+
+def measure(cycles: int = 20000) -> dict[str, float]:
+    """Per-cycle cost (µs) of :meth:`LegServo.command` (limits + law + inversion) for three HDUs."""
+    rng = np.random.default_rng(0)
+    servo = LegServo(ServoGains(ki=5.0))
+    x = rng.uniform(0.0, 0.07, (cycles, 3))
+    v = rng.uniform(-0.1, 0.1, (cycles, 3))
+    p = rng.uniform(1e6, 9e6, (cycles, 2, 3))
+    ok = np.ones(3, dtype=bool)
+    zeros = np.zeros(3)
+    costs = np.empty(cycles)
+    for k in range(cycles):
+        t0 = time.perf_counter()
+        servo.command(Setpoint(x[k], v[k], zeros), x[k - 1], v[k - 1], p[k, 0], p[k, 1], ok, 1e-3)
+        costs[k] = time.perf_counter() - t0
+    costs *= 1e6
+    return {"servo_leg_command_us_median": float(np.median(costs)), "servo_leg_command_us_p99": float(
+        np.percentile(costs, 99))}
+
+
+if __name__ == "__main__":
+    for key, value in measure().items():
+        print(f"{key}: {value:.1f}")

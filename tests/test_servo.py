@@ -1,0 +1,160 @@
+"""Servo law: exact valve inversion, saturation, pressure fallback, setpoint limits, anti-windup, gain analysis."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil.leg.params import LEG
+from hil.leg.valve import no_load_speeds, valve_flows
+from hil.service.servo import (
+    LegServo,
+    ServoGains,
+    Setpoint,
+    hydraulic_gain_limit,
+    hydraulic_natural_frequency,
+    limit_setpoint,
+    nominal_pressures,
+    servo_law,
+)
+
+HDU = LEG.hdu
+OK = np.ones(3, dtype=bool)
+ZERO = np.zeros(3)
+FF_ONLY = ServoGains(kp=0.0)
+
+
+def feed_forward(v: np.ndarray, p1: np.ndarray, p2: np.ndarray, ok: np.ndarray = OK, gains: ServoGains = FF_ONLY):
+    x = np.full(3, 0.035)
+    return servo_law(gains, Setpoint(x, v, ZERO), x, v, p1, p2, ok, ZERO, 1e-3)
+
+
+def test_inversion_reproduces_the_requested_flow_through_the_forward_law() -> None:
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(2000):
+        v = rng.uniform(-0.3, 0.3, 3)
+        p1 = rng.uniform(0.0, HDU.p_s - 1e6, 3)
+        p2 = rng.uniform(0.0, HDU.p_s - 1e6, 3)
+        out = feed_forward(v, p1, p2)
+        inside = ~out.saturated
+        q1, q2 = valve_flows(out.u, p1, p2)
+        want = np.where(v >= 0.0, HDU.A1 * v, HDU.A2 * v)  # into chamber 1, or out of 2 (negative) when retracting
+        got = np.where(v >= 0.0, q1, q2)
+        np.testing.assert_allclose(got[inside], want[inside], rtol=1e-9, atol=1e-18)
+        checked += int(inside.sum())
+    assert checked > 4000
+
+
+def test_area_and_load_pressure_change_the_command() -> None:
+    v = np.array([0.05, -0.05, 0.05])
+    p1 = np.array([3e6, 3e6, 6e6])
+    p2 = np.array([3e6, 3e6, 3e6])
+    u = feed_forward(v, p1, p2).u
+    # retraction needs less flow (A2 < A1) at the same drop
+    assert abs(u[1]) / u[0] == pytest.approx(HDU.A2 / HDU.A1, rel=1e-12)
+    # a loaded cap side (smaller drop p_s − p1) needs a wider opening
+    assert u[2] / u[0] == pytest.approx(math.sqrt(7e6 / 4e6), rel=1e-12)
+
+
+def test_zero_error_and_zero_feed_forward_give_zero_command() -> None:
+    out = servo_law(ServoGains(kp=8.0, kv=0.5, ki=3.0), Setpoint(np.full(3, 0.02), ZERO, ZERO), np.full(3, 0.02),
+                    ZERO, np.full(3, 4e6), np.full(3, 4e6), OK, ZERO, 1e-3)
+    assert np.array_equal(out.u, ZERO) and np.array_equal(out.integral, ZERO) and out.finite
+
+
+def test_proportional_action_sign_and_size() -> None:
+    g = ServoGains(kp=10.0, ff=0.0)
+    out = servo_law(g, Setpoint(np.array([0.031, 0.029, 0.03]), ZERO, ZERO), np.full(3, 0.03), ZERO,
+                    np.full(3, 4e6), np.full(3, 4e6), OK, ZERO, 1e-3)
+    np.testing.assert_allclose(out.v_star, [0.01, -0.01, 0.0], atol=1e-15)
+    assert out.u[0] > 0 > out.u[1] and out.u[2] == 0.0
+
+
+def test_saturation_at_u_max() -> None:
+    g = ServoGains(kp=100.0)
+    out = servo_law(g, Setpoint(np.array([0.06, 0.001, 0.03]), ZERO, ZERO), np.array([0.001, 0.06, 0.03]), ZERO,
+                    np.full(3, 4e6), np.full(3, 4e6), OK, ZERO, 1e-3)
+    assert out.u[0] == HDU.u_max and out.u[1] == -HDU.u_max
+    assert list(out.saturated) == [True, True, False]
+
+
+def test_pressure_floor_keeps_the_command_finite_at_supply_pressure() -> None:
+    out = feed_forward(np.full(3, 0.01), np.full(3, HDU.p_s), np.full(3, HDU.p_s + 1e5))
+    assert np.isfinite(out.u).all() and (out.u > 0).all()
+
+
+def test_failed_pressure_sensors_fall_back_to_nominal() -> None:
+    v = np.array([0.05, -0.05, 0.02])
+    bad = np.array([False, False, True])
+    garbage = np.array([np.nan, 1e9, 4e6])
+    out = feed_forward(v, garbage, garbage, ok=bad)
+    (p1e, p2e), (p1r, p2r) = nominal_pressures()
+    ref = feed_forward(v, np.array([p1e, p1r, 4e6]), np.array([p2e, p2r, 4e6]))
+    np.testing.assert_array_equal(out.u, ref.u)
+    assert out.finite
+
+
+def test_nominal_pressures_give_full_command_at_the_no_load_speed() -> None:
+    """Cross-check of nominal_pressures against valve.py's independently derived no-load speeds."""
+    (p1e, p2e), (p1r, p2r) = nominal_pressures()
+    assert p1e * HDU.A1 == pytest.approx(p2e * HDU.A2) and p1r * HDU.A1 == pytest.approx(p2r * HDU.A2)
+    v_ext, v_ret = no_load_speeds()
+    out = servo_law(ServoGains(kp=0.0, dp_floor=1.0), Setpoint(np.full(3, 0.03), np.array([v_ext, v_ret, 0.0]), ZERO),
+                    np.full(3, 0.03), ZERO, ZERO, ZERO, ~OK, ZERO, 1e-3)
+    np.testing.assert_allclose(out.u[:2], [HDU.u_max, -HDU.u_max], rtol=1e-9)
+
+
+def test_non_finite_input_gives_null_command_and_flag() -> None:
+    out = servo_law(ServoGains(), Setpoint(np.array([np.nan, 0.03, 0.03]), ZERO, ZERO), np.full(3, 0.02), ZERO,
+                    np.full(3, 4e6), np.full(3, 4e6), OK, ZERO, 1e-3)
+    assert not out.finite and out.u[0] == 0.0 and out.u[1] > 0.0
+
+
+def test_setpoint_limits() -> None:
+    L = LEG.limits
+    m = 1e-3
+    sp = limit_setpoint(Setpoint(np.array([-0.01, 0.08, 0.03]), np.array([-0.05, 0.05, 0.5]),
+                                 np.array([1.0, -2.0, 0.3])), L, m)
+    np.testing.assert_allclose(sp.position, [m, L.stroke - m, 0.03])
+    # pushing into a clipped end is stopped; the free one is rate-limited
+    np.testing.assert_allclose(sp.velocity, [0.0, 0.0, L.v_max])
+    np.testing.assert_allclose(sp.acceleration, [0.0, 0.0, 0.3])
+    inward = limit_setpoint(Setpoint(np.array([-0.01, 0.08, 0.03]), np.array([0.05, -0.05, -0.5]),
+                                     np.array([1.0, -2.0, -0.9])), L, m)
+    np.testing.assert_allclose(inward.velocity, [0.05, -0.05, -L.v_max])
+    np.testing.assert_allclose(inward.acceleration, [L.a_max, -L.a_max, -L.a_max])
+
+
+def test_integrator_accumulates_clamps_and_stops_winding_while_saturated() -> None:
+    servo = LegServo(ServoGains(kp=0.0, ki=50.0, i_max=0.02, ff=0.0))
+    p = np.full(3, 4e6)
+    x_hat = np.array([0.0300, 0.0300, 0.0300])
+    sp = Setpoint(np.array([0.0302, 0.0298, 0.0300]), ZERO, ZERO)
+    servo.command(sp, x_hat, ZERO, p, p, OK, 1e-3)
+    np.testing.assert_allclose(servo.integral, [50 * 2e-4 * 1e-3, -50 * 2e-4 * 1e-3, 0.0])
+    for _ in range(20000):
+        servo.command(sp, x_hat, ZERO, p, p, OK, 1e-3)
+    np.testing.assert_allclose(servo.integral, [0.02, -0.02, 0.0])
+    # saturated in the error's direction: the integrator holds
+    sat = LegServo(ServoGains(kp=1000.0, ki=50.0, ff=0.0))
+    sp_far = Setpoint(np.array([0.06, 0.03, 0.03]), ZERO, ZERO)
+    out = sat.command(sp_far, x_hat, ZERO, p, p, OK, 1e-3)
+    assert out.saturated[0] and sat.integral[0] == 0.0
+    sat.reset()
+    assert np.array_equal(sat.integral, ZERO)
+
+
+def test_natural_frequency_matches_model_table() -> None:
+    # MODEL.md §4.3: piston only 4359 rad/s minimum at 39.3 mm, 20256 rad/s at x_p = 0; knee 379 rad/s
+    assert hydraulic_natural_frequency(0.0393, HDU.m_t) == pytest.approx(4359, rel=2e-3)
+    assert hydraulic_natural_frequency(0.0, HDU.m_t) == pytest.approx(20256, rel=2e-3)
+    assert hydraulic_natural_frequency(0.0393, 149.4) == pytest.approx(379, rel=3e-3)
+
+
+def test_default_gain_respects_the_hydraulic_and_sampling_limits() -> None:
+    kp = ServoGains().kp
+    assert kp < hydraulic_gain_limit(149.4) / 1.5  # knee, worst case, gain margin ≥ 1.5
+    assert kp / 1000.0 <= 0.25  # well damped at 1 kHz
