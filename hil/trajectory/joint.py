@@ -1,0 +1,93 @@
+"""A joint trajectory θ(t): what every IK method (DP, EIKNN, baselines) returns for a foot trajectory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.leg import kinematics
+from hil.leg.drive import hdu_length
+from hil.leg.params import DEG, LEG, Leg
+from hil.trajectory.foot import Array, FootTrajectory
+
+JOINT_NAMES = ("hip", "knee", "ankle")
+
+
+@dataclass(frozen=True, eq=False)
+class JointTrajectory:
+    """Joint angles ``theta`` (N, 3) rad at times ``t`` (N,) s, produced by ``method``.
+
+    ``feasible`` is False when some sample has no solution (NaN) or leaves the HDU strokes; ``reason`` then says
+    where first and why (empty when feasible). Rate limits are reported by :meth:`peak_hdu_rates`, not folded in.
+    """
+
+    t: Array
+    theta: Array
+    method: str
+    feasible: bool = True
+    reason: str = ""
+
+    @property
+    def hdu_lengths(self) -> Array:
+        """Pin lengths s (N, 3), m."""
+        return hdu_length(self.theta)
+
+    @property
+    def hdu_travel(self) -> Array:
+        """Distance each piston moves, ∫|ṡ|dt = Σ|Δs| (3,), m: MODEL.md §5.6's "HDU travel" (a hip that goes out
+        and back counts both ways; that is what the flow and so the energy follow)."""
+        return np.sum(np.abs(np.diff(self.hdu_lengths, axis=0)), axis=0)
+
+    @property
+    def hdu_range(self) -> Array:
+        """Peak-to-peak pin length (3,), m: how much of each stroke is used."""
+        return np.ptp(self.hdu_lengths, axis=0)
+
+    def foot_positions(self, leg: Leg = LEG) -> Array:
+        return kinematics.foot_position(self.theta, leg)
+
+    def foot_error(self, foot: FootTrajectory, leg: Leg = LEG) -> Array:
+        """|FK(θ(t)) − X_d(t)| (N,), m."""
+        return np.linalg.norm(self.foot_positions(leg) - foot.position(self.t), axis=-1)
+
+    def peak_hdu_rates(self) -> tuple[Array, Array]:
+        """(max |ṡ|, max |s̈|) per HDU from central differences of s on the sample grid, m/s and m/s²."""
+        s = self.hdu_lengths
+        v = np.gradient(s, self.t, axis=0)
+        a = np.gradient(v, self.t, axis=0)
+        return np.max(np.abs(v), axis=0), np.max(np.abs(a), axis=0)
+
+
+def limit_violation(t: Array, theta: Array, X: Array | None = None, leg: Leg = LEG) -> str:
+    """Where the first sample without a solution or outside the HDU strokes is, and the worst excess, in words;
+    "" when every sample is within limits."""
+    ok = kinematics.within_limits(theta, leg=leg)
+    if ok.all():
+        return ""
+
+    def where(k: int) -> str:
+        return f"t = {t[k]:.3f} s" + ("" if X is None else f", foot ({X[k, 0]:.4f}, {X[k, 1]:.4f}) m")
+
+    share = f"{np.mean(~ok):.1%} of samples out of limits"
+    k = int(np.argmin(ok))
+    if not np.all(np.isfinite(theta[k])):
+        return f"no solution from {where(k)} ({share})"
+    lo, hi = kinematics.joint_limits(leg)
+    # the joint box is the image of the strokes (MODEL.md §1.3), so its excess names the joint and the side
+    excess = np.maximum(theta - hi, lo - theta)
+    i = int(np.argmax(excess[k]))
+    worst = int(np.nanargmax(excess[:, i]))
+    th = theta[worst, i]
+    bound, op = (hi[i], ">") if th > hi[i] else (lo[i], "<")
+    return (
+        f"{JOINT_NAMES[i]} limit violated from {where(k)}; worst at {where(worst)}: "
+        f"θ{i + 1} = {th / DEG:.2f}° {op} {bound / DEG:.3f}° ({share})"
+    )
+
+
+def feasibility(t: Array, theta: Array, X: Array | None = None, leg: Leg = LEG) -> tuple[bool, str]:
+    """(feasible, reason) for a sampled joint trajectory."""
+    reason = limit_violation(t, theta, X, leg)
+    return reason == "", reason
+
