@@ -398,7 +398,8 @@ def measure(n: int = 200_000) -> dict[str, float]:
     # The max is set by the interpreter, not by submit: a gen-2 garbage collection or the GIL held by the writer
     # thread (sys.getswitchinterval(), 5 ms by default) stalls whichever thread runs Python at that moment.
     return {"submit_p50_us": costs[n // 2] / 1e3, "submit_p99_us": costs[int(n * 0.99)] / 1e3,
-            "submit_p999_us": costs[int(n * 0.999)] / 1e3, "submit_max_us": costs[-1] / 1e3, "messages": n, "written": stats.written, "dropped": stats.dropped,
+            "submit_p999_us": costs[int(n * 0.999)] / 1e3, "submit_max_us": costs[-1] / 1e3, "messages": n,
+            "written": stats.written, "dropped": stats.dropped,
             "bytes_per_message": stats.bytes / max(stats.written, 1)}
 
 
