@@ -56,8 +56,8 @@ def along_pressure_drop(q: ArrayLike, pipe: Pipe, oil: Oil = LEG.oil) -> Array:
     q = np.abs(np.asarray(q, dtype=float))
     laminar = pipe.lam_C * oil.mu * pipe.length * q / (2.0 * pipe.d**2 * pipe.area)
     re = reynolds_number(q, pipe, oil)
-    blasius = 0.3164 * np.maximum(re, RE_TURBULENT) ** -0.25 * (pipe.length / pipe.d) * oil.rho * q * q / (
-        2.0 * pipe.area**2
+    blasius = (
+        0.3164 * np.maximum(re, RE_TURBULENT) ** -0.25 * (pipe.length / pipe.d) * oil.rho * q * q / (2.0 * pipe.area**2)
     )
     return np.where(re < RE_TURBULENT, laminar, blasius)
 

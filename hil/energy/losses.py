@@ -13,8 +13,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hil.energy.friction import steady_state_friction
+from hil.energy.friction import lugre_friction, steady_state_friction
 from hil.energy.hydraulics import chamber_flows, hydraulic_loss_power
+from hil.leg.drive import hdu_length, hdu_velocity
+from hil.leg.dynamics import cylinder_load
 from hil.leg.params import LEG, Leg, LuGre
 
 Array = NDArray[np.float64]
@@ -126,3 +128,86 @@ class StagePower:
                 raise ValueError("a load F_L only enters model S; model P has no load term")
             p = p - np.asarray(F_L, dtype=float) * v
         return p
+
+
+@dataclass(frozen=True)
+class EnergyReport:
+    """Energy of a sampled joint trajectory: series (N, 3) per sample and HDU (hip, knee, ankle), energies in J.
+
+    ``energy_P[kind]`` is (3,) per HDU for kind in ``LOSS_KINDS``; ``energy_S`` is (3,) per HDU.
+    """
+
+    t: Array  # (N,) s
+    hdu_velocity: Array  # (N, 3) m/s
+    friction_force: Array  # (N, 3) N, LuGre
+    load_force: Array  # (N, 3) N, the F_L used by model S
+    power_P: LossPower  # (N, 3) W each
+    power_S: Array  # (N, 3) W
+    energy_P: dict[str, Array]
+    energy_S: Array
+
+    @property
+    def E_P(self) -> float:
+        """Model P total loss energy, J."""
+        return float(sum(e.sum() for e in self.energy_P.values()))
+
+    @property
+    def E_S(self) -> float:
+        """Model S total energy, J."""
+        return float(self.energy_S.sum())
+
+    @property
+    def energy_P_hdu(self) -> Array:
+        """Model P energy per HDU (3,), J."""
+        return sum(self.energy_P.values(), np.zeros(3))
+
+
+def trajectory_energy(
+    t: ArrayLike,
+    theta: ArrayLike,
+    leg: Leg = LEG,
+    friction: LuGre | None = None,
+    F_L: ArrayLike | None = None,
+    theta_dot: ArrayLike | None = None,
+) -> EnergyReport:
+    """Model P and model S energies of a joint trajectory sampled at times t (N,), theta (N, 3) rad.
+
+    HDU velocities are J_s·θ̇ when theta_dot (N, 3) is given, else second-order finite differences of the HDU
+    lengths over the samples (``np.gradient``). Friction comes from the LuGre ODE with z = 0 at t[0], each step
+    holding the velocity of the sample it ends on (``lugre_friction``). F_L defaults to the swing gravity load
+    ``cylinder_load(theta)``. Powers are integrated with the trapezoid rule over the samples.
+    """
+    friction = leg.friction if friction is None else friction
+    t = np.asarray(t, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError(f"trajectory_energy needs t of shape (N,) with N ≥ 2 samples, got shape {t.shape}")
+    if theta.shape != (t.size, 3):
+        raise ValueError(f"theta must have shape (N, 3) = ({t.size}, 3) matching t, got {theta.shape}")
+    if not np.all(np.diff(t) > 0.0):
+        raise ValueError("sample times t must be strictly increasing")
+    if not np.all(np.isfinite(theta)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(theta), axis=1))[0])
+        raise ValueError(f"theta has non-finite samples (first at index {bad}, t = {t[bad]:g} s): IK infeasible there?")
+    if theta_dot is None:
+        v = np.gradient(hdu_length(theta, leg), t, axis=0)
+    else:
+        theta_dot = np.asarray(theta_dot, dtype=float)
+        if theta_dot.shape != theta.shape:
+            raise ValueError(f"theta_dot must have the shape of theta {theta.shape}, got {theta_dot.shape}")
+        v = hdu_velocity(theta, theta_dot, leg)
+    load = cylinder_load(theta, leg=leg) if F_L is None else np.broadcast_to(np.asarray(F_L, dtype=float), v.shape)
+    F_f = lugre_friction(v, np.diff(t), friction)
+    power_P = model_p_power(v, F_f, leg, friction)
+    power_S = model_s_power(v, load, leg)
+    energy_P = {kind: np.trapezoid(getattr(power_P, kind), t, axis=0) for kind in LOSS_KINDS}
+    return EnergyReport(
+        t=t,
+        hdu_velocity=v,
+        friction_force=F_f,
+        load_force=np.asarray(load),
+        power_P=power_P,
+        power_S=power_S,
+        energy_P=energy_P,
+        energy_S=np.trapezoid(power_S, t, axis=0),
+    )
