@@ -3,35 +3,20 @@
 import numpy as np
 import pytest
 
+from hil.baselines.geometric import geometric_ik
 from hil.energy.losses import LOSS_KINDS, model_p_power, model_s_power, trajectory_energy
 from hil.leg.drive import joint_angle, moment_arm
 from hil.leg.dynamics import cylinder_load
 from hil.leg.kinematics import foot_position, within_limits
 from hil.leg.params import GRAVITY, LEG, LUGRE_PLAUSIBLE, LUGRE_PRINTED
-
-
-def geometric_ik(X: np.ndarray) -> np.ndarray:
-    """O-H-I collinear IK (MODEL.md §2.5 b). TODO: replace by hil.baselines.geometric once it exists."""
-    l1, l2, l3 = LEG.geometry.links
-    r, psi = np.hypot(X[..., 0], X[..., 1]), np.arctan2(X[..., 1], X[..., 0])
-    OH = r - l3
-    return np.stack(
-        [
-            psi + np.arccos((l1**2 + OH**2 - l2**2) / (2 * l1 * OH)),
-            np.arccos((l1**2 + l2**2 - OH**2) / (2 * l1 * l2)) - np.pi,
-            np.arccos((OH**2 + l2**2 - l1**2) / (2 * OH * l2)),
-        ],
-        axis=-1,
-    )
+from hil.trajectory.quintic import quintic_line
 
 
 def example_line() -> tuple[np.ndarray, np.ndarray]:
-    """(0, −0.6) → (0.4, −0.7) in 2 s, quintic rest-to-rest timing, 1 ms grid."""
-    t = np.linspace(0.0, 2.0, 2001)
-    tau = t / 2.0
-    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    X = np.array([0.0, -0.6]) + s[:, None] * np.array([0.4, -0.1])
-    return t, X
+    """(0, −0.6) → (0.4, −0.7) in 2 s, quintic rest-to-rest timing, 1 ms grid (MODEL.md §5.6)."""
+    foot = quintic_line((0.0, -0.6), (0.4, -0.7), 2.0, dt=1e-3)
+    assert foot.t.size == 2001
+    return foot.t, foot.X
 
 
 def test_geometric_example_matches_model_md() -> None:
