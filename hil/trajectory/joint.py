@@ -90,4 +90,3 @@ def feasibility(t: Array, theta: Array, X: Array | None = None, leg: Leg = LEG) 
     """(feasible, reason) for a sampled joint trajectory."""
     reason = limit_violation(t, theta, X, leg)
     return reason == "", reason
-
