@@ -9,10 +9,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hil.leg.drive import hdu_length
 from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
+
+# Tolerances of the limit check: the stroke ends are exact images of the joint limits (MODEL.md §5.2) to ~0.3 µm
+STROKE_TOL = 1e-9  # m
+BOX_TOL = 1e-6  # rad
 
 
 def _wrap(angle: Array) -> Array:
@@ -71,13 +74,26 @@ def jacobian_dot_qdot(theta: ArrayLike, theta_dot: ArrayLike, leg: Leg = LEG) ->
 
 def ik_hip(X: ArrayLike, theta1: ArrayLike, branch: int = 1, leg: Leg = LEG) -> Array:
     """IK case 1: θ1 given, knee and ankle from the two-link law of cosines. Branch +1 has θ3 ≥ 0 (the physical one)."""
-    l1, l2, l3 = leg.geometry.links
     X, th1 = _broadcast(X, theta1)
-    dx = X[..., 0] - l1 * np.cos(th1)
-    dy = X[..., 1] - l1 * np.sin(th1)
-    th3 = branch * _arccos_or_nan((dx * dx + dy * dy - l2 * l2 - l3 * l3) / (2.0 * l2 * l3))
-    th2 = _wrap(np.arctan2(dy, dx) - th1 - np.arctan2(l3 * np.sin(th3), l2 + l3 * np.cos(th3)))
+    with np.errstate(invalid="ignore"):
+        th2, th3 = ik_hip_kernel(X[..., 0], X[..., 1], th1, *leg.geometry.links, float(branch))
     return np.stack([th1, th2, th3], axis=-1)
+
+
+def ik_hip_kernel(
+    x: Array, y: Array, theta1: Array, l1: float, l2: float, l3: float, branch: float
+) -> tuple[Array, Array]:
+    """(θ2, θ3) of IK case 1 from plain arrays or floats; NaN where unreachable.
+
+    Only numpy arithmetic, so ``numba.njit`` compiles it for the online EIKNN step (one formula, two speeds).
+    """
+    dx = x - l1 * np.cos(theta1)
+    dy = y - l1 * np.sin(theta1)
+    th3 = branch * np.arccos((dx * dx + dy * dy - l2 * l2 - l3 * l3) / (2.0 * l2 * l3))
+    th2 = np.arctan2(dy, dx) - theta1 - np.arctan2(l3 * np.sin(th3), l2 + l3 * np.cos(th3))
+    # wrap to (−π, π]
+    th2 = np.pi - np.mod(np.pi - th2, 2.0 * np.pi)
+    return th2, th3
 
 
 def ik_knee(X: ArrayLike, theta2: ArrayLike, branch: int = 1, leg: Leg = LEG) -> Array:
@@ -119,16 +135,14 @@ def within_limits(theta: ArrayLike, margin: float = 0.0, leg: Leg = LEG) -> NDAr
     """True where the pose exists and every HDU lies in [s_min + margin, s_max − margin].
 
     Checked in HDU space (MODEL.md §1.3 [R]); the joint box is checked too, so a pose on the far side of a drive
-    triangle (same length, mirrored angle) is not accepted.
+    triangle (same length, mirrored angle) is not accepted. One compiled check serves offline and online code, so
+    both agree to the last bit at the limits.
     """
+    from hil.leg.feasibility import feasibility_args, poses_within_limits_kernel
+
     th = np.asarray(theta, dtype=float)
-    lo, hi = joint_limits(leg)
-    tol = 1e-9
-    with np.errstate(invalid="ignore"):
-        s = hdu_length(th, leg)
-        in_stroke = (s >= leg.limits.s_min + margin - tol) & (s <= leg.limits.s_max - margin + tol)
-        in_box = (th >= lo - 1e-6) & (th <= hi + 1e-6)
-    return np.all(in_stroke & in_box & np.isfinite(th), axis=-1)
+    flat = np.ascontiguousarray(th.reshape(-1, 3))
+    return poses_within_limits_kernel(flat, *feasibility_args(margin, leg)[3:]).reshape(th.shape[:-1])
 
 
 def _hip_grid(leg: Leg, resolution: int) -> Array:
@@ -173,25 +187,21 @@ def hip_band(X: ArrayLike, margin: float = 0.0, resolution: int = 2048, leg: Leg
 
 
 def nearest_feasible_hip(
-    X: ArrayLike, theta1: ArrayLike, margin: float = 0.0, resolution: int = 1024, leg: Leg = LEG
+    X: ArrayLike, theta1: ArrayLike, margin: float = 0.0, resolution: int = 2048, leg: Leg = LEG
 ) -> Array:
     """The feasible θ1 nearest to ``theta1`` at each foot position (itself when already feasible); NaN where none.
 
-    Exact-closure EIKNN clamps the network's hip angle with this. The common case (already feasible) costs one IK.
+    Exact-closure EIKNN clamps the network's hip angle with this; compiled (see :mod:`hil.leg.feasibility`).
     """
+    from hil.leg.feasibility import feasibility_args, nearest_feasible_hip_kernel
+
     X, th1 = _broadcast(X, theta1)
-    flat, th1 = X.reshape(-1, 2), th1.reshape(-1).copy()
-    bad = ~within_limits(ik_hip(flat, th1, leg=leg), margin, leg)
-    if bad.any():
-        grid = _hip_grid(leg, resolution)
-        Xb = flat[bad]
-        ok = within_limits(ik_hip(Xb[:, None, :], grid[None, :], leg=leg), margin, leg)
-        dist = np.where(ok, np.abs(grid[None, :] - th1[bad, None]), np.inf)
-        best = np.argmin(dist, axis=1)
-        toward = np.clip(best + np.sign(th1[bad] - grid[best]).astype(int), 0, resolution - 1)
-        fixed = _bisect_edge(Xb, grid[best], np.where(toward == best, grid[best], grid[toward]), margin, leg)
-        th1[bad] = np.where(ok.any(axis=1), fixed, np.nan)
-    return th1.reshape(X.shape[:-1])
+    flat, th1 = np.ascontiguousarray(X.reshape(-1, 2)), np.ascontiguousarray(th1.reshape(-1))
+    out = np.empty_like(th1)
+    args = feasibility_args(margin, leg)
+    for i in range(len(th1)):
+        out[i] = nearest_feasible_hip_kernel(flat[i, 0], flat[i, 1], th1[i], resolution, *args)
+    return out.reshape(X.shape[:-1])
 
 
 def sample_joint_box(n: int, rng: np.random.Generator, leg: Leg = LEG) -> Array:

@@ -1,0 +1,82 @@
+"""Compiled feasibility of a hip angle at a foot position (IK case 1 + HDU limits), and its nearest feasible value.
+
+These run inside the control loop (exact-closure EIKNN clamps θ1 every cycle it has to), so they are numba kernels
+built from the same formulas as :mod:`hil.leg.kinematics` and :mod:`hil.leg.drive`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from hil.leg.drive import drive_constants, drive_kernel
+from hil.leg.kinematics import BOX_TOL, STROKE_TOL, ik_hip_kernel, joint_limits
+from hil.leg.params import LEG, Leg
+
+_ik_hip = numba.njit(cache=True)(ik_hip_kernel)
+_drive = numba.njit(cache=True)(drive_kernel)
+
+
+def feasibility_args(margin: float = 0.0, leg: Leg = LEG) -> tuple:
+    """The leg constants the kernels take, in order."""
+    lo, hi = joint_limits(leg)
+    a, b, kappa, sigma = drive_constants(leg)
+    return (*leg.geometry.links, a, b, kappa, sigma, leg.limits.s_min + margin, leg.limits.s_max - margin, lo, hi)
+
+
+@numba.njit(cache=True)
+def pose_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    s, _, _ = _drive(theta, a, b, kappa, sigma)
+    for i in range(3):
+        # written as negated ranges so that NaN is rejected too
+        if not (s_lo - STROKE_TOL <= s[i] <= s_hi + STROKE_TOL):
+            return False
+        if not (th_lo[i] - BOX_TOL <= theta[i] <= th_hi[i] + BOX_TOL):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def poses_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    out = np.empty(theta.shape[0], dtype=np.bool_)
+    for n in range(theta.shape[0]):
+        out[n] = pose_within_limits_kernel(theta[n], a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
+    return out
+
+
+@numba.njit(cache=True)
+def hip_pose_kernel(x, y, th1, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    """(θ from IK case 1 branch +1, feasible) for one foot position and hip angle."""
+    th2, th3 = _ik_hip(x, y, th1, l1, l2, l3, 1.0)
+    theta = np.array([th1, th2, th3])
+    return theta, pose_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
+
+
+@numba.njit(cache=True)
+def nearest_feasible_hip_kernel(x, y, th1, resolution, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    """θ1 if feasible, else the nearest feasible hip angle (outward grid walk, then bisection); NaN if none."""
+    args = (l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
+    if np.isfinite(th1) and hip_pose_kernel(x, y, th1, *args)[1]:
+        return th1
+    lo, hi = th_lo[0], th_hi[0]
+    step = (hi - lo) / (resolution - 1)
+    start = min(max(th1, lo), hi) if np.isfinite(th1) else 0.5 * (lo + hi)
+    # walk outward from the wanted angle; the first feasible angle found is the nearest one on the grid
+    best, outside, d = np.nan, start, 0
+    for d in range(resolution):
+        for cand in (start - d * step, start + d * step):
+            if lo - BOX_TOL <= cand <= hi + BOX_TOL and hip_pose_kernel(x, y, cand, *args)[1]:
+                best, outside = cand, cand + (step if cand < start else -step)
+                break
+        if np.isfinite(best):
+            break
+    if not np.isfinite(best) or d == 0:
+        return best
+    inside = best
+    for _ in range(45):
+        mid = 0.5 * (inside + outside)
+        if hip_pose_kernel(x, y, mid, *args)[1]:
+            inside = mid
+        else:
+            outside = mid
+    return inside
