@@ -1,0 +1,352 @@
+"""Service configuration: one TOML file → frozen settings, every field checked with a message that says what to do.
+
+``load_config(path)`` reads the file (``None``: the shipped ``hil/config/default.toml``, documented field by field).
+Every error is a :class:`ConfigError` naming the field (``telemetry.rate_hz``), the bad value and what is allowed;
+unknown keys get a did-you-mean suggestion; a missing file or bad TOML syntax says so with the line. Absent fields
+take the defaults of the dataclasses they map onto, so the defaults live in one place (the owning module).
+Relative input paths (model, trajectory file, Zenoh config file) are relative to the config file's folder; the
+log folder, an output, is relative to the working directory (systemd's ``WorkingDirectory``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from hil.service.estimator import EstimatorSettings
+from hil.service.lifecycle import LifecycleSettings
+from hil.service.mcap_log import LogSettings
+from hil.service.servo import ServoGains
+from hil.service.telemetry import TelemetrySettings
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased for the operator (the CLI prints it as one line, exit status 2)."""
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    interface: str = "virtual"  # any python-can interface name
+    channel: str | int = "eiknn"
+    bitrate: int | None = None  # None: leave the interface's setting (SocketCAN sets it with `ip link`)
+    receive_own_messages: bool = False
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    rate_hz: float = 1000.0
+    arm: bool = False  # activate once the sensors are ready; otherwise only an explicit arm does
+    stale_periods: int = 3
+    invalid_count: int = 5
+    invalid_window_s: float = 0.1
+    mode: str = "network"  # "network": EIKNN drives the leg; "exact": the analytic IK (reference)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class TrajectorySettings:
+    kind: str = "table8"  # "table8" | "gait" | "random" | "file"
+    loop: bool = True
+    start: tuple[float, float] = (0.0, -0.6)  # m, foot position (table8)
+    end: tuple[float, float] = (0.4, -0.7)  # m
+    duration: float = 2.0  # s, one pass (table8, gait, random segment)
+    seed: int = 0  # random
+    path: Path | None = None  # file
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    path: Path | None = None  # None: the shipped model
+
+
+@dataclass(frozen=True)
+class Config:
+    bus: BusSettings = field(default_factory=BusSettings)
+    control: ControlSettings = field(default_factory=ControlSettings)
+    servo: ServoGains = field(default_factory=ServoGains)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
+    model: ModelSettings = field(default_factory=ModelSettings)
+    logging: LogSettings = field(default_factory=LogSettings)
+    telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
+    source: Path | None = None
+
+    @property
+    def lifecycle(self) -> LifecycleSettings:
+        c = self.control
+        return LifecycleSettings(c.stale_periods, c.invalid_count, c.invalid_window_s)
+
+
+# --- field checks: each returns the converted value or raises _NotAllowedError(what is allowed) ---------------
+
+
+class _NotAllowedError(Exception):
+    pass
+
+
+Check = Callable[[Any], Any]
+
+
+def _number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, integer: bool = False) -> Check:
+    kind = "an integer" if integer else "a number"
+    rng = (f" in ({lo}, {hi}]" if lo_open else f" in [{lo}, {hi}]") if lo is not None and hi is not None else (
+        (f" > {lo}" if lo_open else f" ≥ {lo}") if lo is not None else "")
+    allowed = kind + rng
+
+    def check(v: Any) -> Any:
+        if isinstance(v, bool) or not isinstance(v, int | float) or (integer and not isinstance(v, int)):
+            raise _NotAllowedError(allowed)
+        if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+            raise _NotAllowedError(allowed)
+        return v if integer else float(v)
+
+    return check
+
+
+def _positive(integer: bool = False) -> Check:
+    return _number(0, None, lo_open=True, integer=integer)
+
+
+def _bool(v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise _NotAllowedError("true or false")
+    return v
+
+
+def _choice(*options: str) -> Check:
+    def check(v: Any) -> str:
+        if v not in options:
+            raise _NotAllowedError("one of " + ", ".join(f'"{o}"' for o in options))
+        return v
+
+    return check
+
+
+def _text(v: Any) -> str:
+    if not isinstance(v, str) or not v:
+        raise _NotAllowedError("a non-empty string")
+    return v
+
+
+def _strings(v: Any) -> tuple[str, ...]:
+    if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
+        raise _NotAllowedError('a list of strings, e.g. ["tcp/127.0.0.1:7447"]')
+    return tuple(v)
+
+
+def _point(v: Any) -> tuple[float, float]:
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(c, int | float) and not isinstance(c, bool)
+                                                         and math.isfinite(c) for c in v)):
+        raise _NotAllowedError("a foot position [x, y] in metres")
+    return (float(v[0]), float(v[1]))
+
+
+def _interface(v: Any) -> str:
+    if v not in can.VALID_INTERFACES:
+        raise _NotAllowedError("a python-can interface: " + ", ".join(sorted(can.VALID_INTERFACES)))
+    return v
+
+
+def _channel(v: Any) -> str | int:
+    if isinstance(v, bool) or not isinstance(v, str | int) or v == "":
+        raise _NotAllowedError('a channel name or number, e.g. "can0", "vcan0", "eiknn"')
+    return v
+
+
+def _endpoint_list(v: Any) -> tuple[str, ...]:
+    eps = _strings(v)
+    for ep in eps:
+        proto, _, addr = ep.partition("/")
+        if proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream") or not addr:
+            raise _NotAllowedError(f'Zenoh endpoints like "tcp/127.0.0.1:7447" ({ep!r} is not one)')
+    return eps
+
+
+class _Path:
+    """Marker: a path, resolved against the config file's folder."""
+
+
+def _section(name: str, table: Any, spec: Mapping[str, Check | type[_Path]], base: Path) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}] must be a table of settings, got {table!r}")
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in spec:
+            close = difflib.get_close_matches(key, list(spec), n=1)
+            hint = f"; did you mean {name}.{close[0]}?" if close else ""
+            raise ConfigError(f"{name}.{key}: unknown setting{hint} (known: {', '.join(spec)})")
+        check = spec[key]
+        if check is _Path:
+            if not isinstance(value, str) or not value:
+                raise ConfigError(f"{name}.{key} = {value!r}: expected a file or folder path as a string")
+            p = Path(value).expanduser()
+            out[key] = p if p.is_absolute() else base / p
+            continue
+        try:
+            out[key] = check(value)  # type: ignore[operator]
+        except _NotAllowedError as exc:
+            raise ConfigError(f"{name}.{key} = {value!r}: expected {exc}") from None
+    return out
+
+
+# --- sections --------------------------------------------------------------------------------------------------------
+
+_BUS = {"interface": _interface, "channel": _channel, "bitrate": _positive(integer=True),
+        "receive_own_messages": _bool}
+_CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(1, None, integer=True),
+            "invalid_burst": None, "mode": _choice("exact", "network")}
+_BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
+_SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
+          "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}
+_ESTIMATOR = {"quantum": _positive(), "noise_sigma": _number(0, None), "accel_sigma": _positive(),
+              "gate": _positive(), "reinit_after": _number(1, None, integer=True), "max_age_s": _positive(),
+              "v_sigma0": _positive()}
+_TRAJECTORY_KIND = {
+    "table8": {"start": _point, "end": _point, "duration": _positive()},
+    "gait": {"duration": _positive()},
+    "random": {"seed": _number(0, None, integer=True), "duration": _positive()},
+    "file": {"path": _Path},
+}
+_MODEL = {"path": _Path}
+_LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True), "max_loss_s": _positive(),
+            "rotate_bytes": _positive(integer=True), "rotate_seconds": _positive(),
+            "queue": _positive(integer=True), "compression": _choice("zstd", "lz4", "none"), "fsync": _bool}
+_TELEMETRY = {"enabled": _bool, "rate_hz": _number(0.1, 1000), "key_prefix": _text,
+              "mode": _choice("peer", "client", "router"),
+              "listen": _endpoint_list, "connect": _endpoint_list, "config_file": _Path,
+              "queue": _positive(integer=True)}
+_SECTIONS = ("bus", "control", "servo", "estimator", "trajectory", "model", "logging", "telemetry")
+
+
+def _control(table: Any, base: Path) -> ControlSettings:
+    raw = dict(table) if isinstance(table, dict) else table
+    burst = raw.pop("invalid_burst", None) if isinstance(raw, dict) else None
+    values = _section("control", raw, {k: v for k, v in _CONTROL.items() if v is not None}, base)
+    if burst is not None:
+        b = _section("control.invalid_burst", burst, _BURST, base)
+        values.update({"invalid_count": b.get("count", ControlSettings.invalid_count),
+                       "invalid_window_s": b.get("window_s", ControlSettings.invalid_window_s)})
+    return ControlSettings(**values)
+
+
+def _trajectory(table: Any, base: Path) -> TrajectorySettings:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[trajectory] must be a table of settings, got {table!r}")
+    raw = dict(table)
+    kind = raw.pop("kind", TrajectorySettings.kind)
+    try:
+        _choice(*_TRAJECTORY_KIND)(kind)
+    except _NotAllowedError as exc:
+        raise ConfigError(f"trajectory.kind = {kind!r}: expected {exc}") from None
+    loop = raw.pop("loop", TrajectorySettings.loop)
+    try:
+        loop = _bool(loop)
+    except _NotAllowedError as exc:
+        raise ConfigError(f"trajectory.loop = {loop!r}: expected {exc}") from None
+    other = {k for spec in _TRAJECTORY_KIND.values() for k in spec} - set(_TRAJECTORY_KIND[kind])
+    for key in raw:
+        if key in other:
+            raise ConfigError(f"trajectory.{key}: not a setting of kind = \"{kind}\" "
+                              f"(its settings: kind, loop, {', '.join(_TRAJECTORY_KIND[kind])})")
+    values = _section("trajectory", raw, _TRAJECTORY_KIND[kind], base)
+    if kind == "file":
+        if "path" not in values:
+            raise ConfigError('trajectory.path: required for kind = "file" (a CSV of t, x, y)')
+        if not values["path"].is_file():
+            raise ConfigError(f"trajectory.path = {str(values['path'])!r}: no such file")
+    return TrajectorySettings(kind=kind, loop=loop, **values)
+
+
+def _owned(name: str, owner: type, values: dict[str, Any], renames: Mapping[str, str]) -> Any:
+    """Build a settings class owned by another module, attributing its own validation errors to the field."""
+    values = {renames.get(k, k): v for k, v in values.items()}
+    for key, value in values.items():
+        try:
+            owner(**{key: value})
+        except (TypeError, ValueError) as exc:
+            toml_key = next((k for k, v in renames.items() if v == key), key)
+            raise ConfigError(f"{name}.{toml_key} = {value!r}: {exc}") from None
+    try:
+        return owner(**values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[{name}]: {exc}") from None
+
+
+def _logging(table: Any, base: Path) -> LogSettings:
+    values = _section("logging", table, _LOGGING, base)
+    if "dir" in values and not Path(table["dir"]).expanduser().is_absolute():
+        values["dir"] = Path(table["dir"])  # an output: relative to the working directory
+    return _owned("logging", LogSettings, values, {"queue": "queue_size"})
+
+
+def _telemetry(table: Any, base: Path) -> TelemetrySettings:
+    return _owned("telemetry", TelemetrySettings, _section("telemetry", table, _TELEMETRY, base),
+                  {"queue": "queue_size"})
+
+
+def parse_config(data: Mapping[str, Any], base: Path = Path("."), source: Path | None = None) -> Config:
+    """Build a :class:`Config` from an already-parsed TOML document (paths relative to ``base``)."""
+    for key in data:
+        if key not in _SECTIONS:
+            close = difflib.get_close_matches(key, _SECTIONS, n=1)
+            hint = f"; did you mean [{close[0]}]?" if close else ""
+            raise ConfigError(f"[{key}]: unknown section{hint} (known: {', '.join(_SECTIONS)})")
+    bus = BusSettings(**_section("bus", data.get("bus", {}), _BUS, base))
+    control = _control(data.get("control", {}), base)
+    servo = ServoGains(**_section("servo", data.get("servo", {}), _SERVO, base))
+    estimator = EstimatorSettings(**_section("estimator", data.get("estimator", {}), _ESTIMATOR, base))
+    model = ModelSettings(**_section("model", data.get("model", {}), _MODEL, base))
+    if model.path is not None and not model.path.is_file():
+        raise ConfigError(f"model.path = {str(model.path)!r}: no such file (leave it out to use the shipped model)")
+    config = Config(bus=bus, control=control, servo=servo, estimator=estimator,
+                    trajectory=_trajectory(data.get("trajectory", {}), base), model=model,
+                    logging=_logging(data.get("logging", {}), base), telemetry=_telemetry(data.get("telemetry", {}),
+                                                                                         base), source=source)
+    _check_together(config)
+    return config
+
+
+def _check_together(c: Config) -> None:
+    """Rules that tie fields of different sections (see hil.service.servo and estimator for the reasons)."""
+    period = c.control.period
+    if c.servo.kp * period >= 1.0:
+        raise ConfigError(f"servo.kp = {c.servo.kp:g} with control.rate_hz = {c.control.rate_hz:g}: the sampled "
+                          f"position loop is unstable unless kp < rate_hz (well damped at kp ≤ rate_hz/4 = "
+                          f"{c.control.rate_hz / 4:g}); lower servo.kp or raise control.rate_hz")
+    if c.estimator.max_age_s < period:
+        raise ConfigError(f"estimator.max_age_s = {c.estimator.max_age_s:g} is shorter than one control period "
+                          f"({period:g} s at control.rate_hz = {c.control.rate_hz:g}): every estimate would be "
+                          f"stale; use at least {2 * period:g}")
+    if c.bus.interface == "udp_multicast" and not str(c.bus.channel).startswith("239."):
+        raise ConfigError(f"bus.channel = {c.bus.channel!r}: with udp_multicast use an administratively scoped IPv4 "
+                          f'group such as "239.74.163.2" and run inside a private network namespace')
+
+
+def load_config(path: Path | str | None = None) -> Config:
+    """Read and check a TOML configuration file (``None``: the shipped default)."""
+    path = DEFAULT_CONFIG if path is None else Path(path)
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r}: not found (the shipped default is {DEFAULT_CONFIG})") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {str(path)!r}: cannot be read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {str(path)!r}: not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {str(path)!r}: TOML syntax error: {exc}") from None
+    return parse_config(data, base=path.resolve().parent, source=path)
