@@ -187,3 +187,26 @@ def _check(schema: dict[str, Any], value: Any, where: str) -> list[str]:
             for i, item in enumerate(value):
                 found += _check(schema["items"], item, f"{where}[{i}]")
     return found
+
+
+def markdown() -> str:
+    """The field tables of every channel, as docs/telemetry.md carries them (a test keeps the page in step)."""
+    lines: list[str] = []
+    for channel, schema in CHANNELS.items():
+        lines += [f"### `{channel}` (Zenoh key `<prefix>{channel}`)", "", schema["description"] + ".", "",
+                  "| field | type | required | meaning |", "|---|---|---|---|"]
+        for name, prop in schema["properties"].items():
+            kind = prop.get("type", "")
+            kind = " or ".join(kind) if isinstance(kind, list) else kind
+            if kind == "array":
+                kind = f"{prop['minItems']} numbers"
+            if "enum" in prop:
+                kind += " (" + ", ".join(prop["enum"]) + ")"
+            meaning = prop.get("description", "")
+            lines.append(f"| `{name}` | {kind} | {'yes' if name in schema['required'] else 'no'} | {meaning} |")
+        lines += ["", "Example: `" + encode(EXAMPLES[channel]).decode() + "`", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown())
