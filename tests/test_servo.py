@@ -135,7 +135,7 @@ def test_integrator_accumulates_clamps_and_stops_winding_while_saturated() -> No
     sp = Setpoint(np.array([0.0302, 0.0298, 0.0300]), ZERO, ZERO)
     servo.command(sp, x_hat, ZERO, p, p, OK, 1e-3)
     np.testing.assert_allclose(servo.integral, [50 * 2e-4 * 1e-3, -50 * 2e-4 * 1e-3, 0.0])
-    for _ in range(20000):
+    for _ in range(2500):  # 1e-5 m/s per cycle: the clamp is reached after 2000
         servo.command(sp, x_hat, ZERO, p, p, OK, 1e-3)
     np.testing.assert_allclose(servo.integral, [0.02, -0.02, 0.0])
     # saturated in the error's direction: the integrator holds
