@@ -1,0 +1,191 @@
+"""`hil report LOG.mcap [...] [--out DIR]`: summarise a service log and plot it.
+
+Prints duration, cycles, messages per channel, energy per HDU, peak foot tracking error, timing percentiles and
+the faults/events; writes tracking.png, energy.png and timing.png. Works on unfinished (crashed) files: it reads
+every complete chunk. Several files (a rotated run) are read as one log.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.cli import UsageError
+from hil.service.mcap_log import MAGIC, is_finished, read_log
+from hil.service.schemas import HDUS
+
+Log = dict[str, list[tuple[int, dict[str, Any]]]]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap", help="log file(s) of one run")
+    parser.add_argument("--out", type=Path, metavar="DIR",
+                        help="folder for the plots (default: <first log>_report next to it)")
+    parser.add_argument("--no-plots", action="store_true", help="print the summary only")
+
+
+def load(paths: list[Path]) -> Log:
+    """The records of all files, per channel, in log-time order."""
+    merged: Log = {}
+    for path in paths:
+        if not path.is_file():
+            raise UsageError(f"{path}: no such file; give the .mcap files of a run (see the service's log folder)")
+        with open(path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                raise UsageError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+        for channel, records in read_log(path).items():
+            merged.setdefault(channel, []).extend(records)
+    for records in merged.values():
+        records.sort(key=lambda r: r[0])
+    return merged
+
+
+def _column(records: list[tuple[int, dict[str, Any]]], field: str) -> np.ndarray:
+    """A field of every record as a float array (None, the JSON form of NaN, becomes NaN)."""
+    return np.array([[np.nan if v is None else v for v in np.atleast_1d(r.get(field, np.nan))]
+                     for _, r in records], dtype=float)
+
+
+def _times(records: list[tuple[int, dict[str, Any]]], t0: int) -> np.ndarray:
+    return (np.array([t for t, _ in records], dtype=np.int64) - t0) / 1e9
+
+
+def summarise(log: Log) -> dict[str, Any]:
+    """The figures of a log: pure, values in and values out."""
+    times = [t for records in log.values() for t, _ in records]
+    summary: dict[str, Any] = {"messages": {ch: len(r) for ch, r in sorted(log.items())},
+                               "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0}
+    cycles = [r["cycle"] for records in log.values() for _, r in records if isinstance(r.get("cycle"), int)]
+    summary["cycles"] = max(cycles) - min(cycles) + 1 if cycles else len(log.get("/timing", []))
+    if energy := log.get("/energy"):
+        first, last = energy[0][1], energy[-1][1]
+
+        def gained(key: str) -> np.ndarray:
+            return np.asarray(last[key], dtype=float) - np.asarray(first[key], dtype=float)
+
+        loss = {k: gained(k) for k in ("e_valve", "e_pipe", "e_fric")}
+        summary["energy_J"] = {hdu: {"valve": loss["e_valve"][i], "pipe": loss["e_pipe"][i],
+                                     "friction": loss["e_fric"][i], "loss": sum(v[i] for v in loss.values()),
+                                     "hydraulic_measured": gained("e_hyd_meas")[i]} for i, hdu in enumerate(HDUS)}
+    if foot := log.get("/foot"):
+        error = np.linalg.norm(_column(foot, "desired") - _column(foot, "actual"), axis=1)
+        worst = int(np.nanargmax(error)) if np.isfinite(error).any() else 0
+        summary["tracking_mm"] = {"peak": float(np.nanmax(error)) * 1e3 if np.isfinite(error).any() else float("nan"),
+                                  "rms": float(np.sqrt(np.nanmean(error**2))) * 1e3,
+                                  "peak_at_s": (foot[worst][0] - min(times)) / 1e9}
+    if timing := log.get("/timing"):
+        summary["timing_us"] = {
+            field: {"p50": float(np.nanpercentile(_column(timing, field), 50)),
+                    "p99": float(np.nanpercentile(_column(timing, field), 99)),
+                    "max": float(np.nanmax(_column(timing, field)))}
+            for field in ("period_us", "jitter_us", "compute_us")}
+        summary["overruns"] = int(np.nanmax(_column(timing, "overruns")))
+    events = log.get("/events", [])
+    summary["events"] = [((t - min(times)) / 1e9, r.get("kind", "?"), r.get("text", "")) for t, r in events]
+    summary["faults"] = sorted({r["fault"] for _, r in log.get("/health", []) if r.get("fault")}
+                               | {text for _, kind, text in summary["events"] if kind == "fault"})
+    return summary
+
+
+def format_summary(summary: dict[str, Any], unfinished: list[Path]) -> str:
+    lines = [f"duration {summary['duration_s']:.3f} s, {summary['cycles']} cycles"]
+    lines += [f"unfinished file (read up to its last complete chunk): {p}" for p in unfinished]
+    lines.append("messages: " + ", ".join(f"{ch} {n}" for ch, n in summary["messages"].items()))
+    if "energy_J" in summary:
+        lines.append("energy [J]   valve    pipe  friction  loss (model P)  hydraulic (measured)")
+        for hdu, e in summary["energy_J"].items():
+            lines.append(f"  {hdu:<6} {e['valve']:8.3f} {e['pipe']:7.3f} {e['friction']:9.3f} {e['loss']:15.3f}"
+                         f" {e['hydraulic_measured']:21.3f}")
+        total = sum(e["loss"] for e in summary["energy_J"].values())
+        lines.append(f"  total loss {total:.3f} J")
+    if "tracking_mm" in summary:
+        tr = summary["tracking_mm"]
+        lines.append(f"foot tracking error: peak {tr['peak']:.3f} mm at {tr['peak_at_s']:.3f} s, "
+                     f"rms {tr['rms']:.3f} mm")
+    if "timing_us" in summary:
+        for field, q in summary["timing_us"].items():
+            lines.append(f"{field.removesuffix('_us'):<8} p50 {q['p50']:9.1f} us  p99 {q['p99']:9.1f} us  "
+                         f"max {q['max']:9.1f} us")
+        lines.append(f"overruns {summary['overruns']}")
+    lines.append(f"faults: {'; '.join(summary['faults']) if summary['faults'] else 'none'}")
+    lines.append(f"events: {len(summary['events'])}")
+    lines += [f"  {t:9.3f} s  {kind:<10} {text}" for t, kind, text in summary["events"][:50]]
+    if len(summary["events"]) > 50:
+        lines.append(f"  ... {len(summary['events']) - 50} more")
+    return "\n".join(lines)
+
+
+def plot(log: Log, out: Path) -> list[Path]:
+    """tracking.png, energy.png, timing.png (those the log has data for)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = min((r[0][0] for r in log.values() if r), default=0)
+    written: list[Path] = []
+    if foot := log.get("/foot"):
+        t, d, a = _times(foot, t0), _column(foot, "desired"), _column(foot, "actual")
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
+        for i, name in enumerate("xy"):
+            axes[i].plot(t, d[:, i] * 1e3, label="desired")
+            axes[i].plot(t, a[:, i] * 1e3, label="actual", linestyle="--")
+            axes[i].set_ylabel(f"foot {name} [mm]")
+            axes[i].legend(loc="upper right")
+        axes[2].plot(t, np.linalg.norm(d - a, axis=1) * 1e3, color="tab:red")
+        axes[2].set_ylabel("error [mm]")
+        axes[2].set_xlabel("time [s]")
+        written.append(_save(fig, out / "tracking.png"))
+    if energy := log.get("/energy"):
+        t = _times(energy, t0)
+        loss = _column(energy, "e_valve") + _column(energy, "e_pipe") + _column(energy, "e_fric")
+        hyd = _column(energy, "e_hyd_meas")
+        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+        for i, hdu in enumerate(HDUS):
+            axes[0].plot(t, loss[:, i] - loss[0, i], label=hdu)
+            axes[1].plot(t, hyd[:, i] - hyd[0, i], label=hdu)
+        axes[0].set_ylabel("loss energy, model P [J]")
+        axes[1].set_ylabel("hydraulic energy, measured [J]")
+        axes[1].set_xlabel("time [s]")
+        axes[0].legend(loc="upper left")
+        written.append(_save(fig, out / "energy.png"))
+    if timing := log.get("/timing"):
+        t = _times(timing, t0)
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6))
+        for field in ("period_us", "compute_us"):
+            axes[0].plot(t, _column(timing, field)[:, 0], label=field.removesuffix("_us"), linewidth=0.6)
+            axes[1].hist(_column(timing, field)[:, 0], bins=100, alpha=0.6, label=field.removesuffix("_us"))
+        axes[0].set_xlabel("time [s]")
+        axes[0].set_ylabel("[us]")
+        axes[0].legend(loc="upper right")
+        axes[1].set_xlabel("[us]")
+        axes[1].set_yscale("log")
+        axes[1].legend(loc="upper right")
+        written.append(_save(fig, out / "timing.png"))
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(args: argparse.Namespace) -> int:
+    log = load(args.logs)
+    if not any(log.values()):
+        raise UsageError(f"{', '.join(map(str, args.logs))}: no complete chunk with messages (a crash in the first "
+                         "second of a run leaves nothing to read)")
+    print(format_summary(summarise(log), [p for p in args.logs if not is_finished(p)]))
+    if not args.no_plots:
+        out = args.out or args.logs[0].with_name(args.logs[0].stem + "_report")
+        for path in plot(log, out):
+            print(f"wrote {path}")
+    return 0
