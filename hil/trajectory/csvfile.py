@@ -105,7 +105,7 @@ def limit_warnings(
     """Texts about samples where the foot moves faster than any in-limit pose allows (a necessary condition of the
     HDU speed limit; see :func:`hil.trajectory.reference.foot_speed_bound`). Empty when none."""
     speed = np.linalg.norm(foot.X_dot, axis=1)
-    bound = foot_speed_bound(foot.X, leg=leg)
+    bound = foot_speed_bound(foot.X, foot.X_dot, leg=leg)
     fast = speed > bound
     if not fast.any():
         return []

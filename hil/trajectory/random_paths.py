@@ -33,6 +33,9 @@ MIN_DURATION = 0.25  # s, shortest segment
 MAX_DURATION = 20.0  # s, a segment that needs longer (near a singular pose) is discarded
 _N_BAND = 41  # band checks along a segment
 _N_TAU = 801  # timing grid per segment
+# hip grid of the band scans: edges are bisected anyway; only bands narrower than 0.2° can be missed, which merely
+# discards a candidate point
+_BAND_RESOLUTION = 256
 
 
 def _segment_hips(sigma: Array, theta_a: float, theta_b: float, coef: Array) -> Array:
@@ -79,7 +82,7 @@ def _plan_segment(
     """(θ1 at b, hip coefficients, duration) for the segment a → b, or None when it cannot be used."""
     sigma = np.linspace(0.0, 1.0, _N_BAND)
     X = a + sigma[:, None] * (b - a)
-    lo, hi = kinematics.hip_band(X, margin, leg=leg)
+    lo, hi = kinematics.hip_band(X, margin, _BAND_RESOLUTION, leg=leg)
     if not np.all(np.isfinite(lo)):
         return None
     theta_b = 0.5 * (lo[-1] + hi[-1])
@@ -133,7 +136,7 @@ def random_via_plan(
         if draws > 200 * n_points:
             raise RuntimeError(f"random path: only {len(points)} of {n_points} via points after {draws} draws")
         if not points:
-            mid = float(hip_band_midpoint(cand, margin, leg))
+            mid = float(hip_band_midpoint(cand, margin, _BAND_RESOLUTION, leg))
             if np.isfinite(mid):
                 points.append(cand)
                 hips.append(mid)

@@ -19,9 +19,9 @@ from hil.trajectory.joint import JointTrajectory, feasibility
 REFERENCE_MARGIN = 0.002  # m of stroke kept clear at both ends by the reference (MODEL.md §3.2 stroke margin)
 
 
-def hip_band_midpoint(X: ArrayLike, margin: float = REFERENCE_MARGIN, leg: Leg = LEG) -> Array:
+def hip_band_midpoint(X: ArrayLike, margin: float = REFERENCE_MARGIN, resolution: int = 2048, leg: Leg = LEG) -> Array:
     """Middle of the feasible θ1 band (case 1, branch +1) at foot positions X (..., 2); NaN where there is none."""
-    lo, hi = kinematics.hip_band(X, margin, leg=leg)
+    lo, hi = kinematics.hip_band(X, margin, resolution, leg=leg)
     return 0.5 * (lo + hi)
 
 
@@ -31,7 +31,7 @@ def band_reference(
     """θ1(t) through the band midpoints at ``n_fit`` equally spaced times (a C² spline; periodic when cyclic),
     knee and ankle by IK case 1, on the trajectory's nodes."""
     t_fit = np.linspace(0.0, foot.duration, min(n_fit, len(foot)))
-    mid = hip_band_midpoint(foot.position(t_fit), margin, leg)
+    mid = hip_band_midpoint(foot.position(t_fit), margin, leg=leg)
     if not np.all(np.isfinite(mid)):
         k = int(np.argmin(np.isfinite(mid)))
         theta = np.full((len(foot), 3), np.nan)
@@ -45,19 +45,23 @@ def band_reference(
     return JointTrajectory(foot.t, theta, "band-reference", feasible=ok, reason=reason)
 
 
-def foot_speed_bound(X: ArrayLike, n_hip: int = 16, leg: Leg = LEG) -> Array:
-    """An upper bound on the foot speed (m/s) any in-limit pose at X (..., 2) allows with every |ṡ_i| ≤ v_max.
+def foot_speed_bound(X: ArrayLike, direction: ArrayLike, n_hip: int = 16, leg: Leg = LEG) -> Array:
+    """An upper bound on the foot speed (m/s) along ``direction`` (..., 2) that any in-limit pose at X (..., 2)
+    allows with every |ṡ_i| ≤ v_max; NaN where X is unreachable.
 
-    Ẋ = J·diag(1/J_s)·ṡ and |ṡ|₂ ≤ √3·v_max, so |Ẋ| ≤ √3·v_max·σ_max(J diag(1/J_s)), maximised over ``n_hip`` hip
-    angles across the feasible band. A foot faster than this cannot be followed by any IK (NaN: unreachable).
+    Ẋ = J·diag(1/J_s)·ṡ, so the speed along a unit vector u is at most v_max·‖(J diag(1/J_s))ᵀu‖₁ (the support
+    function of the box of HDU speeds), maximised over ``n_hip`` hip angles across the feasible band. A foot faster
+    than this cannot be followed by any IK.
     """
     X = np.asarray(X, dtype=float)
+    u = np.asarray(direction, dtype=float)
+    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-300)
     lo, hi = kinematics.hip_band(X, leg=leg)
     frac = np.linspace(0.0, 1.0, n_hip)
     theta1 = lo[..., None] + (hi - lo)[..., None] * frac
     theta = kinematics.ik_hip(X[..., None, :], theta1, leg=leg)
     with np.errstate(invalid="ignore", divide="ignore"):
         gain = kinematics.jacobian(theta, leg) / moment_arm(theta, leg)[..., None, :]
-        sigma = np.linalg.svd(np.nan_to_num(gain), compute_uv=False)[..., 0]
-    sigma = np.where(kinematics.within_limits(theta, leg=leg), sigma, 0.0).max(axis=-1)
-    return np.where(np.isfinite(lo), np.sqrt(3.0) * leg.limits.v_max * sigma, np.nan)
+        support = np.abs(np.einsum("...i,...ij->...j", u[..., None, :], gain)).sum(axis=-1)
+    support = np.where(kinematics.within_limits(theta, leg=leg), support, 0.0).max(axis=-1)
+    return np.where(np.isfinite(lo), leg.limits.v_max * support, np.nan)
