@@ -83,7 +83,10 @@ class PlantConfig:
         return 0.0 if self.detached else self.gravity
 
 
-def plant_arrays(config: PlantConfig = PlantConfig()) -> tuple[Array, Array]:
+DEFAULT_PLANT = PlantConfig()
+
+
+def plant_arrays(config: PlantConfig = DEFAULT_PLANT) -> tuple[Array, Array]:
     """(P, D): the scalar parameter vector and the (7, 3) per-joint constants (a, b, κ, σ, lengths, m, c)."""
     leg = config.effective_leg
     h, f = leg.hdu, leg.friction
@@ -262,7 +265,7 @@ def equilibrium_pressures(F: Array, leg: Leg = LEG) -> tuple[Array, Array]:
     return np.clip(p1, 0.0, h.p_max), np.clip(p2, 0.0, h.p_max)
 
 
-def initial_state(theta: Array, config: PlantConfig = PlantConfig()) -> Array:
+def initial_state(theta: Array, config: PlantConfig = DEFAULT_PLANT) -> Array:
     """A state at rest in pose θ, pressures holding the static load (gravity), null spool, zero bristles."""
     leg = config.effective_leg
     theta = np.asarray(theta, dtype=float)
@@ -292,7 +295,7 @@ class PlantState:
 class Plant:
     """The coupled plant as an object driven by time: set the valve commands, advance, read the true state."""
 
-    def __init__(self, theta0: Array, config: PlantConfig = PlantConfig()) -> None:
+    def __init__(self, theta0: Array, config: PlantConfig = DEFAULT_PLANT) -> None:
         self.config = config
         self.P, self.D = plant_arrays(config)
         self.y = initial_state(theta0, config)

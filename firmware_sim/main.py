@@ -1,0 +1,131 @@
+"""``firmware-sim``: the simulated rig as its own process on any python-can bus, paced in real time.
+
+    firmware-sim --interface socketcan --channel vcan0 [--rate 1000] [--faults FILE] [--seed N] [--duration S]
+                 [--truth-out FILE.json]
+
+Absolute deadlines (next += period; an overrun is counted and the schedule skips ahead rather than bursting).
+Frames are handled as they arrive while waiting for the next deadline. SIGTERM/SIGINT stop it cleanly: the bus is
+shut down and the truth file written. Exit 0 on a clean stop, 2 on bad arguments, a bad fault file or a missing
+CAN interface.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import can
+import numpy as np
+
+from firmware_sim.faults import FaultFileError, FaultSchedule, load_faults
+from firmware_sim.firmware import FirmwareConfig, Rig
+from hil.leg.drive import joint_angle
+from hil.leg.params import LEG
+
+TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
+HOME = np.full(3, LEG.limits.L0 + 0.035)  # mid-stroke pin lengths: the rig's pose at power-up
+
+
+class StartupError(Exception):
+    """A reason the process cannot start, in words for the operator."""
+
+
+def open_bus(interface: str, channel: str) -> can.BusABC:
+    """can.Bus with the errors the operator can act on turned into one line."""
+    try:
+        return can.Bus(interface=interface, channel=channel)
+    except OSError as exc:
+        if exc.errno == errno.EAFNOSUPPORT:
+            raise StartupError(
+                f"interface {channel}: SocketCAN is not available in this kernel (errno 97); "
+                "use --interface virtual or run inside the VM rig (ops/vcan-vm)"
+            ) from exc
+        if exc.errno == errno.ENODEV:
+            raise StartupError(
+                f"interface {channel}: no such CAN device; create it (ip link add ...) or fix --channel"
+            ) from exc
+        raise StartupError(f"interface {interface}:{channel}: cannot open the bus ({exc})") from exc
+    except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
+        raise StartupError(f"interface {interface}:{channel}: cannot open the bus ({exc})") from exc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="firmware-sim", description="Simulated hydraulic leg rig (plant + HDU firmware)")
+    p.add_argument("--interface", default="virtual", help="python-can interface (socketcan, virtual, ...)")
+    p.add_argument("--channel", default="vcan0")
+    p.add_argument("--rate", type=float, default=1000.0, help="feedback frame rate, Hz (5..5000)")
+    p.add_argument("--command-timeout", type=float, default=None, help="s without a valid command before null")
+    p.add_argument("--faults", type=Path, default=None, help="fault schedule, JSON or TOML")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=None, help="s to run (default: until SIGTERM)")
+    p.add_argument("--truth-out", type=Path, default=None, help="write the ground truth JSON here on exit")
+    return p
+
+
+def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event) -> dict[str, int]:
+    """The real-time loop; returns loop statistics."""
+    start = time.monotonic()
+    deadline = 0.0
+    overruns = handled = 0
+    while not stop.is_set() and (duration is None or deadline < duration):
+        deadline += TICK
+        rig.step_until(deadline)
+        for msg in rig.frames_due(deadline):
+            bus.send(msg)
+        # wait for the next deadline, handling frames as they come in
+        while not stop.is_set():
+            remaining = start + deadline + TICK - time.monotonic()
+            if remaining <= 0.0:
+                break
+            msg = bus.recv(timeout=remaining)
+            if msg is not None:
+                rig.handle_frame(msg, t=min(time.monotonic() - start, deadline + TICK))
+                handled += 1
+        late = time.monotonic() - start - (deadline + TICK)
+        if late > TICK:
+            overruns += 1
+            deadline += TICK * int(late / TICK)  # skip ahead instead of bursting
+    return {"overruns": overruns, "frames_handled": handled}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        faults = FaultSchedule(load_faults(args.faults)) if args.faults else FaultSchedule()
+        kwargs = {"rate": args.rate, "seed": args.seed}
+        if args.command_timeout is not None:
+            kwargs["command_timeout"] = args.command_timeout
+        config = FirmwareConfig(**kwargs)
+    except (FaultFileError, ValueError) as exc:
+        print(f"firmware-sim: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bus = open_bus(args.interface, args.channel)
+    except StartupError as exc:
+        print(f"firmware-sim: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stats: dict[str, int] = {}
+    rig = Rig(joint_angle(HOME), config, faults=faults)
+    try:
+        where = f"{args.interface}:{args.channel}"
+        print(f"firmware-sim: running on {where} at {config.rate:g} Hz", file=sys.stderr, flush=True)
+        stats = run(rig, bus, args.duration, stop)
+    finally:
+        bus.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if args.truth_out is not None:
+            rig.truth.write(args.truth_out, {"firmware": rig.counters(), "loop": stats})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
