@@ -33,6 +33,8 @@ def _spline_derivatives(t: Array, X: Array, cyclic: bool) -> tuple[Array, Array]
         v = np.repeat((X[1:] - X[:1]) / (t[1] - t[0]), 2, axis=0)
         return v, np.zeros_like(X)
     bc = "periodic" if cyclic else "not-a-knot"
+    if cyclic:
+        X = np.concatenate([X[:-1], X[:1]])  # the spline wants the end bit-equal to the start
     if len(t) == 3 and not cyclic:
         bc = "natural"
     spline = CubicSpline(t, X, axis=0, bc_type=bc)
