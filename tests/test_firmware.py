@@ -128,7 +128,7 @@ def test_frame_rate_is_configurable_down_to_5_hz(buses: tuple[can.BusABC, can.Bu
     ctl.read(1.0)
     assert sum(isinstance(f, HduDisplacement) for f in ctl.frames) == 6  # t = 0, 0.2, ..., 1.0
     assert sum(isinstance(f, FirmwareStatus) for f in ctl.frames) == 101  # every 10 ms, its DBC cycle time
-    with pytest.raises(ValueError, match="5..5000 Hz"):
+    with pytest.raises(ValueError, match=r"5\.\.5000 Hz"):
         FirmwareConfig(rate=1.0)
 
 
