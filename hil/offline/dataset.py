@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import tempfile
 from collections import Counter
@@ -109,7 +110,9 @@ def generate_labels(
             if progress is not None:
                 progress(1)
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_init_worker) as pool:
+        # spawn, not fork: forking a process whose numba OpenMP threads have run aborts the child
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=context, initializer=_init_worker) as pool:
             for result in pool.map(_label_job, jobs):
                 results.append(result)
                 if progress is not None:
