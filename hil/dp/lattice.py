@@ -108,15 +108,21 @@ class LatticeResult:
         """
         if not self.feasible:
             raise ValueError(f"no joint trajectory from an infeasible DP result ({self.reason})")
-        from hil.trajectory.joint import JointTrajectory, feasibility
+        return dense_joint_trajectory(self.t, self.theta[:, 0], trajectory, f"dp-lattice-{self.settings.n_theta}",
+                                      dt, interpolation, leg)
 
-        t = np.arange(self.t[0], self.t[-1] + 0.5 * dt, dt)
-        t[-1] = min(t[-1], self.t[-1])
-        X = np.asarray(trajectory.position(t), dtype=float)
-        theta = ik_hip(X, interpolate_hip(self.t, self.theta[:, 0], t, interpolation), leg=leg)
-        ok, reason = feasibility(t, theta, X, leg)
-        return JointTrajectory(t=t, theta=theta, method=f"dp-lattice-{self.settings.n_theta}", feasible=ok,
-                               reason=reason)
+
+def dense_joint_trajectory(t_nodes: Array, theta1_nodes: Array, trajectory: Any, method: str, dt: float = 1e-3,
+                           interpolation: str = "linear", leg: Leg = LEG) -> Any:
+    """``JointTrajectory`` every ``dt`` s: θ1 interpolated between DP nodes, knee and ankle by IK case 1 at X(t)."""
+    from hil.trajectory.joint import JointTrajectory, feasibility
+
+    t = np.arange(t_nodes[0], t_nodes[-1] + 0.5 * dt, dt)
+    t[-1] = min(t[-1], t_nodes[-1])
+    X = np.asarray(trajectory.position(t), dtype=float)
+    theta = ik_hip(X, interpolate_hip(t_nodes, theta1_nodes, t, interpolation), leg=leg)
+    ok, reason = feasibility(t, theta, X, leg)
+    return JointTrajectory(t=t, theta=theta, method=method, feasible=ok, reason=reason)
 
 
 def interpolate_hip(t_nodes: Array, theta1_nodes: Array, t: Array, interpolation: str = "linear") -> Array:
