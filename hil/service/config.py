@@ -45,10 +45,10 @@ class BusSettings:
 class ControlSettings:
     rate_hz: float = 1000.0
     arm: bool = False  # activate once the sensors are ready; otherwise only an explicit arm does
-    stale_periods: int = 3
+    stale_periods: int = 1  # null command within 2 periods of the feedback going stale
     invalid_count: int = 5
     invalid_window_s: float = 0.1
-    mode: str = "network"  # "network": EIKNN drives the leg; "exact": the analytic IK (reference)
+    mode: str = "exact"  # EIKNN "exact": network picks θ1, IK case 1 closes the foot exactly; "network": pure NN
 
     @property
     def period(self) -> float:

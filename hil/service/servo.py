@@ -20,8 +20,11 @@ resonance ω_h²/(s² + 2ζ_h ω_h s + ω_h²) times the one-period delay of the
   for Kp·T ≤ 0.25. At 1 kHz that allows 250 s⁻¹, far above the hydraulic limit; at 5 Hz it allows only 1.25 s⁻¹, so
   the configuration refuses Kp ≥ rate (``hil.service.config``).
 - Default Kp = 8 s⁻¹: gain margin 1.7 (4.5 dB) on the knee in its worst case. Tracking relies on the feed-forward
-  (ff = 1): a 10 % flow-model error at v_max = 0.1 m/s leaves 0.01/8 = 1.3 mm of lag. Ki and Kv default to 0: the
-  critically centred valve holds a static load without an integrator, and v̂ from the filter lags.
+  (ff = 1): a 10 % flow-model error at v_max = 0.1 m/s leaves 0.01/8 = 1.3 mm of lag. Default Ki = 100 s⁻²
+  removes that lag and the creep under gravity load through the internal leakage: with Kp = 8 the PI zero sits at
+  12.5 rad/s, well below the hydraulic modes (≥ 60 Hz). In closed loop with the simulated rig it cuts the peak foot
+  error on the Table-8 example from 1.8 % to 0.28 % of travel (tests/test_closed_loop.py). Kv defaults to 0: v̂
+  from the filter lags.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class ServoGains:
 
     kp: float = 8.0  # 1/s position error → velocity demand
     kv: float = 0.0  # velocity error gain (dimensionless)
-    ki: float = 0.0  # 1/s² integral of position error
+    ki: float = 100.0  # 1/s² integral of position error
     ff: float = 1.0  # velocity feed-forward weight
     dp_floor: float = 5.0e5  # Pa smallest drop the valve inversion divides by
     i_max: float = 0.01  # m/s largest integrator contribution (anti-windup clamp)

@@ -1,0 +1,268 @@
+"""The service and the simulated rig together on a python-can ``virtual`` bus: in real time (``hil demo``) or in
+lockstep on a shared simulated clock (deterministic tests).
+
+Both report the same :class:`ClosedLoopResult`: tracking error from forward kinematics of the measured displacements,
+the energy the controller accounted next to the rig's ground truth (the same model P on the true states), rate and
+deadline misses, and where the log is.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from firmware_sim.faults import FaultSchedule
+from firmware_sim.firmware import FirmwareConfig, Rig
+from firmware_sim.lockstep import LockstepRig
+from firmware_sim.main import run as run_rig_realtime
+from hil.eiknn import EiknnSolver, load_model
+from hil.leg.drive import joint_angle
+from hil.leg.params import LEG, Leg
+from hil.service.config import Config
+from hil.service.controller import Controller, CycleOutput
+from hil.service.lifecycle import State
+from hil.service.mcap_log import McapLogger
+from hil.service.runner import Service
+from hil.service.telemetry import TelemetryPublisher
+from hil.service.trajectory_source import TrajectorySource, build_trajectory
+
+# Where the simulated rig's pistons rest at power-up: mid-stroke, so the approach move is a real move
+HOME_DISPLACEMENT = np.array([0.035, 0.035, 0.035])
+
+
+def build_controller(config: Config, leg: Leg = LEG) -> Controller:
+    """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
+    net = load_model(config.model.path, leg)
+    solver = EiknnSolver(net, config.control.mode, leg)  # type: ignore[arg-type]
+    source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
+    return Controller(config, solver, source, leg)
+
+
+@dataclass
+class Tracking:
+    """Peak foot error while following the trajectory (not during the approach move)."""
+
+    travel: np.ndarray
+    peak: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    samples: int = 0
+    started_at: float | None = None
+    e_model_p_start: float | None = None
+
+    def add(self, out: CycleOutput) -> None:
+        foot = out.records.get("/foot")
+        if foot is None or not foot.get("tracking"):
+            return
+        err = np.abs(np.asarray(foot["actual"]) - np.asarray(foot["desired"]))
+        if np.all(np.isfinite(err)):
+            self.peak = np.maximum(self.peak, err)
+            self.samples += 1
+
+    @property
+    def peak_pct(self) -> dict[str, float]:
+        pct = 100.0 * self.peak / np.where(self.travel > 0, self.travel, np.nan)
+        return {"x": float(pct[0]), "y": float(pct[1])}
+
+
+@dataclass
+class ClosedLoopResult:
+    mode: str  # "realtime" | "lockstep"
+    rate_hz: float
+    achieved_hz: float
+    cycles: int
+    deadline_misses: int
+    peak_error_pct: dict[str, float]
+    peak_error_m: dict[str, float]
+    energy_J: dict[str, float]
+    state: str
+    fault: str | None
+    mcap: str | None
+    tracked_cycles: int
+    frames: dict[str, int]
+    timing: dict[str, Any]
+    rejected: dict[str, int]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _unique_channel() -> str:
+    return f"eiknn-{uuid.uuid4().hex[:8]}"
+
+
+def _energy(controller: Controller, rig: Rig, window: tuple[float, float, float, float] | None) -> dict[str, float]:
+    """Accounted vs ground-truth model-P energy, J, over the tracked window when there is one, else the whole run."""
+    accounted_total = controller.accounting.totals.model_p
+    truth_total = float(np.sum(rig.truth.E_P))
+    if window is None:
+        return {"accounted_model_P": accounted_total, "ground_truth": truth_total, "window": "run"}  # type: ignore
+    a0, t0, a1, t1 = window
+    return {"accounted_model_P": a1 - a0, "ground_truth": t1 - t0, "window": "tracking",  # type: ignore[dict-item]
+            "accounted_model_P_run": accounted_total, "ground_truth_run": truth_total,
+            "ground_truth_drawn_run": float(np.sum(rig.truth.E_drawn))}  # fmt: skip
+
+
+class _Window:
+    """Snapshots of both energy totals when tracking starts and at its last cycle."""
+
+    def __init__(self, controller: Controller, rig: Rig) -> None:
+        self.controller, self.rig = controller, rig
+        self.start: tuple[float, float] | None = None
+        self.end: tuple[float, float] | None = None
+
+    def add(self, out: CycleOutput) -> None:
+        foot = out.records.get("/foot")
+        if foot is None or not foot.get("tracking"):
+            return
+        snap = (self.controller.accounting.totals.model_p, float(np.sum(self.rig.truth.E_P)))
+        if self.start is None:
+            self.start = snap
+        self.end = snap
+
+    def value(self) -> tuple[float, float, float, float] | None:
+        if self.start is None or self.end is None:
+            return None
+        return (self.start[0], self.start[1], self.end[0], self.end[1])
+
+
+def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None = None,
+                 faults: FaultSchedule | None = None, logger: McapLogger | None = None,
+                 telemetry: TelemetryPublisher | None = None, arm: bool = True,
+                 on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
+                 theta0: np.ndarray | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+    """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock."""
+    channel = _unique_channel()
+    bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    controller = build_controller(config)
+    theta0 = joint_angle(HOME_DISPLACEMENT + LEG.limits.L0) if theta0 is None else theta0
+    rig = Rig(theta0, firmware or FirmwareConfig(), faults=faults)
+    stepper = LockstepRig(rig, bus_rig)
+    if arm:
+        controller.arm()
+    tracking = Tracking(controller.trajectory.travel)
+    window = _Window(controller, rig)
+    if logger is not None:
+        logger.start()
+    if telemetry is not None:
+        telemetry.start()
+    T = config.control.period
+    n = round(seconds / T)
+    sent = received = 0
+    try:
+        rig_t = 0.0
+        for k in range(n):
+            t = k * T
+            # the rig runs at its own frame rate: advance it tick by tick up to the controller's time
+            while rig_t + rig.frame_period <= t + 1e-12:
+                rig_t += rig.frame_period
+                stepper.advance(rig_t)
+            stepper.advance(t)
+            frames = []
+            while (msg := bus_ctrl.recv(timeout=0.0)) is not None:
+                frames.append((msg.arbitration_id, bytes(msg.data), msg.timestamp))
+            received += len(frames)
+            out = controller.step(t, frames)
+            for f in out.frames:
+                bus_ctrl.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False,
+                                          timestamp=t))  # fmt: skip
+                sent += 1
+            tracking.add(out)
+            window.add(out)
+            _log(logger, telemetry, out, t)
+            if on_cycle is not None:
+                on_cycle(k, t, out, rig)
+        last = controller.stop("lockstep run finished")
+        for f in last.frames:
+            bus_ctrl.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
+        stepper.advance(n * T)
+        _log(logger, telemetry, last, n * T)
+    finally:
+        if telemetry is not None:
+            telemetry.stop()
+        if logger is not None:
+            logger.stop()
+        bus_ctrl.shutdown()
+        bus_rig.shutdown()
+    result = _result("lockstep", config, controller, rig, tracking, window, n, 0, 1.0 / T, logger,
+                     {"sent": sent, "received": received}, {})  # fmt: skip
+    return result, controller, rig
+
+
+def _log(logger: McapLogger | None, telemetry: TelemetryPublisher | None, out: CycleOutput, t: float) -> None:
+    t_ns = int(t * 1e9)
+    for channel, record in out.records.items():
+        if logger is not None:
+            logger.submit(channel, t_ns, record)
+        if telemetry is not None:
+            telemetry.submit(channel, record)
+    for event in out.events:
+        if logger is not None:
+            logger.submit("/events", t_ns, event)
+        if telemetry is not None:
+            telemetry.submit("/events", event)
+
+
+def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None = None,
+                 logger: McapLogger | None = None, telemetry: TelemetryPublisher | None = None,
+                 arm: bool = True) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+    """The rig in a thread (its own real-time loop) and the service in this one, on a virtual bus."""
+    channel = _unique_channel()
+    bus_ctrl = can.Bus(interface="virtual", channel=channel)
+    bus_rig = can.Bus(interface="virtual", channel=channel)
+    controller = build_controller(config)
+    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig())
+    stop_rig = threading.Event()
+    rig_thread = threading.Thread(target=run_rig_realtime, args=(rig, bus_rig, None, stop_rig), name="firmware-sim",
+                                  daemon=True)  # fmt: skip
+    service = Service(controller, bus_ctrl, logger, telemetry)
+    tracking = Tracking(controller.trajectory.travel)
+    window = _Window(controller, rig)
+
+    def on_cycle(out: CycleOutput) -> None:
+        tracking.add(out)
+        window.add(out)
+
+    if arm:
+        controller.arm()
+    rig_thread.start()
+    t0 = time.monotonic()
+    try:
+        service.run(duration=seconds, on_cycle=on_cycle)
+    finally:
+        elapsed = time.monotonic() - t0
+        stop_rig.set()
+        rig_thread.join(2.0)
+        bus_ctrl.shutdown()
+        bus_rig.shutdown()
+    timing = service.timing.summary()
+    result = _result("realtime", config, controller, rig, tracking, window, service.timing.cycles,
+                     service.timing.overruns, service.timing.cycles / max(elapsed, 1e-9), logger,
+                     {"sent": service.sent_frames, "received": service.received_frames}, timing)  # fmt: skip
+    return result, controller, rig
+
+
+def _result(mode: str, config: Config, controller: Controller, rig: Rig, tracking: Tracking, window: _Window,
+            cycles: int, misses: int, achieved: float, logger: McapLogger | None, frames: dict[str, int],
+            timing: dict[str, Any]) -> ClosedLoopResult:  # fmt: skip
+    files = logger.stats().files if logger is not None else ()
+    lc = controller.lifecycle
+    state = lc.state
+    return ClosedLoopResult(
+        mode=mode, rate_hz=config.control.rate_hz, achieved_hz=achieved, cycles=cycles, deadline_misses=misses,
+        peak_error_pct=tracking.peak_pct, peak_error_m={"x": float(tracking.peak[0]), "y": float(tracking.peak[1])},
+        energy_J=_energy(controller, rig, window.value()),
+        state=(controller.state_before_stop or state).value,
+        fault=lc.fault.value if lc.fault else None, mcap=str(files[-1]) if files else None,
+        tracked_cycles=tracking.samples, frames=frames, timing=timing,
+        rejected=controller.receiver.counters.as_dict(),
+    )  # fmt: skip
+
+
+__all__ = ["ClosedLoopResult", "State", "build_controller", "run_lockstep", "run_realtime"]

@@ -1,0 +1,361 @@
+"""One control cycle, read → update → write, as a pure step: received frames in, frames to send and records out.
+
+No clock, no bus, no files: the shell (:mod:`hil.service.runner`) owns those and calls :meth:`Controller.step` once
+per period with the cycle's time. Order of a cycle:
+
+1. validate and decode every frame that arrived (the codec counts each rejection by kind);
+2. Kalman filter per HDU (predict-only when no displacement frame came);
+3. desired foot position → EIKNN → joint angles → HDU position setpoint and velocity feed-forward;
+4. servo law → valve commands;
+5. lifecycle: only ``active`` sends enabled commands; everywhere else the valves get their null command;
+6. energy accounting and the records for the log and telemetry.
+
+On activation the leg first moves in HDU space to the trajectory's start pose (a quintic within the HDU speed and
+acceleration limits); the trajectory starts when it is there.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.codec import (
+    CODEC,
+    CONTROLLER,
+    CapPressures,
+    ControllerHeartbeat,
+    ControllerState,
+    EncodedFrame,
+    FirmwareState,
+    FirmwareStatus,
+    FrameReceiver,
+    HduDisplacement,
+    Rejection,
+    RejectKind,
+    RodPressures,
+    RollingCounter,
+    ValveCommand,
+)
+from hil.eiknn import EiknnSolver
+from hil.leg.drive import hdu_displacement, joint_angle
+from hil.leg.kinematics import foot_position
+from hil.leg.params import LEG, Leg
+from hil.service.accounting import EnergyAccountant
+from hil.service.config import Config
+from hil.service.estimator import LegEstimate, LegEstimator
+from hil.service.lifecycle import Lifecycle, Observations, State
+from hil.service.servo import LegServo, Setpoint
+from hil.service.trajectory_source import TrajectorySource
+
+Array = NDArray[np.float64]
+
+HEARTBEAT_PERIOD = 0.01  # s, the DBC's cycle time of CTRL_HEARTBEAT
+BOOTING_FOR = 0.5  # s the heartbeat carries the Booting flag after start (restart detection on the rig)
+# Frame integrity failures count towards the invalid-frame burst; frames of other nodes (unknown ids) do not.
+INTEGRITY_REJECTIONS = frozenset(
+    {RejectKind.WRONG_LENGTH, RejectKind.BAD_CHECKSUM, RejectKind.OUT_OF_RANGE, RejectKind.REPEATED_COUNTER}
+)
+_HEARTBEAT_STATE = {
+    State.STARTING: ControllerState.UNCONFIGURED,
+    State.INACTIVE: ControllerState.INACTIVE,
+    State.ACTIVE: ControllerState.ACTIVE,
+    State.FAULT: ControllerState.FAULT,
+    State.STOPPING: ControllerState.SHUTTING_DOWN,
+}
+NULL_COMMAND = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class Feedback:
+    """The latest accepted values of each feedback frame."""
+
+    dx: Array | None = None  # (3,) m piston displacements
+    dx_time: float | None = None
+    # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one
+    dx_frames: list[tuple[float, Array, NDArray[np.bool_]]] = field(default_factory=list)
+    sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
+    p1: Array = field(default_factory=lambda: np.full(3, np.nan))
+    p2: Array = field(default_factory=lambda: np.full(3, np.nan))
+    p_time: float | None = None
+    firmware: FirmwareStatus | None = None
+
+
+@dataclass(frozen=True)
+class CycleOutput:
+    frames: list[EncodedFrame]
+    state: State
+    records: dict[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``)
+    events: list[dict[str, Any]]
+    stages_us: dict[str, float]
+
+
+class Approach:
+    """A rest-to-rest quintic in HDU space from where the leg is to where the trajectory starts."""
+
+    def __init__(self, start: Array, goal: Array, leg: Leg) -> None:
+        distance = float(np.max(np.abs(goal - start)))
+        # quintic peaks: speed 1.875·D/T, acceleration 5.77·D/T²; use half of each limit
+        v, a = 0.5 * leg.limits.v_max, 0.5 * leg.limits.a_max
+        self.duration = max(0.1, 1.875 * distance / v, float(np.sqrt(5.77 * distance / a)))
+        self.start, self.delta = start, goal - start
+
+    def position(self, t: float) -> Array:
+        tau = min(max(t / self.duration, 0.0), 1.0)
+        return self.start + tau**3 * (10 - 15 * tau + 6 * tau**2) * self.delta
+
+    def at(self, t: float, period: float) -> tuple[Array, Array]:
+        """Setpoint at t and the mean velocity over the next period (what a zero-order-held command must give)."""
+        x = self.position(t)
+        return x, (self.position(t + period) - x) / period
+
+
+class Controller:
+    """The controller's pure core. ``step(now, frames)`` once per period; ``arm``/``disarm``/``rearm``/``stop``."""
+
+    def __init__(self, config: Config, solver: EiknnSolver, trajectory: TrajectorySource, leg: Leg = LEG) -> None:
+        self.config, self.solver, self.trajectory, self.leg = config, solver, trajectory, leg
+        self.period = config.control.period
+        self.receiver = FrameReceiver(CODEC, CONTROLLER)
+        # the filter's quantisation is the CAN database's displacement resolution (one source)
+        quantum = next(s.lsb for s in CODEC.layout(HduDisplacement).signals if s.name == "Displacement1")
+        self.estimator = LegEstimator(replace(config.estimator, quantum=quantum))
+        self.lifecycle = Lifecycle(config.lifecycle)
+        # The inverted valve makes each HDU an integrator (command → velocity). Sampled with a zero-order hold, the PI
+        # loop x⁺ = x + T·(kp·e + ∫) stays well damped for kp·T ≤ 0.5 and ki·T² ≤ 0.05; at low rates (the paper's
+        # 5 Hz) the configured gains are capped to keep it so.
+        gains = config.servo
+        T = self.period
+        self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.5 / T), ki=min(gains.ki, 0.05 / T**2)), leg)
+        self.accounting = EnergyAccountant(leg)
+        self.cmd_counter = RollingCounter(CODEC.layout(ValveCommand).counter_modulus)
+        self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
+        self.feedback = Feedback()
+        self.cycle = 0
+        self.t0: float | None = None
+        self._next_heartbeat = -np.inf
+        self._approach: Approach | None = None
+        self._motion_t0: float | None = None  # trajectory time origin, once the approach is done
+        self._x_ref_prev: Array | None = None
+        self._last_u: tuple[float, float, float] = NULL_COMMAND
+        self.last_theta = np.full(3, np.nan)
+        self.clamped_cycles = 0
+        self.invalid_by_kind: dict[str, int] = {}
+        self.can_ok, self.can_detail = True, ""
+        self._accounted_to: float | None = None
+        self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
+        self.phase = "hold"  # "hold" (not commanding), "approach" (moving to the start pose), "track"
+        self.state_before_stop: State | None = None
+
+    # ---- requests from the shell -----------------------------------------------------------------------------
+    def arm(self) -> None:
+        self.lifecycle.arm()
+
+    def disarm(self) -> None:
+        self.lifecycle.disarm()
+
+    def rearm(self) -> None:
+        self.lifecycle.rearm()
+
+    def stop(self, reason: str) -> CycleOutput:
+        """Enter stopping and return the last frames: a null valve command and a heartbeat saying so."""
+        if self.state_before_stop is None:
+            self.state_before_stop = self.lifecycle.state
+        self.lifecycle.stop(reason)
+        return CycleOutput(self._frames(False, NULL_COMMAND, self._t(), force_heartbeat=True), State.STOPPING, {},
+                           self._events(), {})  # fmt: skip
+
+    def set_can_status(self, ok: bool, detail: str = "") -> None:
+        """The shell reports bus errors / interface down (a fault while it lasts)."""
+        self.can_ok, self.can_detail = ok, detail
+
+    # ---- the cycle -----------------------------------------------------------------------------------------
+    def step(self, now: float, frames: Iterable[tuple[int, bytes, float]]) -> CycleOutput:
+        """One cycle at time ``now`` (s, monotonic) with the frames received since the last one."""
+        if self.t0 is None:
+            self.t0 = now
+        clock = time.perf_counter_ns
+        t_start = clock()
+        invalid = self._read(frames)
+        t_read = clock()
+
+        fb = self.feedback
+        pressures_ok = self._pressures_fresh(now)
+        est = self._estimate(now, pressures_ok)
+        t_est = clock()
+
+        x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now, est.positions)
+        t_ik = clock()
+
+        out = self.servo.command(Setpoint(x_ref, v_ref, np.zeros(3)), est.positions, est.velocities,
+                                 fb.p1, fb.p2, np.full(3, pressures_ok), self.period)  # fmt: skip
+        t_servo = clock()
+
+        firmware = fb.firmware
+        firmware_fault = firmware is not None and (
+            firmware.state == FirmwareState.FAULT or firmware.fault_sensor or firmware.fault_over_pressure
+            or (firmware.fault_cmd_timeout and self.lifecycle.state is State.ACTIVE)
+        )  # fmt: skip
+        sensors_ready = all(h.initialised for h in self.estimator.hdus)
+        state = self.lifecycle.update(Observations(
+            t=now - self.t0, sensors_ready=sensors_ready, stale=bool(est.stale.any()), invalid_frames=invalid,
+            firmware_fault=bool(firmware_fault), output_ok=output_ok and out.finite, can_ok=self.can_ok,
+            detail=self.can_detail if not self.can_ok else "",
+        ))  # fmt: skip
+        active = self.lifecycle.commands_allowed
+        if not active:
+            self.servo.reset()
+            self._approach = self._motion_t0 = None
+        u = tuple(float(x) for x in out.u) if active else NULL_COMMAND
+        sent = self._frames(active, u, now)
+        t_write = clock()
+
+        stages = {"read": (t_read - t_start) / 1e3, "estimate_energy": (t_est - t_read) / 1e3,
+                  "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3, "write": (t_write - t_servo) / 1e3}
+        records = self._records(now, est, x_ref, v_ref, theta, X_des, u, active, self._energy_record)
+        self.cycle += 1
+        return CycleOutput(sent, state, records, self._events(), stages)
+
+    # ---- pieces ----------------------------------------------------------------------------------------------
+    def _t(self) -> float:
+        return 0.0 if self.t0 is None else self.t0
+
+    def _read(self, frames: Iterable[tuple[int, bytes, float]]) -> int:
+        fb, invalid = self.feedback, 0
+        for can_id, data, t in frames:
+            frame = self.receiver.receive(can_id, data, t)
+            if isinstance(frame, Rejection):
+                kind = frame.kind
+                self.invalid_by_kind[kind.value] = self.invalid_by_kind.get(kind.value, 0) + 1
+                invalid += kind in INTEGRITY_REJECTIONS
+            elif isinstance(frame, HduDisplacement):
+                fb.dx, fb.dx_time = np.asarray(frame.dx, dtype=float), t
+                fb.sensor_fault = np.asarray(frame.sensor_fault, dtype=bool)
+                fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault))
+            elif isinstance(frame, CapPressures):
+                fb.p1, fb.p_time = np.asarray(frame.p1, dtype=float), t
+            elif isinstance(frame, RodPressures):
+                fb.p2, fb.p_time = np.asarray(frame.p2, dtype=float), t
+            elif isinstance(frame, FirmwareStatus):
+                fb.firmware = frame
+        return invalid
+
+    def _estimate(self, now: float, pressures_ok: bool) -> LegEstimate:
+        """Fold in every displacement frame of the cycle and account the energy between consecutive frames.
+
+        Accounting per feedback frame (not per cycle) keeps it independent of the control rate: at 5 Hz the rig
+        still reports at 1 kHz. With no frame this cycle the filter only predicts and nothing is accounted.
+        """
+        fb = self.feedback
+        if not fb.dx_frames:
+            return self.estimator.step(now, None, None)
+        est = None
+        for t, dx, valid in fb.dx_frames:
+            est = self.estimator.step(t, t, dx, valid)
+            if self._accounted_to is not None and t > self._accounted_to:
+                self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, t - self._accounted_to,
+                                                             pressures_ok)  # fmt: skip
+            self._accounted_to = t if self._accounted_to is None else max(t, self._accounted_to)
+        fb.dx_frames.clear()
+        assert est is not None
+        if now > t:  # the frame is older than the cycle: extrapolate to now (the filter state is left alone)
+            est = replace(est, positions=est.positions + est.velocities * (now - t))
+        return est
+
+    def _pressures_fresh(self, now: float) -> bool:
+        fb = self.feedback
+        max_age = max(self.config.estimator.max_age_s, 2 * self.period)
+        return fb.p_time is not None and now - fb.p_time <= max_age and bool(np.all(np.isfinite(fb.p1 + fb.p2)))
+
+    def _setpoint(self, now: float, x_hat: Array) -> tuple[Array, Array, Array, Array, bool]:
+        """HDU position setpoint for now, velocity feed-forward to the next one, joint angles, desired foot."""
+        T, traj = self.period, self.trajectory
+        if self.lifecycle.state is not State.ACTIVE:
+            # not moving: hold where the leg is (nothing is commanded anyway)
+            X0 = traj.start
+            theta, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
+            self.last_theta = theta
+            self._x_ref_prev = None
+            self.phase = "hold"
+            return x_hat.copy(), np.zeros(3), theta, X0, True
+        if self._motion_t0 is None:
+            if self._approach is None:
+                X0 = traj.start
+                theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
+                if not ok:
+                    return x_hat.copy(), np.zeros(3), theta0, X0, False
+                self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg)
+                self._approach_t0 = now
+            t = now - self._approach_t0
+            self.phase = "approach"
+            x_ref, v_ref = self._approach.at(t, T)
+            theta = joint_angle(x_ref + self.leg.limits.L0, self.leg)
+            if t >= self._approach.duration:
+                self._motion_t0 = now
+                self._x_ref_prev = x_ref
+            return x_ref, v_ref, theta, foot_position(theta, self.leg), True
+        self.phase = "track"
+        k = round((now - self._motion_t0) / T)
+        X_k, X_next = traj.at(k), traj.at(k + 1)
+        theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1])
+        self.clamped_cycles += clamped
+        x_next = hdu_displacement(theta, self.leg)
+        # track the previous target now, and feed forward the velocity that reaches the next one in one period
+        x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
+        v_ref = (x_next - x_ref) / T
+        self._x_ref_prev = x_next
+        self.last_theta = theta
+        return x_ref, v_ref, theta, X_k, ok and bool(np.all(np.isfinite(x_next)))
+
+    def _frames(self, active: bool, u: tuple[float, float, float], now: float,
+                force_heartbeat: bool = False) -> list[EncodedFrame]:  # fmt: skip
+        frames = [CODEC.encode(ValveCommand(u=u, enable=active, counter=self.cmd_counter.next()))]
+        self._last_u = u
+        if force_heartbeat or now >= self._next_heartbeat:
+            self._next_heartbeat = now + HEARTBEAT_PERIOD
+            booting = self.t0 is not None and now - self.t0 < BOOTING_FOR
+            state = _HEARTBEAT_STATE[self.lifecycle.state]
+            heartbeat = ControllerHeartbeat(state=state, booting=booting, counter=self.hb_counter.next())
+            frames.append(CODEC.encode(heartbeat))
+        return frames
+
+    def _events(self) -> list[dict[str, Any]]:
+        out = []
+        for e in self.lifecycle.drain_events():
+            kind = e.get("event", "info")
+            if kind == "transition":
+                text = f"{e['from']} -> {e['to']}: {e.get('reason', '')}"
+                text += f" ({e['detail']})" if e.get("detail") else ""
+                out.append({"cycle": self.cycle, "t": e["t"], "kind": "fault" if e["to"] == "fault" else "transition",
+                            "text": text, "from_state": e["from"], "to_state": e["to"]})  # fmt: skip
+            else:
+                detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("t", "event"))
+                out.append({"cycle": self.cycle, "t": e["t"], "kind": "info", "text": f"{kind}: {detail}"})
+        return out
+
+    def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,
+                 u: tuple[float, float, float], active: bool, energy: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        t = now - self._t()
+        base = {"cycle": self.cycle, "t": t}
+        fb = self.feedback
+        dx = fb.dx if fb.dx is not None else np.full(3, np.nan)
+        # the actual foot from forward kinematics of the measured displacements (not the filter's estimate)
+        actual = foot_position(joint_angle(dx + self.leg.limits.L0, self.leg), self.leg)
+        lc = self.lifecycle
+        return {
+            "/state": {**base, "s_meas": dx.tolist(), "s_filt": est.positions.tolist(),
+                       "v_filt": est.velocities.tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
+            "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
+                          "v_ref": v_ref.tolist(), "foot_desired": X_des.tolist()},
+            "/command": {**base, "u": list(u), "enabled": active},
+            "/foot": {**base, "desired": X_des.tolist(), "actual": actual.tolist(), "tracking": self.phase == "track"},
+            "/energy": {**base, **energy},
+            "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
+                        "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
+                        "degraded": lc.degraded, "clamped_cycles": self.clamped_cycles},
+        }  # fmt: skip
+

@@ -1,0 +1,287 @@
+"""The service's I/O shell: the CAN bus, the clock, the MCAP log, Zenoh telemetry, signals and systemd.
+
+It owns everything the pure :class:`~hil.service.controller.Controller` does not: it paces cycles by absolute
+deadlines (an overrun is counted and the schedule skips ahead instead of bursting), drains received frames without
+blocking, sends what the cycle produced, and hands the cycle's records to the logger and the publisher, which never
+block it. Whatever ends the run (duration, SIGTERM/SIGINT, an exception), the last frame on the bus is a null
+valve command, the MCAP file is finished and the Zenoh session closed.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.codec import EncodedFrame
+from hil.service.config import BusSettings
+from hil.service.controller import Controller, CycleOutput
+from hil.service.lifecycle import FaultReason, State
+from hil.service.mcap_log import McapLogger
+from hil.service.telemetry import TelemetryPublisher
+
+log = logging.getLogger("hil.service")
+
+
+class BusOpenError(Exception):
+    """The CAN interface could not be opened; the message says what to do."""
+
+
+def open_bus(settings: BusSettings) -> can.BusABC:
+    """Open the configured python-can bus, turning the usual failures into instructions."""
+    kwargs: dict[str, Any] = {"interface": settings.interface, "channel": settings.channel,
+                              "receive_own_messages": settings.receive_own_messages}  # fmt: skip
+    if settings.bitrate is not None:
+        kwargs["bitrate"] = settings.bitrate
+    where = f"interface {settings.interface} channel {settings.channel}"
+    try:
+        return can.Bus(**kwargs)
+    except OSError as exc:
+        if exc.errno == errno.EAFNOSUPPORT:
+            raise BusOpenError(f"{where}: SocketCAN is not available in this kernel (errno 97); use interface "
+                               "virtual, or run inside the VM rig (ops/vcan-vm)") from None  # fmt: skip
+        if exc.errno in (errno.ENODEV, errno.ENXIO):
+            raise BusOpenError(f"{where}: no such CAN device; bring it up with ops/can-up {settings.channel}") from None
+        raise BusOpenError(f"{where}: {exc.strerror or exc}") from None
+    except (can.CanError, ValueError, ImportError) as exc:
+        raise BusOpenError(f"{where}: {exc}") from None
+
+
+@dataclass
+class TimingStats:
+    """Per-cycle timing, kept as arrays for percentiles at the end of a run."""
+
+    periods_us: list[float] = field(default_factory=list)
+    jitter_us: list[float] = field(default_factory=list)
+    compute_us: list[float] = field(default_factory=list)
+    latency_us: list[float] = field(default_factory=list)  # newest feedback frame in → command out
+    stages_us: dict[str, list[float]] = field(default_factory=dict)
+    overruns: int = 0
+    cycles: int = 0
+
+    def add_stages(self, stages: dict[str, float]) -> None:
+        for k, v in stages.items():
+            self.stages_us.setdefault(k, []).append(v)
+
+    def summary(self) -> dict[str, Any]:
+        def pct(values: list[float]) -> dict[str, float]:
+            if not values:
+                return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+            a = np.asarray(values)
+            return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+        return {"cycles": self.cycles, "overruns": self.overruns, "period_us": pct(self.periods_us),
+                "jitter_us": pct(self.jitter_us), "compute_us": pct(self.compute_us),
+                "latency_us": pct(self.latency_us),
+                "stages_us": {k: pct(v) for k, v in self.stages_us.items()}}  # fmt: skip
+
+
+class Notifier:
+    """systemd's sd_notify (READY, WATCHDOG, STOPPING, STATUS); silent when not run by systemd."""
+
+    def __init__(self) -> None:
+        self._sock = None
+        self.watchdog_s = None
+        if os.environ.get("NOTIFY_SOCKET"):
+            import sdnotify
+
+            self._sock = sdnotify.SystemdNotifier()
+            usec = os.environ.get("WATCHDOG_USEC")
+            self.watchdog_s = int(usec) / 2e6 if usec and usec.isdigit() else None  # ping at half the timeout
+        self._last_ping = 0.0
+
+    def notify(self, message: str) -> None:
+        if self._sock is not None:
+            self._sock.notify(message)
+
+    def watchdog(self, now: float) -> None:
+        """Called from the cycle itself, so a stuck cycle stops the pings and systemd restarts the service."""
+        if self.watchdog_s is not None and now - self._last_ping >= self.watchdog_s:
+            self._last_ping = now
+            self.notify("WATCHDOG=1")
+
+
+class Service:
+    """Runs a :class:`Controller` on a bus, in real time."""
+
+    def __init__(self, controller: Controller, bus: can.BusABC, logger: McapLogger | None = None,
+                 telemetry: TelemetryPublisher | None = None, notifier: Notifier | None = None) -> None:  # fmt: skip
+        self.controller, self.bus = controller, bus
+        self.logger, self.telemetry = logger, telemetry
+        self.notifier = notifier or Notifier()
+        self.timing = TimingStats()
+        self.period = controller.period
+        self._stop = threading.Event()
+        self.stop_reason = "finished"
+        self.sent_frames = 0
+        self.received_frames = 0
+        self.bus_errors = 0
+        self._can_down_since: float | None = None
+        self._wall_offset = time.time() - time.monotonic()  # CAN timestamps are wall clock; cycles are monotonic
+        self.final_state: State | None = None
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        self.stop_reason = reason
+        self._stop.set()
+
+    @contextmanager
+    def signals(self) -> Iterator[None]:
+        """SIGTERM and SIGINT end the run cleanly (main thread only)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum: int, _frame: object) -> None:
+            self.request_stop(f"signal {signal.Signals(signum).name}")
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    # ---- I/O per cycle ---------------------------------------------------------------------------------------
+    def _drain(self) -> tuple[list[tuple[int, bytes, float]], float | None]:
+        frames: list[tuple[int, bytes, float]] = []
+        newest = None
+        try:
+            while (msg := self.bus.recv(timeout=0.0)) is not None:
+                if msg.is_error_frame:
+                    self.bus_errors += 1
+                    continue
+                t = msg.timestamp - self._wall_offset
+                frames.append((msg.arbitration_id, bytes(msg.data), t))
+                newest = t if newest is None or t > newest else newest
+        except (can.CanError, OSError) as exc:
+            self._bus_failed(f"receive failed: {exc}")
+        self.received_frames += len(frames)
+        return frames, newest
+
+    def _send(self, frames: list[EncodedFrame]) -> bool:
+        try:
+            for f in frames:
+                self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False),
+                              timeout=self.period)  # fmt: skip
+                self.sent_frames += 1
+        except (can.CanError, OSError) as exc:
+            self._bus_failed(f"send failed: {exc}")
+            return False
+        return True
+
+    def _bus_failed(self, detail: str) -> None:
+        self.bus_errors += 1
+        if self._can_down_since is None:
+            self._can_down_since = time.monotonic()
+            log.error("CAN %s: %s; valves held at null until the interface is back", self.bus.channel_info, detail)
+        self.controller.set_can_status(False, detail)
+
+    def _bus_ok(self) -> None:
+        if self._can_down_since is not None:
+            log.warning("CAN %s: interface back after %.2f s; returning to inactive (arm again to move)",
+                        self.bus.channel_info, time.monotonic() - self._can_down_since)  # fmt: skip
+            self._can_down_since = None
+            self.controller.set_can_status(True)
+            if self.controller.lifecycle.fault is FaultReason.CAN_ERROR:
+                self.controller.rearm()
+
+    def _publish(self, out: CycleOutput, now: float) -> None:
+        t_ns = int((now + self._wall_offset) * 1e9)
+        if self.logger is not None:
+            for channel, record in out.records.items():
+                self.logger.submit(channel, t_ns, record)
+            for event in out.events:
+                self.logger.submit("/events", t_ns, event)
+        if self.telemetry is not None:
+            for channel, record in out.records.items():
+                self.telemetry.submit(channel, record)
+            for event in out.events:
+                self.telemetry.submit("/events", event)
+        for event in out.events:
+            (log.error if event["kind"] == "fault" else log.info)("%s", event["text"])
+
+    # ---- the loop --------------------------------------------------------------------------------------------
+    def run(self, duration: float | None = None, on_cycle: Callable[[CycleOutput], None] | None = None) -> State:
+        """Cycle until ``duration`` elapsed or a stop is requested; always ends with a null command on the bus."""
+        if self.logger is not None:
+            self.logger.start()
+        if self.telemetry is not None:
+            self.telemetry.start()
+        self.notifier.notify("READY=1")
+        t0 = time.monotonic()
+        k = 0
+        prev_start = None
+        try:
+            while not self._stop.is_set():
+                deadline = t0 + k * self.period
+                now = time.monotonic()
+                if deadline > now:
+                    time.sleep(deadline - now)
+                    now = time.monotonic()
+                if duration is not None and now - t0 >= duration:
+                    break
+                out, compute = self._cycle(now)
+                timing = self.timing
+                timing.cycles += 1
+                timing.jitter_us.append((now - deadline) * 1e6)
+                if prev_start is not None:
+                    timing.periods_us.append((now - prev_start) * 1e6)
+                prev_start = now
+                timing.compute_us.append(compute * 1e6)
+                if on_cycle is not None:
+                    on_cycle(out)
+                self.notifier.watchdog(now)
+                k += 1
+                end = time.monotonic()
+                if end > t0 + k * self.period:
+                    # overran the next deadline: count it and skip ahead instead of bursting to catch up
+                    timing.overruns += 1
+                    k = int((end - t0) / self.period) + 1
+        finally:
+            self._shutdown()
+        return self.final_state or self.controller.lifecycle.state
+
+    def _cycle(self, now: float) -> tuple[CycleOutput, float]:
+        c0 = time.perf_counter()
+        frames, newest = self._drain()
+        out = self.controller.step(now, frames)
+        if self._send(out.frames):
+            self._bus_ok()
+        if newest is not None:
+            self.timing.latency_us.append((time.monotonic() - newest) * 1e6)
+        c1 = time.perf_counter()
+        self._publish(out, now)
+        c2 = time.perf_counter()
+        stages = dict(out.stages_us)
+        stages["publish"] = (c2 - c1) * 1e6
+        self.timing.add_stages(stages)
+        timing_record = {"cycle": out.records["/health"]["cycle"], "t": out.records["/health"]["t"],
+                         "period_us": self.timing.periods_us[-1] if self.timing.periods_us else 0.0,
+                         "jitter_us": self.timing.jitter_us[-1] if self.timing.jitter_us else 0.0,
+                         "compute_us": (c2 - c0) * 1e6, "stages_us": stages, "overruns": self.timing.overruns}
+        if self.logger is not None:
+            self.logger.submit("/timing", int((now + self._wall_offset) * 1e9), timing_record)
+        if self.telemetry is not None:
+            self.telemetry.submit("/timing", timing_record)
+        return out, c2 - c0
+
+    def _shutdown(self) -> None:
+        self.notifier.notify("STOPPING=1")
+        out = self.controller.stop(self.stop_reason)
+        self.final_state = State.STOPPING
+        self._send(out.frames)  # the null command is the last thing on the bus
+        self._publish(out, time.monotonic())
+        if self.telemetry is not None:
+            self.telemetry.stop()
+        if self.logger is not None:
+            self.logger.stop()

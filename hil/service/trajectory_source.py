@@ -1,0 +1,65 @@
+"""Where the desired foot position comes from, sampled once at the control rate so a cycle only indexes an array.
+
+Looping: a cyclic trajectory (the gait) wraps around; a non-cyclic one (a Table-8 line, a file) is played forward and
+then backward, so the foot never jumps from the end back to the start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.service.config import TrajectorySettings
+from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
+
+Array = NDArray[np.float64]
+
+
+def build_trajectory(settings: TrajectorySettings) -> FootTrajectory:
+    """The foot trajectory the configuration names (raises TrajectoryError / ValueError with the reason)."""
+    kind = settings.kind
+    if kind == "table8":
+        return quintic_line(settings.start, settings.end, settings.duration, name="table8", source="table8")
+    if kind == "gait":
+        return swing_gait(period=settings.duration)
+    if kind == "random":
+        return random_piecewise(np.random.default_rng(settings.seed), name=f"random-{settings.seed}")
+    if kind == "file":
+        assert settings.path is not None  # the configuration requires it
+        return read_trajectory_csv(settings.path)
+    raise ValueError(f"trajectory.kind {kind!r}: expected table8, gait, random or file")
+
+
+@dataclass
+class TrajectorySource:
+    """Desired foot positions at the control rate: ``at(k)`` for cycle k counted from the start of the motion."""
+
+    trajectory: FootTrajectory
+    period: float
+    loop: bool
+
+    def __post_init__(self) -> None:
+        n = max(2, int(np.floor(self.trajectory.duration / self.period)) + 1)
+        self.samples: Array = self.trajectory.position(np.arange(n) * self.period)
+        if self.loop and self.trajectory.cyclic:
+            if np.allclose(self.samples[0], self.samples[-1]):
+                self.samples = self.samples[:-1]  # the wrap-around supplies the repeated point
+        elif self.loop:
+            self.samples = np.concatenate([self.samples, self.samples[-2:0:-1]])  # forward, then back
+
+    @property
+    def start(self) -> Array:
+        return self.samples[0]
+
+    @property
+    def travel(self) -> Array:
+        """Peak-to-peak foot travel (m): the denominator of the % tracking error."""
+        return self.trajectory.travel
+
+    def at(self, k: int) -> Array:
+        n = len(self.samples)
+        if self.loop:
+            return self.samples[k % n]
+        return self.samples[min(max(k, 0), n - 1)]
