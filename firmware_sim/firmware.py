@@ -130,6 +130,7 @@ class Rig:
         self.consecutive_rejected = 0
         self.fault_cmd_timeout = False
         self.fault_cmd_invalid = False
+        self.timed_out_at: float | None = None  # rig time of the last command timeout
         self._next_feedback = t
         self._next_status = t
         self._set_valves(t)
@@ -174,14 +175,18 @@ class Rig:
             deadline = self._timeout_deadline()
             if deadline is not None and self.t >= deadline - 1e-12 and not self.fault_cmd_timeout:
                 self.fault_cmd_timeout = True
+                self.timed_out_at = self.t
                 self._set_valves(self.t)
             self.truth.record(self.plant.state(), self.applied)
 
     def _timeout_deadline(self) -> float | None:
+        """When the valves go to null unless a valid command comes first: rounded up to the plant's step grid, so
+        the null takes effect at most one plant step (20 µs) after the exact timeout and always at a step."""
         if not self.enabled or self.fault_cmd_timeout:
             return None
         since = self.last_command_time if self.last_command_time is not None else self.boot_time
-        return since + self.config.command_timeout
+        step = self.plant.config.step
+        return math.ceil((since + self.config.command_timeout) / step - 1e-9) * step
 
     # -- frames in ---------------------------------------------------------------------------------------------
     def handle_frame(self, msg: can.Message, t: float | None = None) -> ValveCommand | Rejection | object:
@@ -225,6 +230,11 @@ class Rig:
         return self._out.pop_due(t)
 
     def _queue(self, encoded: tuple[int, bytes], t: float) -> None:
+        if not self.faults.faults:
+            self._out.push(
+                t + self.config.latency, can.Message(arbitration_id=encoded[0], data=encoded[1], is_extended_id=False)
+            )
+            return
         if self.faults.any_active(t, "bus_silence"):
             return
         if any(self.rng.random() < f["rate"] for f in self.faults.active(t, "drop")):
@@ -243,37 +253,39 @@ class Rig:
             release += f["delay_s"] + f["jitter_s"] * float(self.rng.random())
         self._out.push(release, can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
 
-    def _sensor(self, t: float, hdu: int, signal: str, true: float, noise: float, resolution: float) -> float:
-        value = true + noise * float(self.rng.standard_normal()) if noise > 0.0 else true
+    def _measure(self, t: float, signal: str, true: np.ndarray, noise: float, resolution: float) -> np.ndarray:
+        """Sensor readings of the three HDUs: noise, quantisation, then the sensor faults active at t."""
+        value = true + noise * self.rng.standard_normal(3) if noise > 0.0 else true.copy()
         if resolution > 0.0:
-            value = round(value / resolution) * resolution
+            value = np.round(value / resolution) * resolution
+        if not self.faults.faults:
+            return value
         for f in self.faults.active(t, "sensor_spike"):
-            if f["hdu"] == hdu + 1 and f["signal"] == signal and self.rng.random() < f["rate"]:
-                value += f["magnitude"]
-        key = (hdu, signal)
-        if any(f["hdu"] == hdu + 1 and f["signal"] == signal for f in self.faults.active(t, "stuck_sensor")):
-            value = self._stuck.setdefault(key, value)
-        else:
-            self._stuck.pop(key, None)
+            if f["signal"] == signal and self.rng.random() < f["rate"]:
+                value[f["hdu"] - 1] += f["magnitude"]
+        stuck = {f["hdu"] - 1 for f in self.faults.active(t, "stuck_sensor") if f["signal"] == signal}
+        for i in range(3):
+            if i in stuck:
+                value[i] = self._stuck.setdefault((i, signal), float(value[i]))
+            else:
+                self._stuck.pop((i, signal), None)
         return value
 
     def _queue_feedback(self, s: PlantState, t: float) -> None:
         c = self.config
-        x_lo, x_hi = _signal_range(HduDisplacement, "Displacement1")
-        p_lo, p_hi = _signal_range(CapPressures, "PressureCap1")
-        dx = [self._sensor(t, i, "displacement", s.x[i], c.noise_x, c.resolution_x) for i in range(3)]
-        dx = [min(max(x, x_lo), x_hi) for x in dx]
-        p1 = [self._sensor(t, i, "p1", s.p1[i], c.noise_p, c.resolution_p) for i in range(3)]
-        p2 = [self._sensor(t, i, "p2", s.p2[i], c.noise_p, c.resolution_p) for i in range(3)]
+        dx = np.clip(self._measure(t, "displacement", s.x, c.noise_x, c.resolution_x), *_X_RANGE)
+        p1 = self._measure(t, "p1", s.p1, c.noise_p, c.resolution_p)
+        p2 = self._measure(t, "p2", s.p2, c.noise_p, c.resolution_p)
         for f in self.faults.active(t, "pressure_sensor_failure"):
             (p1 if f["chamber"] == 1 else p2)[f["hdu"] - 1] = 0.0  # an open-circuit transducer reads 0
-        p1 = [min(max(p, p_lo), p_hi) for p in p1]
-        p2 = [min(max(p, p_lo), p_hi) for p in p2]
+        p1 = np.clip(p1, *_P_RANGE)
+        p2 = np.clip(p2, *_P_RANGE)
         fault = (False, False, False)
         n = self._counters
-        self._queue(CODEC.encode(HduDisplacement(tuple(dx), fault, self.valves_active, n[HduDisplacement].next())), t)
-        self._queue(CODEC.encode(CapPressures(tuple(p1), n[CapPressures].next())), t)
-        self._queue(CODEC.encode(RodPressures(tuple(p2), n[RodPressures].next())), t)
+        dx_t = (float(dx[0]), float(dx[1]), float(dx[2]))
+        self._queue(CODEC.encode(HduDisplacement(dx_t, fault, self.valves_active, n[HduDisplacement].next())), t)
+        self._queue(CODEC.encode(CapPressures((float(p1[0]), float(p1[1]), float(p1[2])), n[CapPressures].next())), t)
+        self._queue(CODEC.encode(RodPressures((float(p2[0]), float(p2[1]), float(p2[2])), n[RodPressures].next())), t)
 
     def _status_frame(self, t: float) -> tuple[int, bytes]:
         r = self.receiver.counters
@@ -313,6 +325,10 @@ def _signal_range(frame_type: type, signal: str) -> tuple[float, float]:
         if getattr(s, "name", None) == signal:
             return float(s.minimum), float(s.maximum)
     raise KeyError(f"{signal} not in {frame_type.__name__}")
+
+
+_X_RANGE = _signal_range(HduDisplacement, "Displacement1")
+_P_RANGE = _signal_range(CapPressures, "PressureCap1")
 
 
 def describe(fault: Fault) -> str:

@@ -69,29 +69,37 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event) -> dict[str, int]:
-    """The real-time loop; returns loop statistics."""
+    """The real-time loop; returns loop statistics.
+
+    Period k: wait for the deadline start + k·TICK, handling each frame when it arrives (the plant is first
+    integrated to the arrival time, so a command acts from then on); then integrate to k·TICK and send the frames
+    due. A period that ends more than one TICK late counts as an overrun and the schedule skips ahead.
+    """
     start = time.monotonic()
-    deadline = 0.0
+    k = 0
     overruns = handled = 0
-    while not stop.is_set() and (duration is None or deadline < duration):
-        deadline += TICK
-        rig.step_until(deadline)
-        for msg in rig.frames_due(deadline):
-            bus.send(msg)
-        # wait for the next deadline, handling frames as they come in
+    while not stop.is_set() and (duration is None or k * TICK < duration):
+        k += 1
+        deadline = k * TICK
         while not stop.is_set():
-            remaining = start + deadline + TICK - time.monotonic()
-            if remaining <= 0.0:
-                break
-            msg = bus.recv(timeout=remaining)
-            if msg is not None:
-                rig.handle_frame(msg, t=min(time.monotonic() - start, deadline + TICK))
-                handled += 1
-        late = time.monotonic() - start - (deadline + TICK)
+            remaining = start + deadline - time.monotonic()
+            msg = bus.recv(timeout=max(remaining, 0.0))
+            if msg is None:
+                if remaining <= 0.0:
+                    break
+                continue
+            arrival = min(max(time.monotonic() - start, rig.t), deadline)
+            rig.step_until(arrival)
+            rig.handle_frame(msg, t=arrival)
+            handled += 1
+        rig.step_until(deadline)
+        for out in rig.frames_due(deadline):
+            bus.send(out)
+        late = time.monotonic() - start - deadline
         if late > TICK:
             overruns += 1
-            deadline += TICK * int(late / TICK)  # skip ahead instead of bursting
-    return {"overruns": overruns, "frames_handled": handled}
+            k += int(late / TICK)  # skip ahead instead of bursting
+    return {"overruns": overruns, "frames_handled": handled, "periods": k}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

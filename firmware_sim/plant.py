@@ -302,6 +302,9 @@ class Plant:
         self.u = np.zeros(3)
         self.steps = 0  # time is counted in whole steps so that it never drifts
         self._hf = np.empty((7, 3))
+        # compile now (numba is lazy), not inside the first real-time period: a zero-step call changes nothing
+        rk4_advance_jit(self.y, self.u, self.P, self.D, config.step, 0)
+        hdu_forces_jit(self.y, self.P, self.D, self._hf)
 
     def set_command(self, u: Array) -> None:
         """Valve commands in V (saturated inside at ±u_max), held until the next call."""

@@ -27,32 +27,32 @@ SERIES_PERIOD = 0.01  # s between rows of the recorded time series (the energies
 
 @dataclass
 class TruthRecorder:
-    """Feed it :class:`PlantState` samples in time order; read energies or write a JSON file."""
+    """Feed it :class:`PlantState` samples in time order; read energies or write a JSON file.
+
+    Samples are buffered and the loss models evaluated on ``BATCH`` of them at once (the energy functions are
+    vectorised; one call per 1 ms sample would cost more than the plant itself).
+    """
+
+    BATCH = 200
 
     leg: Leg
     detached: bool = False
     E_P_valve: np.ndarray = field(default_factory=lambda: np.zeros(3))
     E_P_pipe: np.ndarray = field(default_factory=lambda: np.zeros(3))
     E_P_friction: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    E_S: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    E_S_sum: np.ndarray = field(default_factory=lambda: np.zeros(3))
     E_drawn: np.ndarray = field(default_factory=lambda: np.zeros(3))
     series: list[dict[str, Any]] = field(default_factory=list)
-    _last: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    t_end: float = 0.0
+    _buffer: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
     _next_row: float = 0.0
 
     def record(self, state: PlantState, u_applied: np.ndarray) -> None:
-        p = model_p_power(state.v, state.F_f, leg=self.leg)
-        F_L = np.zeros(3) if self.detached else cylinder_load(state.theta, leg=self.leg)
-        s = model_s_power(state.v, F_L, leg=self.leg)
-        now = (state.t, np.asarray(p.valve), np.asarray(p.pipe), np.asarray(p.friction), np.asarray(s))
-        if self._last is not None:
-            dt = state.t - self._last[0]
-            self.E_P_valve += 0.5 * dt * (self._last[1] + now[1])
-            self.E_P_pipe += 0.5 * dt * (self._last[2] + now[2])
-            self.E_P_friction += 0.5 * dt * (self._last[3] + now[3])
-            self.E_S += 0.5 * dt * (self._last[4] + now[4])
-        self._last = now
+        self._buffer.append((state.t, state.v, state.F_f, state.theta))
+        self.t_end = state.t
         self.E_drawn = state.E_drawn.copy()
+        if len(self._buffer) > self.BATCH:
+            self._flush()
         if state.t >= self._next_row - 1e-12:
             self._next_row = state.t + SERIES_PERIOD
             self.series.append(
@@ -67,14 +67,39 @@ class TruthRecorder:
                 }
             )
 
+    def _flush(self) -> None:
+        """Integrate the buffered samples (trapezoid); keep the last one as the start of the next batch."""
+        if len(self._buffer) < 2:
+            return
+        t = np.array([b[0] for b in self._buffer])
+        v = np.array([b[1] for b in self._buffer])
+        F_f = np.array([b[2] for b in self._buffer])
+        theta = np.array([b[3] for b in self._buffer])
+        p = model_p_power(v, F_f, leg=self.leg)
+        F_L = np.zeros_like(v) if self.detached else cylinder_load(theta, leg=self.leg)
+        s = model_s_power(v, F_L, leg=self.leg)
+        w = np.diff(t)[:, None] * 0.5
+        for total, power in ((self.E_P_valve, p.valve), (self.E_P_pipe, p.pipe), (self.E_P_friction, p.friction)):
+            total += np.sum(w * (power[1:] + power[:-1]), axis=0)
+        self.E_S_sum += np.sum(w * (s[1:] + s[:-1]), axis=0)
+        self._buffer = self._buffer[-1:]
+
+    @property
+    def E_S(self) -> np.ndarray:
+        """Model S energy per HDU, J."""
+        self._flush()
+        return self.E_S_sum
+
     @property
     def E_P(self) -> np.ndarray:
         """Model P energy per HDU, J."""
+        self._flush()
         return self.E_P_valve + self.E_P_pipe + self.E_P_friction
 
     def summary(self) -> dict[str, Any]:
+        self._flush()
         return {
-            "t_end": self._last[0] if self._last else 0.0,
+            "t_end": self.t_end,
             "leg_digest": self.leg.digest(),
             "E_P": self.E_P.tolist(),
             "E_P_valve": self.E_P_valve.tolist(),
