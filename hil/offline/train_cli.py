@@ -1,0 +1,108 @@
+"""`hil train`: fit the EIKNN network to DP labels and write a model file with its provenance.
+
+    hil train --labels labels.npz --out model.npz [--hidden 13 | --hidden 4-13 | --hidden 6,9,13]
+              [--seed 0] [--restarts 4] [--epochs 1000]
+
+Several hidden sizes are trained one after another on the same split and the one with the lowest validation MSE
+is kept (paper Eq. 53: h ∈ 4…13); the comparison is printed and stored in the provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import time
+from pathlib import Path
+from typing import Any
+
+from hil.cli import UsageError
+from hil.eiknn import save_model
+from hil.eiknn.modelfile import MAX_HIDDEN
+from hil.eiknn.train import TrainReport, TrainSettings, train
+from hil.leg.params import LEG
+from hil.offline.dataset import DatasetError, load_dataset
+
+
+def hidden_sizes(text: str) -> list[int]:
+    """"13", "4-13" or "4,8,13" → the hidden sizes to try, each in 1…MAX_HIDDEN."""
+    try:
+        if "-" in text:
+            lo, hi = (int(p) for p in text.split("-", 1))
+            sizes = list(range(lo, hi + 1))
+        else:
+            sizes = [int(p) for p in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--hidden {text!r}: give a size (13), a range (4-13) or a list (6,9,13)") from None
+    if not sizes or any(not 1 <= h <= MAX_HIDDEN for h in sizes):
+        raise UsageError(f"--hidden {text!r}: sizes must be in 1…{MAX_HIDDEN}")
+    return sorted(set(sizes))
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    defaults = TrainSettings()
+    parser.add_argument("--labels", required=True, type=Path, help="DP label file written by `hil dp` (.npz)")
+    parser.add_argument("--out", required=True, type=Path, help="model file to write (.npz)")
+    parser.add_argument("--hidden", default=str(defaults.hidden),
+                        help="hidden size, or sizes to choose from by validation: 13, 4-13, 6,9,13 (default 13)")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="split and initialisation seed (default 0)")
+    parser.add_argument("--restarts", type=int, default=defaults.restarts,
+                        help=f"initialisations per size, best on validation kept (default {defaults.restarts})")
+    parser.add_argument("--epochs", type=int, default=defaults.epochs, help="LM epoch limit (default 1000)")
+
+
+def file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _row(h: int, report: TrainReport) -> dict[str, Any]:
+    return {"hidden": h, "mse_val": report.mse_val, "mse_test": report.mse_test, "epochs": report.epochs,
+            "stop_reason": report.stop_reason, "rmse_test_deg": report.rmse_test_deg, "seconds": report.seconds}
+
+
+def main(args: argparse.Namespace) -> int:
+    sizes = hidden_sizes(args.hidden)
+    if args.restarts < 1:
+        raise UsageError(f"--restarts {args.restarts}: need at least 1")
+    if args.epochs < 1:
+        raise UsageError(f"--epochs {args.epochs}: need at least 1")
+    if args.out.suffix != ".npz":
+        raise UsageError(f"--out {args.out}: model files are .npz")
+    try:
+        dataset = load_dataset(args.labels)
+    except DatasetError as exc:
+        raise UsageError(str(exc)) from None
+    inputs, targets = dataset.inputs, dataset.targets
+    provenance: dict[str, Any] = {
+        "dataset": {"file": args.labels.name, "sha256": file_digest(args.labels), "samples": len(inputs),
+                    **dataset.provenance},
+        "params_digest": LEG.digest(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }  # fmt: skip
+    started = time.perf_counter()
+    best = None
+    table = []
+    for h in sizes:
+        settings = TrainSettings(hidden=h, epochs=args.epochs, restarts=args.restarts, seed=args.seed)
+        try:
+            net, report = train(inputs, targets, settings, provenance, LEG)
+        except ValueError as exc:
+            raise UsageError(f"{args.labels}: {exc}") from None
+        table.append(_row(h, report))
+        if len(sizes) > 1:
+            print(f"hidden {h:3d}: val MSE {report.mse_val:.3e}  test MSE {report.mse_test:.3e}  "
+                  f"{report.epochs} epochs ({report.stop_reason})  {report.seconds:.1f} s")
+        if best is None or report.mse_val < best[1].mse_val:
+            best = (net, report)
+    assert best is not None
+    net, report = best
+    if len(sizes) > 1:
+        net.provenance["hidden_selection"] = {"by": "validation MSE", "candidates": table}
+    net.provenance["training"]["total_seconds"] = time.perf_counter() - started
+    path = save_model(args.out, net, LEG)
+    rmse = ", ".join(f"{name} {value:.3f}°" for name, value in zip(("θ1", "θ2", "θ3"), report.rmse_test_deg,
+                                                                      strict=True))
+    print(f"wrote {path} (hidden {net.hidden}, {net.n_parameters} weights, {len(inputs)} samples)")
+    print(f"stopped: {report.stop_reason} after {report.epochs} epochs; test RMSE per joint: {rmse}")
+    print(f"MSE (normalised) train {report.mse_train:.3e} val {report.mse_val:.3e} test {report.mse_test:.3e}; "
+          f"training time {report.seconds:.1f} s (all sizes {time.perf_counter() - started:.1f} s)")
+    return 0
