@@ -148,6 +148,8 @@ class Controller:
         self.can_ok, self.can_detail = True, ""
         self._accounted_to: float | None = None
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
+        X0 = trajectory.start
+        self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
         self.phase = "hold"  # "hold" (not commanding), "approach" (moving to the start pose), "track"
         self.state_before_stop: State | None = None
 

@@ -1,0 +1,105 @@
+"""`hil demo`: the main job on an embedded default — the simulated rig and the service together on a virtual CAN
+bus, a Table-8 line (or the gait), MCAP written, Zenoh telemetry on loopback. Prints tracking, energy accounted vs the
+rig's ground truth, rate and deadline misses, and where the log is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from hil.cli import UsageError
+from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
+from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from hil.service.mcap_log import LogSetupError, McapLogger
+from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=6.0, help="how long to run (default 6 s)")
+    parser.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: the configuration's)")
+    parser.add_argument("--trajectory", choices=("table8", "gait"), default="table8")
+    parser.add_argument("--config", type=Path, default=None, help="start from this TOML instead of the default")
+    parser.add_argument("--log-dir", type=Path, default=Path("logs/demo"), help="MCAP folder (default logs/demo)")
+    parser.add_argument("--port", type=int, default=None, help="Zenoh listen port on 127.0.0.1 (default 7447)")
+    parser.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    parser.add_argument("--lockstep", action="store_true", help="simulated time instead of real time (deterministic)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text summary")
+
+
+def demo_config(args: argparse.Namespace) -> Config:
+    try:
+        config = load_config(args.config) if args.config else load_config(DEFAULT_CONFIG)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    if not args.seconds > 0:
+        raise UsageError(f"--seconds {args.seconds}: must be positive")
+    control = replace(config.control, arm=True)
+    if args.rate is not None:
+        if not 5 <= args.rate <= 5000:
+            raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
+        control = replace(control, rate_hz=args.rate)
+    # the estimator must tolerate one control period between frames it folds in (low rates)
+    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, 2.5 / control.rate_hz))
+    trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
+    logging = replace(config.logging, dir=args.log_dir)
+    telemetry = config.telemetry
+    if args.port is not None:
+        if not 1 <= args.port <= 65535:
+            raise UsageError(f"--port {args.port}: allowed 1..65535")
+        telemetry = replace(telemetry, listen=(f"tcp/127.0.0.1:{args.port}",))
+    telemetry = replace(telemetry, enabled=telemetry.enabled and not args.no_telemetry)
+    return replace(config, control=control, estimator=estimator, trajectory=trajectory, logging=logging,
+                   telemetry=telemetry)  # fmt: skip
+
+
+def main(args: argparse.Namespace) -> int:
+    from firmware_sim.firmware import FirmwareConfig
+
+    config = demo_config(args)
+    # the rig's own command timeout: a few control periods, never shorter than its 5 ms default
+    firmware = FirmwareConfig(command_timeout=max(0.005, 3.0 / config.control.rate_hz))
+    logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz})
+    telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
+    try:
+        gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds
+        if args.lockstep:
+            result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+        else:
+            result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+    except (LogSetupError, TelemetrySetupError) as exc:
+        print(f"hil demo: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(result.as_dict(), default=str))
+    else:
+        print(format_result(result))
+    return 0 if result.fault is None else 1
+
+
+def format_result(r: ClosedLoopResult) -> str:
+    e = r.energy_J
+    acc, truth = e["accounted_model_P"], e["ground_truth"]
+    diff = 100.0 * (acc - truth) / truth if truth else float("nan")
+    lines = [
+        f"hil demo ({r.mode}): {r.cycles} cycles at {r.rate_hz:g} Hz, achieved {r.achieved_hz:.1f} Hz, "
+        f"{r.deadline_misses} deadline misses",
+        f"  tracking ({r.tracked_cycles} cycles): peak foot error x {r.peak_error_pct['x']:.3f} % "
+        f"({1e3 * r.peak_error_m['x']:.2f} mm), y {r.peak_error_pct['y']:.3f} % ({1e3 * r.peak_error_m['y']:.2f} mm)"
+        " of travel",
+        f"  energy model P ({e.get('window')}): accounted {acc:.3f} J, rig ground truth {truth:.3f} J ({diff:+.2f} %)",
+        f"  frames sent {r.frames['sent']}, received {r.frames['received']}, rejected "
+        f"{sum(v for k, v in r.rejected.items() if k not in ('accepted', 'counter_skips', 'lost_frames', 'resyncs'))}",
+        f"  state at the end: {r.state}" + (f" (fault: {r.fault})" if r.fault else ""),
+        f"  log: {r.mcap}",
+    ]
+    if r.timing:
+        t = r.timing
+        lines.insert(2, f"  compute p50 {t['compute_us']['p50']:.0f} us, p99 {t['compute_us']['p99']:.0f} us; "
+                        f"frame-in -> command-out p50 {t['latency_us']['p50']:.0f} us, "
+                        f"p99 {t['latency_us']['p99']:.0f} us")  # fmt: skip
+    return "\n".join(lines)

@@ -1,0 +1,85 @@
+"""`hil run --config FILE`: the controller service on a CAN bus (the systemd unit's ExecStart)."""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from hil.cli import UsageError
+from hil.eiknn import ModelFileError
+from hil.service.closed_loop import build_controller
+from hil.service.config import ConfigError, load_config
+from hil.service.mcap_log import LogSetupError, McapLogger
+from hil.service.runner import BusOpenError, Service, open_bus
+from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
+from hil.trajectory import TrajectoryError
+
+log = logging.getLogger("hil.service")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None, help="TOML configuration (default: the shipped one)")
+    parser.add_argument("--arm", action="store_true", help="activate once the sensors are ready (else inactive)")
+    parser.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until SIGTERM)")
+    parser.add_argument("--interface", default=None, help="override bus.interface (e.g. socketcan, virtual)")
+    parser.add_argument("--channel", default=None, help="override bus.channel (e.g. can0, vcan0)")
+    parser.add_argument("--summary-json", type=Path, default=None, help="write the run's figures here at exit")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)  # fmt: skip
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    if args.seconds is not None and not args.seconds > 0:
+        raise UsageError(f"--seconds {args.seconds}: must be positive")
+    bus_settings = config.bus
+    if args.interface is not None:
+        bus_settings = replace(bus_settings, interface=args.interface)
+    if args.channel is not None:
+        bus_settings = replace(bus_settings, channel=args.channel)
+    config = replace(config, bus=bus_settings, control=replace(config.control, arm=config.control.arm or args.arm))
+    try:
+        controller = build_controller(config)
+    except (ModelFileError, TrajectoryError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        bus = open_bus(config.bus)
+    except BusOpenError as exc:
+        raise UsageError(str(exc)) from None
+    logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz})
+    telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
+    service = Service(controller, bus, logger, telemetry)
+    if config.control.arm:
+        controller.arm()
+    log.info("running on %s:%s at %g Hz, mode %s, %s", config.bus.interface, config.bus.channel,
+             config.control.rate_hz, config.control.mode, "armed" if config.control.arm else "not armed")  # fmt: skip
+    gc.freeze()  # start-up objects are never collected: keeps collections in the loop short
+    try:
+        with service.signals():
+            service.run(duration=args.seconds)
+    except (LogSetupError, TelemetrySetupError) as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        bus.shutdown()
+    summary = {"cycles": service.timing.cycles, "stop_reason": service.stop_reason,
+               "state_before_stop": (controller.state_before_stop or controller.lifecycle.state).value,
+               "fault": controller.lifecycle.fault.value if controller.lifecycle.fault else None,
+               "frames": {"sent": service.sent_frames, "received": service.received_frames},
+               "bus_errors": service.bus_errors, "rejected": controller.receiver.counters.as_dict(),
+               "timing": service.timing.summary(), "energy_model_P_J": controller.accounting.totals.model_p,
+               "mcap": [str(p) for p in logger.stats().files]}  # fmt: skip
+    log.info("stopped (%s) after %d cycles; log %s", service.stop_reason, service.timing.cycles,
+             ", ".join(summary["mcap"]) or "disabled")  # fmt: skip
+    if args.summary_json is not None:
+        args.summary_json.write_text(json.dumps(summary, indent=1, default=str))
+    return 0
