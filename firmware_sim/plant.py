@@ -51,7 +51,7 @@ STEP = 20e-6
 """s, default RK4 step: 7× below the smallest RK4 stability limit of MODEL.md §4.3 (147 µs) and 1.6× below the
 end-stop contact of the bare piston (c_s/m_t = 8.8e4 s⁻¹ → 32 µs). See docs/firmware-sim.md for the figures."""
 
-_jit = numba.njit(cache=False, fastmath=False)
+_jit = numba.njit(cache=True, fastmath=False)  # cached: a firmware-sim start costs seconds, not 10+ s of compiling
 _drive = _jit(drive_kernel)
 _valve = _jit(valve_flow_kernel)
 _stribeck = _jit(stribeck_deflection_kernel)
