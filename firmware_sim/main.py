@@ -71,16 +71,18 @@ def build_parser() -> argparse.ArgumentParser:
 def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event) -> dict[str, int]:
     """The real-time loop; returns loop statistics.
 
-    Period k: wait for the deadline start + k·TICK, handling each frame when it arrives (the plant is first
-    integrated to the arrival time, so a command acts from then on); then integrate to k·TICK and send the frames
-    due. A period that ends more than one TICK late counts as an overrun and the schedule skips ahead.
+    Period k: wait for the deadline start + k·tick (tick: TICK, or the frame period when that is shorter), handling
+    each frame when it arrives (the plant is first integrated to the arrival time, so a command acts from then on);
+    then integrate to k·tick and send the frames due. A period that ends more than one tick late counts as an overrun
+    and the schedule skips ahead.
     """
+    tick = min(TICK, rig.frame_period)  # above 1 kHz the loop follows the frame rate: one feedback sample per tick
     start = time.monotonic()
     k = 0
     overruns = handled = 0
-    while not stop.is_set() and (duration is None or k * TICK < duration):
+    while not stop.is_set() and (duration is None or k * tick < duration):
         k += 1
-        deadline = k * TICK
+        deadline = k * tick
         while not stop.is_set():
             remaining = start + deadline - time.monotonic()
             msg = bus.recv(timeout=max(remaining, 0.0))
@@ -96,9 +98,9 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
         for out in rig.frames_due(deadline):
             bus.send(out)
         late = time.monotonic() - start - deadline
-        if late > TICK:
+        if late > tick:
             overruns += 1
-            k += int(late / TICK)  # skip ahead instead of bursting
+            k += int(late / tick)  # skip ahead instead of bursting
     return {"overruns": overruns, "frames_handled": handled, "periods": k}
 
 
