@@ -12,7 +12,7 @@ Rules (docs/can-frames.md, "Counter rules"):
 Staleness by time is the caller's job: `last_accepted(frame_type)` gives the receive time of the last accepted frame.
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 from hil.codec.frame_codec import FrameCodec, RejectedFrameError, RejectKind
 from hil.codec.frames import Frame
@@ -46,7 +46,11 @@ class ReceiverCounters:
         return sum(getattr(self, kind.value) for kind in RejectKind)
 
     def as_dict(self) -> dict[str, int]:
-        return asdict(self)
+        # read every cycle for the /health record: dataclasses.asdict (deep copies) costs ~8x more
+        return {name: getattr(self, name) for name in _COUNTER_NAMES}
+
+
+_COUNTER_NAMES = tuple(f.name for f in fields(ReceiverCounters))
 
 
 @dataclass(slots=True)
