@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.energy.friction import stribeck_deflection_kernel
+from hil.energy.friction import lugre_rate_kernel
 from hil.leg.drive import drive_constants, drive_kernel
 from hil.leg.dynamics import chain_constants, coriolis_kernel, cylinder_load, gravity_kernel, mass_matrix_kernel
 from hil.leg.params import GRAVITY, LEG, Leg, Masses
@@ -54,7 +54,7 @@ end-stop contact of the bare piston (c_s/m_t = 8.8e4 s⁻¹ → 32 µs). See doc
 _jit = numba.njit(cache=True, fastmath=False)  # cached: a firmware-sim start costs seconds, not 10+ s of compiling
 _drive = _jit(drive_kernel)
 _valve = _jit(valve_flow_kernel)
-_stribeck = _jit(stribeck_deflection_kernel)
+_lugre_rate = _jit(lugre_rate_kernel)
 _mass = _jit(mass_matrix_kernel)
 _coriolis = _jit(coriolis_kernel)
 _gravity = _jit(gravity_kernel)
@@ -118,14 +118,7 @@ def hdu_forces(y: Array, P: Array, D: Array, out: Array) -> None:
         s, J, H = _drive(y[THETA + i], D[0, i], D[1, i], D[2, i], D[3, i])
         x = s - P[I_L0]
         v = J * y[OMEGA + i]
-        z = y[Z + i]
-        if P[I_S0] > 0.0:
-            # LuGre rate in the paper's normalisation (MODEL.md §2.7): ż = v − |v| z / g(v)
-            g = _stribeck(v, P[I_VS], P[I_FC], P[I_FS], P[I_S0])
-            z_dot = v - abs(v) * z / g
-        else:
-            z_dot = 0.0
-        F_f = P[I_S0] * z + P[I_S1] * z_dot + P[I_S2] * v
+        z_dot, F_f = _lugre_rate(y[Z + i], v, P[I_VS], P[I_FC], P[I_FS], P[I_S0], P[I_S1], P[I_S2])
         if x < 0.0:
             F_stop = -P[I_KS] * x - P[I_CS] * v
         elif x > P[I_L]:

@@ -41,6 +41,22 @@ def lugre_step_kernel(
     return z_next, sigma0 * z_next + sigma1 * z_dot + sigma2 * v
 
 
+def lugre_rate_kernel(
+    z: float, v: float, v_s: float, F_c: float, F_s: float, sigma0: float, sigma1: float, sigma2: float
+) -> tuple[float, float]:
+    """Continuous LuGre for an ODE solver (the plant): (ż, F_f) with ż = v − |v| z / g(v), F_f = σ0 z + σ1 ż + σ2 v.
+
+    Scalar arguments (numba compiles it for the plant's RHS). σ0 = 0 means no bristles: ż = 0.
+    """
+    if sigma0 > 0.0:
+        r = v / v_s  # g(v) inline, as in lugre_step_kernel
+        g = (F_c + (F_s - F_c) * np.exp(-r * r)) / sigma0
+        z_dot = v - abs(v) * z / g
+    else:
+        z_dot = 0.0
+    return z_dot, sigma0 * z + sigma1 * z_dot + sigma2 * v
+
+
 def stribeck_deflection(v: ArrayLike, friction: LuGre = LEG.friction) -> Array:
     """g(v) in m, element-wise."""
     f = friction
