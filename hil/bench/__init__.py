@@ -1,0 +1,107 @@
+"""`hil bench [--quick] [--json]`: measure every headline figure on this machine and write BENCHMARKS.md.
+
+Measures the control loop across processes (firmware-sim and ``hil run`` on udp_multicast in a private network
+namespace) at 100, 500, 1000 and 2000 Hz and the highest rate holding < 0.1 % deadline misses; then each part in
+isolation through its own ``measure()`` (codec, estimator, inference, servo, MCAP, Zenoh, plant, DP). ``--quick``
+(< 2 min): one short run per rate and small sizes; the full run (< 15 min): three longer runs per rate, a bisection
+for the highest rate, and full sizes. Figures are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hil.bench.anchors import can_budget
+from hil.bench.components import measure_components
+from hil.bench.loop import NamespaceError, max_rate, measure_rates
+from hil.bench.report import AIM, machine, markdown, verdict
+from hil.cli import UsageError
+
+RATES = (100.0, 500.0, 1000.0, 2000.0)
+QUICK = {"seconds": 3.0, "repeats": 1, "refinements": 0}
+FULL = {"seconds": 20.0, "repeats": 3, "refinements": 3}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="short runs and small sizes (< 2 min)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--output", type=Path, default=Path("BENCHMARKS.md"), help="markdown file to write")
+    parser.add_argument("--no-write", action="store_true", help="do not write the markdown file")
+    parser.add_argument("--rates", type=float, nargs="+", default=list(RATES), help="control rates, Hz")
+    parser.add_argument("--seconds", type=float, default=None, help="armed seconds per loop run")
+    parser.add_argument("--no-loop", action="store_true", help="skip the cross-process loop")
+
+
+def closing_note(result: dict[str, Any]) -> str:
+    """Whether the aim is reached, and if not, where the time goes and what would reach it."""
+    v = verdict(result)
+    if not v["measured"]:
+        return "The 1 kHz loop was not measured, so the aim (1 kHz, < 0.1 % misses, p99 ≤ 300 µs, compute ≤ 200 µs) "\
+               "is unverified on this machine."  # fmt: skip
+    entry = next(e for e in result["loop"] if e["rate_hz"] == AIM["rate_hz"] and "error" not in e)
+    stages = sorted(entry["stages_us"].items(), key=lambda kv: -kv[1]["p50"])
+    where = ", ".join(f"{k} {v['p50']:.0f} µs" for k, v in stages)
+    failed = [k for k, ok in v["checks"].items() if not ok]
+    if v["reached"]:
+        return f"The aim is reached at 1 kHz on this machine. Per stage (p50): {where}."
+    return (f"The aim is not reached at 1 kHz on this machine ({', '.join(failed)} outside it). Per stage (p50): "
+            f"{where}; the rest of the compute figure is the drain, the send and the /timing record. What would "
+            "reach it: (1) start each cycle on the displacement frame's arrival (the bus receive with the deadline "
+            "as timeout) instead of on a free-running clock, so frame-in → command-out no longer includes up to a "
+            "period of phase between the rig's and the service's schedules; (2) one compiled kernel per cycle for "
+            "the per-HDU arithmetic (filter algebra on the 3 HDUs at once, servo law, energy accounting), leaving "
+            "Python only the frame handling and the records; (3) a CPU the loop has to itself (isolcpus or a "
+            "cgroup with the rig elsewhere), SCHED_FIFO for the cycle thread and a short "
+            "sys.setswitchinterval so the logger and publisher threads cannot hold the GIL for 5 ms.")  # fmt: skip
+
+
+def run(quick: bool, rates: tuple[float, ...], seconds: float | None, loop: bool,
+        progress: Any = sys.stderr) -> dict[str, Any]:  # fmt: skip
+    plan = QUICK if quick else FULL
+    seconds = seconds if seconds is not None else plan["seconds"]
+    started = time.monotonic()
+    result: dict[str, Any] = {"quick": quick, "machine": machine(), "loop_seconds": seconds,
+                              "loop_repeats": plan["repeats"], "loop": [], "loop_status": {}, "can": can_budget()}
+    result["max_rate_hz"] = None
+    result["max_rate"] = {"max_rate_hz": None, "first_failing_hz": None, "miss_limit_pct": 0.1, "refined": []}
+    if loop:
+        print(f"hil bench: control loop at {', '.join(f'{r:g}' for r in rates)} Hz, {seconds:g} s each ...",
+              file=progress, flush=True)  # fmt: skip
+        try:
+            result["loop"] = measure_rates(rates, seconds, plan["repeats"])
+            result["max_rate"] = max_rate(result["loop"], seconds, plan["refinements"])
+            result["max_rate_hz"] = result["max_rate"]["max_rate_hz"]
+        except NamespaceError as exc:
+            result["loop_status"] = {"not_measured": f"no private network namespace ({exc}); udp_multicast is "
+                                                     "never used outside one"}  # fmt: skip
+    else:
+        result["loop_status"] = {"not_measured": "skipped (--no-loop)"}
+    print("hil bench: parts in isolation ...", file=progress, flush=True)
+    result["components"] = measure_components(quick)
+    result["machine_end"] = machine()
+    result["elapsed_s"] = round(time.monotonic() - started, 1)
+    result["verdict"] = verdict(result)
+    result["closing_note"] = closing_note(result)
+    return result
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.seconds is not None and not args.seconds > 0:
+        raise UsageError(f"--seconds {args.seconds}: must be positive")
+    if any(not 5 <= r <= 5000 for r in args.rates):
+        raise UsageError(f"--rates {args.rates}: each must be within 5..5000 Hz (the service's range)")
+    result = run(args.quick, tuple(args.rates), args.seconds, not args.no_loop)
+    command = "hil bench" + (" --quick" if args.quick else "")
+    if not args.no_write:
+        args.output.write_text(markdown(result, command, result["closing_note"]))
+        print(f"hil bench: wrote {args.output}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result, default=str))
+    else:
+        print(result["closing_note"])
+    return 0

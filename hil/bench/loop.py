@@ -1,0 +1,215 @@
+"""The control loop across processes: ``firmware-sim`` and ``hil run`` on python-can ``udp_multicast``.
+
+Both processes run inside a private network namespace made for the run (``ip netns``): its loopback carries the
+multicast group, so nothing leaves the machine (udp_multicast would otherwise send out of eth0). Without permission
+to create a namespace the loop is not measured at all (:class:`NamespaceError`); there is no fallback to the host
+network.
+
+Per rate: the rig at the same frame rate as the control cycle (one displacement frame per cycle), the service armed
+for ``seconds``, and the figures from the service's own ``--summary-json`` (:class:`hil.service.runner.TimingStats`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+GROUP = "239.74.0.1"  # IPv4 multicast group inside the namespace (IPv6 over lo does not deliver here)
+MISS_LIMIT_PCT = 0.1  # the highest rate that "holds" has fewer deadline misses than this
+STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
+
+# Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
+STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy", "ik": "network",
+               "servo": "servo", "write": "encode", "energy": "energy", "publish": "MCAP + telemetry"}  # fmt: skip
+
+
+class NamespaceError(Exception):
+    """A private network namespace could not be made: the cross-process loop is not measured."""
+
+
+def _ip(*args: str) -> None:
+    proc = subprocess.run(["ip", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NamespaceError(f"`ip {' '.join(args)}` failed: {proc.stderr.strip() or proc.returncode}")
+
+
+@contextmanager
+def private_network() -> Iterator[str]:
+    """A network namespace with only ``lo`` up and 239.0.0.0/8 routed to it; deleted afterwards."""
+    name = f"eiknn-bench-{os.getpid()}"
+    try:
+        _ip("netns", "add", name)
+    except FileNotFoundError:
+        raise NamespaceError("the `ip` command (iproute2) is not installed") from None
+    try:
+        _ip("netns", "exec", name, "ip", "link", "set", "lo", "up")
+        _ip("netns", "exec", name, "ip", "route", "add", "239.0.0.0/8", "dev", "lo")
+        yield name
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+def service_config(rate_hz: float, log_dir: Path, zenoh_port: int) -> str:
+    """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on."""
+    return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
+            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n\n"
+            f"[estimator]\nmax_age_s = {max(0.005, 2.0 / rate_hz):g}\n\n"  # the config needs ≥ 2 periods
+            f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
+            f'[telemetry]\nenabled = true\nlisten = ["tcp/127.0.0.1:{zenoh_port}"]\n')  # fmt: skip
+
+
+def _in_netns(netns: str, argv: list[str]) -> list[str]:
+    return ["ip", "netns", "exec", netns, *argv]
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path) -> dict[str, Any]:
+    """One run at ``rate_hz``: the loop entry (see :func:`loop_entry`) plus the raw summary."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    config = workdir / f"service-{rate_hz:g}.toml"
+    config.write_text(service_config(rate_hz, workdir / "logs", 17447))
+    summary_path = workdir / f"summary-{rate_hz:g}.json"
+    rig_log = (workdir / f"firmware-{rate_hz:g}.log").open("w+b")
+    svc_log = (workdir / f"service-{rate_hz:g}.log").open("w+b")
+    py = sys.executable
+    rig = subprocess.Popen(_in_netns(netns, [py, "-m", "firmware_sim.main", "--interface", "udp_multicast",
+                                             "--channel", GROUP, "--rate", f"{rate_hz:g}"]),
+                           stdout=rig_log, stderr=subprocess.STDOUT)  # fmt: skip
+    try:
+        _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
+        argv = [py, "-m", "hil.cli", "run", "--config", str(config), "--arm", "--seconds", f"{seconds:g}",
+                "--summary-json", str(summary_path), "--log-level", "WARNING"]
+        svc = subprocess.run(_in_netns(netns, argv), stdout=svc_log, stderr=subprocess.STDOUT,
+                             timeout=STARTUP_TIMEOUT_S + seconds + 30)
+    finally:
+        _stop(rig)
+        rig_log.close()
+    svc_log.seek(0)
+    tail = svc_log.read()[-2000:].decode(errors="replace")
+    svc_log.close()
+    if svc.returncode != 0 or not summary_path.exists():
+        raise RuntimeError(f"hil run at {rate_hz:g} Hz exited {svc.returncode}: {tail}")
+    summary = json.loads(summary_path.read_text())
+    return {**loop_entry(rate_hz, seconds, summary), "summary": summary}
+
+
+def _wait_for(proc: subprocess.Popen[bytes], log: Any, marker: bytes, timeout: float) -> None:
+    """Poll the process's log for ``marker`` (the rig prints it once its bus is open)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        log.seek(0)
+        if marker in log.read():
+            return
+        if proc.poll() is not None:
+            log.seek(0)
+            raise RuntimeError(f"firmware-sim exited {proc.returncode}: {log.read()[-2000:].decode(errors='replace')}")
+        time.sleep(0.05)
+    raise RuntimeError(f"firmware-sim did not start within {timeout:g} s")
+
+
+def loop_entry(rate_hz: float, seconds: float, summary: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one run, from ``hil run --summary-json``: what ``hil bench --json`` lists under ``loop``."""
+    timing = summary["timing"]
+    cycles = max(int(timing["cycles"]), 1)
+
+    def pct(d: dict[str, float], keys: tuple[str, ...] = ("p50", "p99", "max")) -> dict[str, float]:
+        return {k: round(float(d[k]), 1) for k in keys}
+
+    frames = summary.get("frames", {})
+    rejected = summary.get("rejected", {})
+    return {
+        "rate_hz": rate_hz,
+        "achieved_hz": round(cycles / seconds, 1),
+        "cycles": cycles,
+        "deadline_misses": int(timing["overruns"]),
+        "deadline_miss_pct": round(100.0 * timing["overruns"] / cycles, 3),
+        "latency_us": pct(timing["latency_us"]),
+        "compute_us": pct(timing["compute_us"], ("p50", "p99")),
+        "jitter_us": pct(timing["jitter_us"]),
+        "stages_us": {STAGE_NAMES.get(k, k): pct(v, ("p50", "p99")) for k, v in timing["stages_us"].items()},
+        "frames_received": frames.get("received"),
+        "own_frames_received": rejected.get("unknown_id"),  # udp_multicast delivers each bus its own frames
+        "state": summary.get("state_before_stop"),
+        "fault": summary.get("fault"),
+    }
+
+
+def median_entry(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Repeated runs at one rate folded into one entry: the median of each figure (the machine is shared and
+    noisy); the per-run miss percentages stay beside it. State and fault are those of the worst run."""
+
+    def fold(values: list[Any]) -> Any:
+        if isinstance(values[0], dict):
+            return {k: fold([v[k] for v in values]) for k in values[0] if all(k in v for v in values)}
+        if isinstance(values[0], (int, float)) and not isinstance(values[0], bool):
+            return round(float(statistics.median(values)), 3)
+        return values[0]
+
+    worst = max(runs, key=lambda e: e["deadline_miss_pct"])
+    figures = [{k: v for k, v in e.items() if k != "summary"} for e in runs]
+    return {**fold(figures), "rate_hz": runs[0]["rate_hz"], "state": worst["state"], "fault": worst["fault"],
+            "runs": len(runs), "deadline_miss_pct_runs": [e["deadline_miss_pct"] for e in runs]}  # fmt: skip
+
+
+def measure_rates(rates: tuple[float, ...], seconds: float, repeats: int = 1,
+                  workdir: Path | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Every rate ``repeats`` times in one namespace, one run after the other; one median entry per rate."""
+    with tempfile.TemporaryDirectory(prefix="eiknn-bench-") as tmp, private_network() as netns:
+        where = workdir or Path(tmp)
+        out = []
+        for rate in rates:
+            try:
+                out.append(median_entry([run_rate(netns, rate, seconds, where) for _ in range(repeats)]))
+            except (RuntimeError, subprocess.TimeoutExpired) as exc:  # one rate failing keeps the others
+                out.append({"rate_hz": rate, "error": str(exc)[-600:]})
+        return out
+
+
+def holds(entry: dict[str, Any]) -> bool:
+    """The run kept up: misses below the limit, nearly every cycle ran, and no fault."""
+    if "error" in entry:
+        return False
+    return (entry["deadline_miss_pct"] < MISS_LIMIT_PCT and entry["achieved_hz"] >= 0.99 * entry["rate_hz"]
+            and entry["fault"] is None)  # fmt: skip
+
+
+def max_rate(measured: list[dict[str, Any]], seconds: float, refinements: int) -> dict[str, Any]:
+    """The highest rate that holds: the best measured one, then bisection towards the first that did not."""
+    ok = [e["rate_hz"] for e in measured if holds(e)]
+    bad = [e["rate_hz"] for e in measured if not holds(e)]
+    lo = max(ok) if ok else None
+    hi = min((r for r in bad if lo is None or r > lo), default=None)
+    tried: list[dict[str, Any]] = []
+    if lo is not None and hi is not None and refinements > 0:
+        with tempfile.TemporaryDirectory(prefix="eiknn-bench-") as tmp, private_network() as netns:
+            for _ in range(refinements):
+                mid = round((lo + hi) / 2 / 10) * 10
+                if mid in (lo, hi):
+                    break
+                try:
+                    entry = run_rate(netns, mid, seconds, Path(tmp))
+                except (RuntimeError, subprocess.TimeoutExpired) as exc:
+                    entry = {"rate_hz": mid, "error": str(exc)[-600:], "achieved_hz": None, "deadline_miss_pct": None}
+                tried.append(entry)
+                lo, hi = (mid, hi) if holds(entry) else (lo, mid)
+    return {"max_rate_hz": lo, "first_failing_hz": hi, "miss_limit_pct": MISS_LIMIT_PCT,
+            "refined": [{k: e[k] for k in ("rate_hz", "achieved_hz", "deadline_miss_pct")} for e in tried]}  # fmt: skip

@@ -1,0 +1,156 @@
+"""BENCHMARKS.md from one ``hil bench`` result: the machine, the command, the figures beside the anchors, and where
+the time of a cycle goes."""
+
+from __future__ import annotations
+
+import os
+import platform
+from typing import Any
+
+import numpy as np
+
+from hil.bench.anchors import PAPER_RATE_HZ, ROS2_CONTROL_DEFAULT_HZ
+
+AIM = {"rate_hz": 1000.0, "miss_pct": 0.1, "latency_p99_us": 300.0, "compute_us": 200.0}
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on: CPU, cores this process may use, kernel, Python, load."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": len(os.sched_getaffinity(0)), "kernel": platform.release(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "load_average": [round(x, 2) for x in os.getloadavg()]}  # fmt: skip
+
+
+def _f(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:,.{digits}f}"
+    return str(value)
+
+
+def _get(d: dict[str, Any], *path: str) -> Any:
+    for key in path:
+        if not isinstance(d, dict) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
+def verdict(result: dict[str, Any]) -> dict[str, Any]:
+    """Is the aim (1 kHz, < 0.1 % misses, p99 latency ≤ 300 µs, compute ≤ 200 µs) reached at 1 kHz?"""
+    entry = next((e for e in result.get("loop", []) if e["rate_hz"] == AIM["rate_hz"] and "error" not in e), None)
+    if entry is None:
+        return {"measured": False}
+    checks = {"deadline_miss_pct": entry["deadline_miss_pct"] < AIM["miss_pct"],
+              "latency_p99_us": entry["latency_us"]["p99"] <= AIM["latency_p99_us"],
+              "compute_p50_us": entry["compute_us"]["p50"] <= AIM["compute_us"]}  # fmt: skip
+    return {"measured": True, "reached": all(checks.values()), "checks": checks}
+
+
+def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
+    m, comp = result["machine"], result["components"]
+    lines = ["# Benchmarks", "",
+             "Written by `hil bench` (measured on this machine; rerun it to refresh). Benchmarks are not tests: the "
+             "test suite asserts no timing.", "",
+             f"- Command: `{command}` ({result['elapsed_s']:.0f} s)",
+             f"- Machine: {m['cpu']}, {m['cores']} cores, Linux {m['kernel']}, Python {m['python']}, numpy "
+             f"{m['numpy']}; load average {m['load_average']} at the start, {result['machine_end']['load_average']} "
+             "at the end (a shared machine: figures are medians of repeated runs where stated, and noisy)", ""]
+
+    lines += ["## Control loop across processes", ""]
+    if "not_measured" in result.get("loop_status", {}):
+        lines += [f"Not measured: {result['loop_status']['not_measured']}", ""]
+    else:
+        lines += [f"firmware-sim and `hil run` as two processes on python-can `udp_multicast` inside a private network "
+                  f"namespace (nothing leaves the machine), the rig's frame rate = the control rate, "
+                  f"{result['loop_seconds']:g} s armed per run, median of {result['loop_repeats']} run(s) per rate. "
+                  "Latency: kernel receive time of the newest feedback frame → the command sent. Compute: drain, "
+                  "cycle, send and publish of one cycle.", "",
+                  "| rate Hz | achieved Hz | misses % (runs) | latency p50 / p99 / max µs | compute p50 / p99 µs | "
+                  "state |", "|---|---|---|---|---|---|"]  # fmt: skip
+        for e in result["loop"]:
+            if "error" in e:
+                lines.append(f"| {e['rate_hz']:g} | failed: {e['error'][-200:]!r} | | | | |")
+                continue
+            lat, cpu = e["latency_us"], e["compute_us"]
+            lines.append(f"| {e['rate_hz']:g} | {_f(e['achieved_hz'])} | {_f(e['deadline_miss_pct'], 3)} "
+                         f"({', '.join(_f(x, 2) for x in e['deadline_miss_pct_runs'])}) | "
+                         f"{_f(lat['p50'])} / {_f(lat['p99'])} / {_f(lat['max'])} | {_f(cpu['p50'])} / "
+                         f"{_f(cpu['p99'])} | {e['state']}{' (' + e['fault'] + ')' if e['fault'] else ''} |")
+        mr = result["max_rate"]
+        lines += ["", f"Highest rate holding < {mr['miss_limit_pct']:g} % deadline misses (and ≥ 99 % of the cycles, "
+                  f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
+                  + (f" (first failing: {_f(mr['first_failing_hz'], 0)} Hz)" if mr["first_failing_hz"] else "")
+                  + (f"; bisection runs: {mr['refined']}" if mr["refined"] else ""), ""]  # fmt: skip
+        lines += ["### Where a cycle's time goes (p50 / p99 µs per stage)", ""]
+        ran = [e for e in result["loop"] if "error" not in e]
+        stages = list(ran[0]["stages_us"]) if ran else []
+        lines += ["| stage | " + " | ".join(f"{e['rate_hz']:g} Hz" for e in ran) + " |", "|---|" + "---|" * len(ran)]
+        for s in stages:
+            lines.append(f"| {s} | " + " | ".join(
+                f"{_f(_get(e, 'stages_us', s, 'p50'))} / {_f(_get(e, 'stages_us', s, 'p99'))}" for e in ran) + " |")
+        lines.append("| own frames received per cycle (udp_multicast echo, unknown_id) | " + " | ".join(
+            _f((e.get("own_frames_received") or 0) / max(e["cycles"], 1), 2) for e in ran) + " |")
+        lines.append("")
+
+    inf, dp, plant = comp["inference"], comp["dp"], comp["plant"]
+    mcap, zen, can = comp["mcap"], comp["zenoh"], result["can"]
+    loop_1k = next((e for e in result.get("loop", []) if e["rate_hz"] == 1000.0 and "error" not in e), None)
+    lines += ["## Figures beside the anchors", "", "| figure | measured | anchor |", "|---|---|---|"]
+    lines += [
+        f"| control rate | {_f(_get(result, 'max_rate', 'max_rate_hz'), 0)} Hz highest holding < 0.1 % misses | "
+        f"paper: {PAPER_RATE_HZ:g} Hz; ros2_control default: {ROS2_CONTROL_DEFAULT_HZ:g} Hz; aim: 1,000 Hz |",
+        f"| CAN bus | {can['frames_per_cycle']} frames per cycle ({', '.join(can['per_cycle_frames'])}) + "
+        f"{can['fixed_frames_per_s']:g} frames/s heartbeat and status: {can['load_at_1khz_pct']:g} % of the bus at "
+        f"1 kHz | classic CAN 1 Mbit/s ≈ {can['bus_frames_per_s']:,} frames/s → at most "
+        f"{can['max_rate_hz']:,} Hz |",
+        f"| frame in → command out p99 (1 kHz) | {_f(_get(loop_1k or {}, 'latency_us', 'p99'))} µs | aim ≤ 300 µs |",
+        f"| compute per cycle p50 / p99 (1 kHz) | {_f(_get(loop_1k or {}, 'compute_us', 'p50'))} / "
+        f"{_f(_get(loop_1k or {}, 'compute_us', 'p99'))} µs | aim ≤ 200 µs |",
+    ]  # fmt: skip
+    if "not_measured" in inf:
+        lines.append(f"| single-sample inference | not measured: {inf['not_measured']} | — |")
+    else:
+        lines += [
+            f"| inference, shipped (`EiknnSolver.step`, compiled) | exact {_f(inf['step_exact']['median_us'], 2)} µs, "
+            f"network {_f(inf['step_network']['median_us'], 2)} µs median | torch eager "
+            f"{_f(inf['torch_eager']['median_us'], 2)} µs, numpy {_f(inf['numpy_predict']['median_us'], 2)} µs "
+            "(same weights) |",
+            f"| label generation / training (recorded when the shipped model was made) | "
+            f"{inf['label_generation']['seconds']:g} s for {inf['label_generation']['trajectories']} trajectories "
+            f"({inf['label_generation']['samples']} samples) / {_f(inf['training_s'])} s, "
+            f"{inf['training_epochs']} epochs | — |",
+        ]  # fmt: skip
+    if "not_measured" in dp:
+        lines.append(f"| DP per trajectory | not measured: {dp['not_measured']} | — |")
+    else:
+        sizes = [k.split("_")[2] for k in dp if k.startswith("n_theta_") and k.endswith("_s") and "cpu" not in k]
+        lines.append("| DP per 2 s trajectory (N = 125) | " + ", ".join(
+            f"N_θ {n}: {_f(dp[f'n_theta_{n}_s'], 3)} s" for n in sizes) + f" ({dp['threads']:g} threads) | — |")
+    if "not_measured" not in plant:
+        lines.append(f"| plant real-time factor | plant {_f(plant['plant_realtime_factor'])}×, whole rig "
+                     f"{_f(plant['rig_realtime_factor'])}× ({plant['rig_us_per_1ms_period']:.0f} µs per 1 ms) | "
+                     "> 1 is real time |")  # fmt: skip
+    if "not_measured" not in mcap:
+        lines.append(f"| MCAP write per cycle (7 records) | submit p50 {_f(mcap['submit_p50_us'], 2)} µs, p99 "
+                     f"{_f(mcap['submit_p99_us'], 2)} µs per record on the cycle's thread → ≈ "
+                     f"{_f(7 * mcap['submit_p50_us'], 1)} µs per cycle; {mcap['bytes_per_message']:.0f} B per record "
+                     "on disk (writer thread) | — |")  # fmt: skip
+    if "not_measured" not in zen:
+        lines.append(f"| Zenoh publish per message | submit p50 {_f(zen['submit_p50_us'], 2)} µs, p99 "
+                     f"{_f(zen['submit_p99_us'], 2)} µs (latest-value hand-off; the put runs on the publisher thread) "
+                     "| — |")  # fmt: skip
+    lines.append("")
+    lines += ["## Parts in isolation", "", "| part | figures |", "|---|---|"]
+    for name, figures in comp.items():
+        flat = {k: v for k, v in figures.items() if not isinstance(v, dict)}
+        lines.append(f"| {name} | " + ", ".join(f"{k} {_f(v, 2)}" for k, v in flat.items()) + " |")
+    lines += ["", "## Verdict and closing note", "", closing_note, ""]
+    return "\n".join(lines)
