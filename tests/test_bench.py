@@ -1,0 +1,89 @@
+"""`hil bench` plumbing: the JSON shape, the markdown, the loop entry from a service summary, the rate search, the
+CAN budget. No timing is asserted (benchmarks are not tests)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+
+import pytest
+
+from hil.bench import closing_note, run
+from hil.bench.anchors import can_budget
+from hil.bench.loop import holds, loop_entry, max_rate, median_entry, private_network
+from hil.bench.report import markdown
+from hil.cli import main as cli_main
+
+
+def _summary(cycles: int, overruns: int, fault: str | None = None) -> dict:
+    pct = {"p50": 100.0, "p99": 200.0, "max": 300.0}
+    return {"timing": {"cycles": cycles, "overruns": overruns, "latency_us": pct, "compute_us": pct,
+                       "jitter_us": pct, "stages_us": {"read": pct, "ik": pct, "publish": pct}},
+            "frames": {"received": 3 * cycles}, "rejected": {"unknown_id": cycles},
+            "state_before_stop": "active", "fault": fault}  # fmt: skip
+
+
+def test_loop_entry_from_a_service_summary() -> None:
+    e = loop_entry(1000.0, 2.0, _summary(2000, 3))
+    assert e["achieved_hz"] == 1000.0 and e["deadline_miss_pct"] == 0.15
+    assert set(e["latency_us"]) == {"p50", "p99", "max"} and set(e["compute_us"]) == {"p50", "p99"}
+    assert set(e["stages_us"]) == {"receive/decode", "network", "MCAP + telemetry"}
+    assert not holds(e)  # 0.15 % misses
+    assert holds(loop_entry(1000.0, 2.0, _summary(2000, 1)))
+    assert not holds(loop_entry(1000.0, 2.0, _summary(2000, 0, fault="stale_feedback")))
+    assert not holds(loop_entry(1000.0, 2.0, _summary(1500, 0)))  # a quarter of the cycles never ran
+
+
+def test_median_of_repeats_and_rate_search_without_refinement() -> None:
+    runs = [loop_entry(500.0, 1.0, _summary(500, k)) for k in (0, 5, 1)]
+    m = median_entry(runs)
+    assert m["deadline_misses"] == 1 and m["deadline_miss_pct_runs"] == [0.0, 1.0, 0.2] and m["runs"] == 3
+    measured = [loop_entry(r, 1.0, _summary(int(r), 0 if r < 2000 else int(r))) for r in (100.0, 1000.0, 2000.0)]
+    assert max_rate(measured, 1.0, refinements=0)["max_rate_hz"] == 1000.0
+    assert max_rate(measured, 1.0, refinements=0)["first_failing_hz"] == 2000.0
+
+
+def test_can_budget_is_the_bus_over_the_frames_per_cycle() -> None:
+    can = can_budget()
+    assert can["frames_per_cycle"] == 4 and "VALVE_CMD" in can["per_cycle_frames"]
+    assert math.isclose(can["bus_frames_per_s"], 8696, abs_tol=1)
+    assert can["max_rate_hz"] == round((can["bus_frames_per_s"] - can["fixed_frames_per_s"]) / 4)
+
+
+def test_quick_without_loop_gives_the_json_and_the_markdown(tmp_path, capsys) -> None:
+    out = tmp_path / "BENCHMARKS.md"
+    assert cli_main(["bench", "--quick", "--json", "--no-loop", "--output", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["loop"] == [] and "max_rate_hz" in result and "not_measured" in result["loop_status"]
+    for part in ("codec", "estimator", "servo", "mcap", "zenoh", "plant", "dp", "inference"):
+        assert part in result["components"]
+    text = out.read_text()
+    assert "hil bench --quick" in text and "ros2_control" in text and "8,696" in text and "Not measured" in text
+
+
+def test_markdown_and_note_with_a_loop_that_misses_the_aim() -> None:
+    result = run(True, (), None, loop=False)
+    result["loop"] = [median_entry([loop_entry(1000.0, 1.0, _summary(1000, 5))])]
+    result["loop_status"] = {}
+    note = closing_note(result)
+    assert "not reached" in note and "receive/decode 100" in note
+    text = markdown(result, "hil bench --quick", note)
+    assert "| 1000 | 1,000.0 | 0.500" in text and "Where a cycle's time goes" in text
+
+
+def test_bad_arguments_are_usage_errors(capsys) -> None:
+    assert cli_main(["bench", "--seconds", "0", "--no-write"]) == 2
+    assert cli_main(["bench", "--rates", "1", "--no-write"]) == 2
+
+
+@pytest.mark.skipif(shutil.which("ip") is None, reason="iproute2 not installed")
+def test_private_network_is_removed_afterwards() -> None:
+    try:
+        with private_network() as name:
+            listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+            assert name in listed
+    except Exception as exc:  # no permission here: the bench reports "not measured" in that case
+        pytest.skip(f"no network namespace: {exc}")
+    assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
