@@ -135,12 +135,15 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  faults: FaultSchedule | None = None, logger: McapLogger | None = None,
                  telemetry: TelemetryPublisher | None = None, arm: bool = True,
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
-                 theta0: np.ndarray | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
-    """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock."""
+                 theta0: np.ndarray | None = None,
+                 controller: Controller | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+    """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
+    ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
+    (re-arm it, say); None builds one here."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    controller = build_controller(config)
+    controller = build_controller(config) if controller is None else controller
     theta0 = joint_angle(HOME_DISPLACEMENT + LEG.limits.L0) if theta0 is None else theta0
     rig = Rig(theta0, firmware or FirmwareConfig(), faults=faults)
     stepper = LockstepRig(rig, bus_rig)

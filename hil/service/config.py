@@ -20,6 +20,7 @@ from typing import Any
 
 import can
 
+from hil.leg.params import LEG
 from hil.service.estimator import EstimatorSettings
 from hil.service.lifecycle import LifecycleSettings
 from hil.service.mcap_log import LogSettings
@@ -48,6 +49,7 @@ class ControlSettings:
     stale_periods: int = 1  # null command within 2 periods of the feedback going stale
     invalid_count: int = 5
     invalid_window_s: float = 0.1
+    following_error: float = LifecycleSettings.following_error_m  # m, |s_ref − ŝ| beyond which commanding stops
     mode: str = "exact"  # EIKNN "exact": network picks θ1, IK case 1 closes the foot exactly; "network": pure NN
 
     @property
@@ -86,7 +88,9 @@ class Config:
     @property
     def lifecycle(self) -> LifecycleSettings:
         c = self.control
-        return LifecycleSettings(c.stale_periods, c.invalid_count, c.invalid_window_s)
+        # a zero-order-held setpoint may lead the estimate by one period at full speed (the paper's 5 Hz: 20 mm)
+        following = max(c.following_error, LEG.limits.v_max * c.period)
+        return LifecycleSettings(c.stale_periods, c.invalid_count, c.invalid_window_s, following)
 
 
 # --- field checks: each returns the converted value or raises _NotAllowedError(what is allowed) ---------------
@@ -206,7 +210,7 @@ def _section(name: str, table: Any, spec: Mapping[str, Check | type[_Path]], bas
 _BUS = {"interface": _interface, "channel": _channel, "bitrate": _positive(integer=True),
         "receive_own_messages": _bool}
 _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(1, None, integer=True),
-            "invalid_burst": None, "mode": _choice("exact", "network")}
+            "invalid_burst": None, "following_error": _positive(), "mode": _choice("exact", "network")}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}

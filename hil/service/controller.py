@@ -56,6 +56,10 @@ Array = NDArray[np.float64]
 
 HEARTBEAT_PERIOD = 0.01  # s, the DBC's cycle time of CTRL_HEARTBEAT
 BOOTING_FOR = 0.5  # s the heartbeat carries the Booting flag after start (restart detection on the rig)
+# A reading that stays bit-identical while the commanded flow should have moved the piston this far means the loop
+# does not move what it measures (a stuck sensor, a blocked or saturated valve): sensor noise alone changes a live
+# reading every few frames, and 20 quanta is far above what a valve null leaks.
+STUCK_MOTION_QUANTA = 20
 # Frame integrity failures count towards the invalid-frame burst; frames of other nodes (unknown ids) do not.
 INTEGRITY_REJECTIONS = frozenset(
     {RejectKind.WRONG_LENGTH, RejectKind.BAD_CHECKSUM, RejectKind.OUT_OF_RANGE, RejectKind.REPEATED_COUNTER}
@@ -135,6 +139,11 @@ class Controller:
         self.cmd_counter = RollingCounter(CODEC.layout(ValveCommand).counter_modulus)
         self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
         self.feedback = Feedback()
+        self._quantum = quantum
+        self._v_cmd = np.zeros(3)  # m/s of motion the servo asked for (0 when the valves are at null)
+        self._unchanged_motion = np.zeros(3)  # m the pistons should have moved since each reading last changed
+        self._dx_last: Array | None = None
+        self._dx_last_t = 0.0
         self.cycle = 0
         self.t0: float | None = None
         self._next_heartbeat = -np.inf
@@ -146,6 +155,10 @@ class Controller:
         self.clamped_cycles = 0
         self.invalid_by_kind: dict[str, int] = {}
         self.can_ok, self.can_detail = True, ""
+        self.logging_ok, self.log_dropped, self.telemetry_dropped = True, 0, 0
+        self.following_error = 0.0  # m, this cycle's largest |s_ref − ŝ| while commanding
+        self._firmware_restarts = 0  # the receiver's count of Booting rising edges already acted on
+        self._firmware_restarted = False  # a restart seen; cleared once the firmware stops saying Booting
         self._accounted_to: float | None = None
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
         X0 = trajectory.start
@@ -175,6 +188,10 @@ class Controller:
         """The shell reports bus errors / interface down (a fault while it lasts)."""
         self.can_ok, self.can_detail = ok, detail
 
+    def set_output_status(self, logging_ok: bool, log_dropped: int, telemetry_dropped: int) -> None:
+        """The shell reports its logger and publisher (health only: never a fault)."""
+        self.logging_ok, self.log_dropped, self.telemetry_dropped = logging_ok, log_dropped, telemetry_dropped
+
     # ---- the cycle -----------------------------------------------------------------------------------------
     def step(self, now: float, frames: Iterable[tuple[int, bytes, float]]) -> CycleOutput:
         """One cycle at time ``now`` (s, monotonic) with the frames received since the last one."""
@@ -186,7 +203,10 @@ class Controller:
         t_read = clock()
 
         fb = self.feedback
-        pressures_ok = self._pressures_fresh(now)
+        firmware = fb.firmware
+        # FaultSensor without a displacement fault bit is a pressure transducer: degrade to nominal pressures (the
+        # position loop does not need them); a displacement fault makes that HDU stale, which faults below
+        pressures_ok = self._pressures_fresh(now) and not (firmware is not None and firmware.fault_sensor)
         est = self._estimate(now, pressures_ok)
         t_est = clock()
 
@@ -197,21 +217,33 @@ class Controller:
                                  fb.p1, fb.p2, np.full(3, pressures_ok), self.period)  # fmt: skip
         t_servo = clock()
 
-        firmware = fb.firmware
         firmware_fault = firmware is not None and (
-            firmware.state == FirmwareState.FAULT or firmware.fault_sensor or firmware.fault_over_pressure
+            firmware.state == FirmwareState.FAULT or firmware.fault_over_pressure
             or (firmware.fault_cmd_timeout and self.lifecycle.state is State.ACTIVE)
         )  # fmt: skip
+        restarts = self.receiver.counters.sender_restarts
+        if restarts != self._firmware_restarts:  # its valves went to null and its state is unknown: never resume
+            self._firmware_restarts, self._firmware_restarted = restarts, True
+        elif self._firmware_restarted and firmware is not None and not firmware.booting:
+            self._firmware_restarted = False  # booted: a re-arm may now be granted
+        following = float(np.max(np.abs(x_ref - est.positions))) if self.lifecycle.commands_allowed else 0.0
+        self.following_error = following if np.isfinite(following) else 0.0
         sensors_ready = all(h.initialised for h in self.estimator.hdus)
         state = self.lifecycle.update(Observations(
             t=now - self.t0, sensors_ready=sensors_ready, stale=bool(est.stale.any()), invalid_frames=invalid,
-            firmware_fault=bool(firmware_fault), output_ok=output_ok and out.finite, can_ok=self.can_ok,
+            firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
+            following_error=self.following_error, motion_mismatch=self.motion_mismatch,
+            output_ok=output_ok and out.finite,
+            can_ok=self.can_ok, logging_ok=self.logging_ok, pressures_ok=pressures_ok,
             detail=self.can_detail if not self.can_ok else "",
         ))  # fmt: skip
         active = self.lifecycle.commands_allowed
         if not active:
             self.servo.reset()
             self._approach = self._motion_t0 = None
+        # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
+        v_move = out.v_star - out.integral
+        self._v_cmd = np.where(np.isfinite(v_move), v_move, 0.0) if active else np.zeros(3)
         u = tuple(float(x) for x in out.u) if active else NULL_COMMAND
         sent = self._frames(active, u, now)
         t_write = clock()
@@ -236,6 +268,7 @@ class Controller:
                 invalid += kind in INTEGRITY_REJECTIONS
             elif isinstance(frame, HduDisplacement):
                 fb.dx, fb.dx_time = np.asarray(frame.dx, dtype=float), t
+                self._check_frozen(fb.dx, t)
                 fb.sensor_fault = np.asarray(frame.sensor_fault, dtype=bool)
                 fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault))
             elif isinstance(frame, CapPressures):
@@ -267,6 +300,17 @@ class Controller:
         if now > t:  # the frame is older than the cycle: extrapolate to now (the filter state is left alone)
             est = replace(est, positions=est.positions + est.velocities * (now - t))
         return est
+
+    def _check_frozen(self, dx: Array, t: float) -> None:
+        """Accumulate the motion the valves commanded since each HDU's reading last changed."""
+        if self._dx_last is not None:
+            moved = np.abs(self._v_cmd) * max(t - self._dx_last_t, 0.0)
+            self._unchanged_motion = np.where(dx == self._dx_last, self._unchanged_motion + moved, 0.0)
+        self._dx_last, self._dx_last_t = dx, t
+
+    @property
+    def motion_mismatch(self) -> bool:
+        return bool(np.any(self._unchanged_motion > STUCK_MOTION_QUANTA * self._quantum))
 
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
@@ -358,6 +402,10 @@ class Controller:
             "/energy": {**base, **energy},
             "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
                         "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
-                        "degraded": lc.degraded, "clamped_cycles": self.clamped_cycles},
+                        "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),
+                        "log_dropped": self.log_dropped, "telemetry_dropped": self.telemetry_dropped,
+                        "spikes_rejected": [h.counters.rejected for h in self.estimator.hdus],
+                        "following_error": self.following_error,
+                        "clamped_cycles": self.clamped_cycles},
         }  # fmt: skip
 

@@ -13,9 +13,15 @@
 - *stopping*: shutdown; valves null; terminal.
 
 A fault is raised by stale feedback for more than ``stale_periods`` consecutive cycles, a burst of at least
-``invalid_count`` invalid frames within ``invalid_window_s``, the firmware's fault flag, a network/setpoint output
-outside limits or not finite, or a CAN error (interface down, bus-off). A logging failure is *not* a fault: it only
-marks the health ``degraded`` (energy records would be lost, the leg is still safe).
+``invalid_count`` invalid frames within ``invalid_window_s``, the firmware's fault flag, a firmware restart (its
+Booting flag rose again: the rig's state is unknown until an operator re-arms), a motion mismatch (a displacement
+reading unchanged while the commanded flow should have moved the piston by many quanta: a stuck sensor, a blocked or
+saturated valve), a following error
+(setpoint minus estimate) beyond ``following_error_m`` while commanding (a saturated valve or a failing sensor: the
+loop no longer controls what it measures), a network/setpoint output outside limits or not finite, or a CAN error
+(interface down, bus-off). A logging failure or failed pressure sensors are *not* faults: they only mark the
+health ``degraded`` with their cause (energy records would be lost or the measured-power term unknown; the leg is
+still safe).
 
 Pure: :meth:`Lifecycle.update` takes one cycle's :class:`Observations` and returns the state; every transition is
 appended to :attr:`Lifecycle.events` as a dict for the log.
@@ -43,6 +49,9 @@ class FaultReason(enum.Enum):
     FIRMWARE_FAULT = "firmware_fault"
     OUTPUT_INVALID = "output_invalid"
     CAN_ERROR = "can_error"
+    FIRMWARE_RESTART = "firmware_restart"
+    FOLLOWING_ERROR = "following_error"
+    MOTION_MISMATCH = "motion_mismatch"
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,7 @@ class LifecycleSettings:
     stale_periods: int = 3  # consecutive stale cycles tolerated; one more faults
     invalid_count: int = 5  # invalid frames ...
     invalid_window_s: float = 0.1  # ... within this window fault
+    following_error_m: float = 0.002  # m, |s_ref − ŝ| of any HDU; normal peaks: 0.2 mm (Table 8), 0.74 mm (random)
 
 
 @dataclass(frozen=True)
@@ -63,7 +73,11 @@ class Observations:
     firmware_fault: bool = False  # the firmware's status frame reports a fault
     output_ok: bool = True  # network output / setpoints finite and within limits
     can_ok: bool = True  # interface up, no bus error
+    firmware_restarted: bool = False  # the firmware rebooted since commands were last allowed (Booting still set)
+    following_error: float = 0.0  # m, largest |s_ref − ŝ| over the HDUs this cycle (0 when not commanding)
+    motion_mismatch: bool = False  # a displacement reading did not change while the valve should have moved it
     logging_ok: bool = True  # the MCAP logger keeps up (health only)
+    pressures_ok: bool = True  # chamber pressures valid (health only: the servo uses nominal pressures)
     detail: str = ""  # free text copied into a fault event (e.g. the CAN error message)
 
 
@@ -77,7 +91,7 @@ class Lifecycle:
         self.state = State.STARTING
         self.fault: FaultReason | None = None
         self.fault_detail = ""
-        self.degraded = False
+        self.degraded_causes: tuple[str, ...] = ()  # "logging", "pressures": health says what is degraded
         self.events: list[dict[str, Any]] = []
         self._armed = False
         self._rearm_requested = False
@@ -90,6 +104,10 @@ class Lifecycle:
     def commands_allowed(self) -> bool:
         """True only in ``active``: everywhere else the shell sends the valves' null command."""
         return self.state is State.ACTIVE
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.degraded_causes)
 
     @property
     def armed(self) -> bool:
@@ -147,20 +165,28 @@ class Lifecycle:
             reasons.append(FaultReason.CAN_ERROR)
         if obs.firmware_fault:
             reasons.append(FaultReason.FIRMWARE_FAULT)
+        if obs.firmware_restarted and not starting:
+            reasons.append(FaultReason.FIRMWARE_RESTART)
         if invalid >= self.settings.invalid_count:
             reasons.append(FaultReason.INVALID_FRAMES)
         if self._stale_cycles > self.settings.stale_periods:
             reasons.append(FaultReason.STALE_FEEDBACK)
         if not obs.output_ok and not starting:
             reasons.append(FaultReason.OUTPUT_INVALID)
+        if obs.motion_mismatch:
+            reasons.append(FaultReason.MOTION_MISMATCH)
+        if obs.following_error > self.settings.following_error_m:
+            reasons.append(FaultReason.FOLLOWING_ERROR)
         return reasons
 
     def update(self, obs: Observations) -> State:
         """Advance by one cycle and return the state the cycle must act on."""
         self._t = obs.t
-        if obs.logging_ok == self.degraded:  # health changes are events, not transitions
-            self.degraded = not obs.logging_ok
-            self._record("degraded" if self.degraded else "recovered", cause="logging")
+        causes = tuple(c for c, ok in (("logging", obs.logging_ok), ("pressures", obs.pressures_ok)) if not ok)
+        if causes != self.degraded_causes:  # health changes are events, not transitions
+            for cause in sorted(set(causes) ^ set(self.degraded_causes)):
+                self._record("degraded" if cause in causes else "recovered", cause=cause)
+            self.degraded_causes = causes
         if self.state is State.STOPPING:
             return self.state
         reasons = self.fault_conditions(obs)

@@ -251,8 +251,17 @@ class Service:
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
 
+    def _output_status(self) -> None:
+        """Tell the controller how the logger and the publisher fare (its /health says so)."""
+        log_stats = self.logger.stats() if self.logger is not None else None
+        tel_stats = self.telemetry.stats() if self.telemetry is not None else None
+        self.controller.set_output_status(log_stats is None or not log_stats.degraded,
+                                          log_stats.dropped if log_stats is not None else 0,
+                                          tel_stats.dropped if tel_stats is not None else 0)  # fmt: skip
+
     def _cycle(self, now: float) -> tuple[CycleOutput, float]:
         c0 = time.perf_counter()
+        self._output_status()
         frames, newest = self._drain()
         out = self.controller.step(now, frames)
         if self._send(out.frames):

@@ -88,6 +88,18 @@ CHANNELS: dict[str, dict[str, Any]] = {
                      "description": "frames rejected since start, per reason (stale, repeated, checksum, ...)"},
         "log_dropped": _counter("MCAP records dropped because the log queue was full or the log degraded"),
         "telemetry_dropped": _counter("telemetry records dropped because the publisher queue was full"),
+        "fault_detail": {"type": "string", "description": "more about the fault (e.g. the CAN error); empty if none"},
+        "degraded": {"type": "boolean", "description": "true while something short of a fault is degraded"},
+        "degraded_causes": {"type": "array", "items": {"type": "string", "enum": ["logging", "pressures"]},
+                            "description": "what is degraded: logging (MCAP writes failed), pressures (chamber "
+                                           "pressures invalid or stale: the servo uses nominal pressures)"},
+        "spikes_rejected": {"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 3,
+                            "maxItems": 3, "description": "displacement readings the Kalman gate rejected since "
+                                                          "start, per HDU (hip, knee, ankle)"},
+        "clamped_cycles": _counter("cycles whose EIKNN output was clamped to the joint limits, since start"),
+        "following_error": {"type": "number", "description": "largest |s_ref − s_filt| over the HDUs this cycle "
+                                                             "[m] while commanding (0 otherwise); a fault above "
+                                                             "control.following_error"},
     }, ["state", "fault", "rejected"]),
     "/events": _object("eiknn.Event", "lifecycle transitions, faults and notes, when they happen", {
         "kind": {"type": "string", "enum": ["transition", "fault", "info"]},
@@ -112,7 +124,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                 "overruns": 0},
     "/health": {"cycle": 1200, "t": 1.2, "state": "active", "fault": None,
                 "rejected": {"stale": 0, "repeated": 0, "checksum": 1, "length": 0, "range": 0},
-                "log_dropped": 0, "telemetry_dropped": 0},
+                "log_dropped": 0, "telemetry_dropped": 0, "fault_detail": "", "degraded": False,
+                "degraded_causes": [], "spikes_rejected": [0, 2, 0], "clamped_cycles": 0,
+                "following_error": 0.0001},
     "/events": {"cycle": 1200, "t": 1.2, "kind": "transition", "text": "activated by operator",
                 "from_state": "inactive", "to_state": "active"},
 }
@@ -199,7 +213,7 @@ def markdown() -> str:
             kind = prop.get("type", "")
             kind = " or ".join(kind) if isinstance(kind, list) else kind
             if kind == "array":
-                kind = f"{prop['minItems']} numbers"
+                kind = f"{prop['minItems']} numbers" if "minItems" in prop else f"list of {prop['items']['type']}s"
             if "enum" in prop:
                 kind += " (" + ", ".join(prop["enum"]) + ")"
             meaning = prop.get("description", "")
