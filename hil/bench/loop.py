@@ -92,7 +92,9 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path) -> dict[
     svc_log = (workdir / f"service-{rate_hz:g}.log").open("w+b")
     py = sys.executable
     rig = subprocess.Popen(_in_netns(netns, [py, "-m", "firmware_sim.main", "--interface", "udp_multicast",
-                                             "--channel", GROUP, "--rate", f"{rate_hz:g}"]),
+                                             "--channel", GROUP, "--rate", f"{rate_hz:g}",
+                                             # its default (5 ms) is 5 periods at 1 kHz: keep 5 periods at any rate
+                                             "--command-timeout", f"{max(0.005, 5.0 / rate_hz):g}"]),
                            stdout=rig_log, stderr=subprocess.STDOUT)  # fmt: skip
     try:
         _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
