@@ -1,0 +1,146 @@
+"""Offline evaluation with the shipped model: scores, acceptance bounds (paper Table 7), energies vs the DP and the
+baselines, and `hil evaluate` (JSON shape, CSV outputs, exit status 2 on bad input with nothing written)."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from hil import cli
+from hil.eiknn import DEFAULT_MODEL, load_model
+from hil.leg import kinematics
+from hil.offline.evaluate import METHODS, EvaluateSettings, evaluate
+from hil.trajectory import random_set, table8_line, write_trajectory_csv
+
+COARSE = EvaluateSettings(n_theta=512)
+# The shipped model does not meet these acceptance bounds yet (figures in docs/offline.md). The bounds stay as the
+# brief sets them; strict, so a model that meets them turns the marks into failures to be removed.
+MISSES_BOUND = pytest.mark.xfail(strict=True, reason="shipped model misses the acceptance bound (docs/offline.md)")
+
+
+@pytest.fixture(scope="module")
+def net():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def s1t1(net):
+    return evaluate(table8_line("S1T1"), net, COARSE)
+
+
+@pytest.fixture(scope="module")
+def heldout(net):
+    # short held-out paths (3 via points): seeds of HELDOUT_SEEDS never make training data
+    paths = random_set(404, 2, n_points=3, heldout=True)
+    return [evaluate(p, net, EvaluateSettings(n_theta=1024)) for p in paths]
+
+
+def test_every_method_is_scored_on_the_trajectorys_samples(s1t1):
+    assert tuple(s1t1.runs) == METHODS
+    for method, run in s1t1.runs.items():
+        assert run.joint.theta.shape == (len(s1t1.foot), 3), method
+        assert np.array_equal(run.joint.t, s1t1.foot.t)
+        assert run.score.feasible, (method, run.score.reason)
+
+
+def test_exact_closure_and_the_closed_form_methods_put_the_foot_on_the_path(s1t1):
+    for method in ("eiknn_exact", "dp", "geometric", "gradient_projection"):
+        pct = s1t1.runs[method].score.peak_error_pct
+        assert pct["x"] <= 0.01 and pct["y"] <= 0.01, method
+    assert s1t1.runs["dls"].score.peak_error_m["norm"] == pytest.approx(1.59e-3, rel=0.05)  # MODEL.md §5.6 drift
+
+
+def test_scores_agree_with_an_independent_recomputation(s1t1):
+    run = s1t1.runs["eiknn"]
+    err = np.abs(kinematics.foot_position(run.joint.theta) - s1t1.foot.X)
+    assert run.score.peak_error_pct["x"] == pytest.approx(100 * err[:, 0].max() / 0.4)
+    assert run.score.peak_error_pct["y"] == pytest.approx(100 * err[:, 1].max() / 0.1)
+    assert run.score.hip_amplitude_deg == pytest.approx(np.degrees(np.ptp(run.joint.theta[:, 0])))
+    geo = s1t1.runs["geometric"].score
+    assert geo.energy_J["model_P"] == pytest.approx(9.981, rel=0.005)  # MODEL.md §5.6
+    assert sum(geo.energy_P_hdu_J) == pytest.approx(geo.energy_J["model_P"])
+
+
+@MISSES_BOUND
+def test_pure_network_meets_the_paper_error_bound_on_random_paths(heldout):
+    """Paper Table 7 method 2: 1.50-1.63 % (x) and 3.91-4.00 % (y) of travel; our bound 1.6 % and 3.9 %."""
+    for ev in heldout:
+        pct = ev.runs["eiknn"].score.peak_error_pct
+        assert pct["x"] <= 1.6 and pct["y"] <= 3.9, (ev.foot.name, pct)
+
+
+@MISSES_BOUND
+def test_exact_closure_is_near_the_dp_optimum_on_heldout_paths(heldout):
+    for ev in heldout:
+        exact, dp = ev.runs["eiknn_exact"].score, ev.runs["dp"].score
+        assert exact.feasible and exact.within_limits, exact.reason
+        assert exact.peak_error_pct["x"] <= 0.01 and exact.peak_error_pct["y"] <= 0.01
+        assert exact.energy_J["model_P"] <= 1.10 * dp.energy_J["model_P"], ev.foot.name
+
+
+@MISSES_BOUND
+def test_exact_closure_beats_the_geometric_constraint_on_a_table8_line(s1t1):
+    exact, geo = s1t1.runs["eiknn_exact"].score, s1t1.runs["geometric"].score
+    assert geo.within_limits
+    assert exact.energy_J["model_P"] < geo.energy_J["model_P"]
+
+
+# ---- the command line -----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def short_line(tmp_path_factory):
+    path = tmp_path_factory.mktemp("traj") / "short.csv"
+    write_trajectory_csv(path, table8_line("S1T2", duration=1.0, dt=2e-3))
+    return path
+
+
+def test_cli_json_shape_and_outputs(short_line, tmp_path, capsys):
+    joints, out = tmp_path / "joints", tmp_path / "out"
+    status = cli.main(["evaluate", "--trajectory", str(short_line), "--n-theta", "512", "--json",
+                       "--joints-out", str(joints), "--out", str(out)])  # fmt: skip
+    assert status == 0
+    report = json.loads(capsys.readouterr().out)  # exactly one JSON object on stdout
+    (traj,) = report["trajectories"]
+    assert traj["name"] == "short" and traj["source"] == "file"
+    assert traj["travel_m"]["x"] == pytest.approx(0.4) and traj["travel_m"]["y"] == pytest.approx(0.0, abs=1e-12)
+    assert set(traj["methods"]) == set(METHODS)
+    for score in traj["methods"].values():
+        assert {"feasible", "within_limits", "peak_error_pct", "energy_J"} <= set(score)
+        assert set(score["peak_error_pct"]) == {"x", "y"} and score["peak_error_pct"]["y"] is None  # no y travel
+        assert set(score["energy_J"]) == {"model_P", "model_S"}
+    csv = (joints / "short_dp.csv").read_text().splitlines()
+    assert csv[0] == "t,theta1,theta2,theta3" and len(csv) == 1 + 501
+    values = np.loadtxt(joints / "short_eiknn_exact.csv", delimiter=",", skiprows=1)
+    assert values.shape == (501, 4) and np.allclose(values[:, 0], np.linspace(0.0, 1.0, 501))
+    assert (out / "results.md").read_text().startswith("# EIKNN offline evaluation")
+    assert {p.name for p in out.glob("*.png")} == {f"short_{k}.png" for k in ("tracking", "energy", "joints")}
+
+
+def _bad_model(tmp_path, kind):
+    path = tmp_path / "model.npz"
+    if kind == "pickle":
+        path.write_bytes(pickle.dumps({"W1": np.zeros((13, 4))}))
+    else:
+        with np.load(DEFAULT_MODEL, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+        arrays["W1"] = np.zeros((13, 5))
+        np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("case", ["outside", "malformed", "pickle", "shape"])
+def test_cli_bad_input_exits_2_and_writes_nothing(case, short_line, tmp_path, capsys):
+    argv = ["evaluate", "--n-theta", "512", "--out", str(tmp_path / "out"), "--joints-out", str(tmp_path / "j")]
+    if case in ("outside", "malformed"):
+        bad = tmp_path / "bad.csv"
+        bad.write_text("t,x,y\n0,0,-0.6\n1,2.0,-0.6\n" if case == "outside" else "t,x,y\n0,0,-0.6\n1,zero,-0.6\n")
+        argv += ["--trajectory", str(short_line), "--trajectory", str(bad)]
+    else:
+        argv += ["--trajectory", str(short_line), "--model", str(_bad_model(tmp_path, case))]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hil evaluate: error:")
+    assert {"outside": "workspace", "malformed": "not a number", "pickle": "pickle", "shape": "shape"}[case] in err[0]
+    assert not (tmp_path / "out").exists() and not (tmp_path / "j").exists()
