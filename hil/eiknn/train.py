@@ -35,6 +35,10 @@ class TrainSettings:
     split: tuple[float, float, float] = (0.70, 0.15, 0.15)
     restarts: int = 4  # independent initialisations; the best on validation is kept
     seed: int = 0
+    # Weight (1/m) of the foot-position residual FK(θ̂) − X_k beside the joint residual: the pure-network mode is
+    # judged by foot error (paper Table 7), and joint errors along the leg's self-motion cost no foot error.
+    # 0 trains on joint angles only, as the paper.
+    fk_weight: float = 0.0
 
 
 @dataclass
@@ -49,12 +53,81 @@ class TrainReport:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _forward(w: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
+def _unpack(w: torch.Tensor, h: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     W1 = w[: h * N_IN].reshape(h, N_IN)
     b1 = w[h * N_IN : h * (N_IN + 1)]
     W2 = w[h * (N_IN + 1) : h * (N_IN + 1 + N_OUT)].reshape(N_OUT, h)
     b2 = w[h * (N_IN + 1 + N_OUT) :]
+    return W1, b1, W2, b2
+
+
+def _forward(w: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
+    W1, b1, W2, b2 = _unpack(w, h)
     return torch.tanh(x @ W1.T + b1) @ W2.T + b2
+
+
+def _forward_jacobian(w: torch.Tensor, x: torch.Tensor, h: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs (n, 3) and their analytic Jacobian (n, 3, P) in the order of the flat weight vector.
+
+    For a 4-h-3 tanh network this is a few batched products; autodiff (``torch.func.jacfwd``) took ~1 s per epoch.
+    """
+    W1, b1, W2, _ = _unpack(w, h)
+    a = torch.tanh(x @ W1.T + b1)  # (n, h)
+    y = a @ W2.T + w[h * (N_IN + 1 + N_OUT) :]
+    n = x.shape[0]
+    back = W2[None, :, :] * (1.0 - a * a)[:, None, :]  # ∂y_k/∂(hidden pre-activation j): (n, 3, h)
+    eye = torch.eye(N_OUT, dtype=x.dtype)
+    J = torch.cat([
+        (back[:, :, :, None] * x[:, None, None, :]).reshape(n, N_OUT, h * N_IN),  # W1 (j, i)
+        back,  # b1
+        (eye[None, :, :, None] * a[:, None, None, :]).reshape(n, N_OUT, N_OUT * h),  # W2 (k', j)
+        eye.expand(n, N_OUT, N_OUT),  # b2
+    ], dim=2)  # fmt: skip
+    return y, J
+
+
+def _foot(theta: torch.Tensor, links: tuple[float, float, float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forward kinematics (n, 2) and its Jacobian (n, 2, 3), as :mod:`hil.leg.kinematics` (tested equal)."""
+    l1, l2, l3 = links
+    t1 = theta[:, 0]
+    t12 = t1 + theta[:, 1]
+    t123 = t12 + theta[:, 2]
+    c = torch.stack([l1 * torch.cos(t1), l2 * torch.cos(t12), l3 * torch.cos(t123)], dim=1)
+    s = torch.stack([l1 * torch.sin(t1), l2 * torch.sin(t12), l3 * torch.sin(t123)], dim=1)
+    X = torch.stack([c.sum(1), s.sum(1)], dim=1)
+    # ∂x/∂θ_j = −Σ_{m≥j} s_m, ∂y/∂θ_j = Σ_{m≥j} c_m
+    cs = torch.flip(torch.cumsum(torch.flip(c, [1]), 1), [1])
+    ss = torch.flip(torch.cumsum(torch.flip(s, [1]), 1), [1])
+    return X, torch.stack([-ss, cs], dim=1)
+
+
+class _Residuals:
+    """Residuals of one data set: normalised joint error, plus foot-position error (weighted) when asked."""
+
+    def __init__(self, x: torch.Tensor, y: torch.Tensor, foot: torch.Tensor, h: int, fk_weight: float,
+                 out_lo: torch.Tensor, out_span: torch.Tensor, links: tuple[float, float, float]) -> None:  # fmt: skip
+        self.x, self.y, self.foot, self.h, self.fk_weight = x, y, foot, h, fk_weight
+        self.out_lo, self.out_span, self.links = out_lo, out_span, links
+
+    def __call__(self, w: torch.Tensor, jacobian: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if jacobian:
+            yn, Jy = _forward_jacobian(w, self.x, self.h)
+        else:
+            yn, Jy = _forward(w, self.x, self.h), None
+        parts = [(yn - self.y).reshape(-1)]
+        jac = [Jy.reshape(-1, w.numel())] if Jy is not None else []
+        if self.fk_weight > 0.0:
+            theta = self.out_lo + 0.5 * (yn + 1.0) * self.out_span
+            X, Jfk = _foot(theta, self.links)
+            parts.append((self.fk_weight * (X - self.foot)).reshape(-1))
+            if Jy is not None:
+                dtheta = (0.5 * self.out_span)[None, :, None] * Jy  # (n, 3, P)
+                jac.append((self.fk_weight * torch.einsum("nab,nbp->nap", Jfk, dtheta)).reshape(-1, w.numel()))
+        return torch.cat(parts), (torch.cat(jac) if jac else None)
+
+    def mse(self, w: torch.Tensor) -> float:
+        r, _ = self(w)
+        return float(torch.mean(r * r))
 
 
 def _initial_weights(h: int, gen: torch.Generator) -> torch.Tensor:
@@ -66,25 +139,15 @@ def _initial_weights(h: int, gen: torch.Generator) -> torch.Tensor:
 
 
 def _levenberg_marquardt(
-    w: torch.Tensor, sets: dict[str, tuple[torch.Tensor, torch.Tensor]], s: TrainSettings
+    w: torch.Tensor, train_set: _Residuals, val_set: _Residuals, s: TrainSettings
 ) -> tuple[torch.Tensor, int, str, list[dict[str, float]]]:
-    x, y = sets["train"]
-    xv, yv = sets["val"]
-    h = s.hidden
-
-    def residual(wv: torch.Tensor) -> torch.Tensor:
-        return (_forward(wv, x, h) - y).reshape(-1)
-
-    def mse(wv: torch.Tensor, xs: torch.Tensor, ys: torch.Tensor) -> float:
-        return float(torch.mean((_forward(wv, xs, h) - ys) ** 2))
-
     mu, fails, history = s.mu, 0, []
-    best_w, best_val = w.clone(), mse(w, xv, yv)
+    best_w, best_val = w.clone(), val_set.mse(w)
     eye = torch.eye(w.numel(), dtype=torch.float64)
     reason, epoch = "max epochs", 0
     for epoch in range(1, s.epochs + 1):
-        r = residual(w)
-        J = torch.func.jacfwd(residual)(w)  # (n·3, P): forward mode, P ≈ 100 passes
+        r, J = train_set(w, jacobian=True)
+        assert J is not None
         g = J.T @ r
         JtJ = J.T @ J
         loss = float(r @ r)
@@ -94,7 +157,7 @@ def _levenberg_marquardt(
         while True:
             step = torch.linalg.solve(JtJ + mu * eye, -g)
             trial = w + step
-            if float(residual(trial).square().sum()) < loss:
+            if float(train_set(trial)[0].square().sum()) < loss:
                 w, mu = trial, max(mu * s.mu_dec, 1e-20)
                 break
             mu *= s.mu_inc
@@ -103,7 +166,7 @@ def _levenberg_marquardt(
         if mu > s.mu_max:
             reason = "mu_max"
             break
-        val = mse(w, xv, yv)
+        val = val_set.mse(w)
         history.append({"epoch": epoch, "mse_train": loss / r.numel(), "mse_val": val, "mu": mu})
         if val < best_val:
             best_w, best_val, fails = w.clone(), val, 0
@@ -139,19 +202,22 @@ def train(
     n_train = int(settings.split[0] * len(order))
     n_val = int(settings.split[1] * len(order))
     parts = {"train": order[:n_train], "val": order[n_train : n_train + n_val], "test": order[n_train + n_val :]}
-    sets = {k: (torch.from_numpy(xn[i]), torch.from_numpy(yn[i])) for k, i in parts.items()}
+    h = settings.hidden
+    lo_t, span_t = torch.from_numpy(out_lo.astype(float)), torch.from_numpy((out_hi - out_lo).astype(float))
+    sets = {k: _Residuals(torch.from_numpy(xn[i]), torch.from_numpy(yn[i]), torch.from_numpy(inputs[i, 2:]), h,
+                          settings.fk_weight, lo_t, span_t, leg.geometry.links)
+            for k, i in parts.items()}  # fmt: skip
 
     gen = torch.Generator().manual_seed(settings.seed)
     best: tuple[float, torch.Tensor, int, str, list[dict[str, float]]] | None = None
     for _ in range(settings.restarts):
-        w, epochs, reason, hist = _levenberg_marquardt(_initial_weights(settings.hidden, gen), sets, settings)
-        val = float(torch.mean((_forward(w, *sets["val"][:1], settings.hidden) - sets["val"][1]) ** 2))
+        w, epochs, reason, hist = _levenberg_marquardt(_initial_weights(h, gen), sets["train"], sets["val"], settings)
+        val = sets["val"].mse(w)
         if best is None or val < best[0]:
             best = (val, w, epochs, reason, hist)
     assert best is not None
     _, w, epochs, reason, hist = best
 
-    h = settings.hidden
     wn = w.numpy()
     net = Eiknn(
         W1=wn[: h * N_IN].reshape(h, N_IN).copy(),
@@ -163,8 +229,9 @@ def train(
     )  # fmt: skip
 
     def set_mse(name: str) -> float:
-        xs, ys = sets[name]
-        return float(torch.mean((_forward(w, xs, h) - ys) ** 2))
+        # the joint part only, in normalised output units, comparable with and without the foot residual
+        rs = sets[name]
+        return float(torch.mean((_forward(w, rs.x, h) - rs.y) ** 2))
 
     test_err = net.predict(inputs[parts["test"]]) - targets[parts["test"]]
     report = TrainReport(

@@ -121,7 +121,9 @@ def _previous(X: Array) -> Array:
 
 
 def _eiknn(foot: FootTrajectory, net: Eiknn, mode: str, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
-    solution = EiknnSolver(net, mode=mode, leg=leg).solve(_previous(foot.X), foot.X)  # type: ignore[arg-type]
+    period = float(np.median(np.diff(foot.t)))  # the samples are the control cycles the solver sees
+    solver = EiknnSolver(net, mode=mode, leg=leg, period=period)  # type: ignore[arg-type]
+    solution = solver.solve(_previous(foot.X), foot.X)
     extra = {"clamped_samples": int(solution.clamped.sum())} if mode == "exact" else {}
     theta = solution.theta
     if mode == "exact" and not solution.within_limits.all():

@@ -40,7 +40,7 @@ HOME_DISPLACEMENT = np.array([0.035, 0.035, 0.035])
 def build_controller(config: Config, leg: Leg = LEG) -> Controller:
     """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
     net = load_model(config.model.path, leg)
-    solver = EiknnSolver(net, config.control.mode, leg)  # type: ignore[arg-type]
+    solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
     source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
     return Controller(config, solver, source, leg)
 
