@@ -206,7 +206,8 @@ class Controller:
         firmware = fb.firmware
         # FaultSensor without a displacement fault bit is a pressure transducer: degrade to nominal pressures (the
         # position loop does not need them); a displacement fault makes that HDU stale, which faults below
-        pressures_ok = self._pressures_fresh(now) and not (firmware is not None and firmware.fault_sensor)
+        sensor_failed = firmware is not None and firmware.fault_sensor
+        pressures_ok = self._pressures_fresh(now) and not sensor_failed
         est = self._estimate(now, pressures_ok)
         t_est = clock()
 
@@ -234,7 +235,7 @@ class Controller:
             firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
             following_error=self.following_error, motion_mismatch=self.motion_mismatch,
             output_ok=output_ok and out.finite,
-            can_ok=self.can_ok, logging_ok=self.logging_ok, pressures_ok=pressures_ok,
+            can_ok=self.can_ok, logging_ok=self.logging_ok, pressures_ok=not sensor_failed,
             detail=self.can_detail if not self.can_ok else "",
         ))  # fmt: skip
         active = self.lifecycle.commands_allowed

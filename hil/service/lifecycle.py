@@ -77,7 +77,7 @@ class Observations:
     following_error: float = 0.0  # m, largest |s_ref − ŝ| over the HDUs this cycle (0 when not commanding)
     motion_mismatch: bool = False  # a displacement reading did not change while the valve should have moved it
     logging_ok: bool = True  # the MCAP logger keeps up (health only)
-    pressures_ok: bool = True  # chamber pressures valid (health only: the servo uses nominal pressures)
+    pressures_ok: bool = True  # no pressure sensor reported failed (health only: the servo uses nominal pressures)
     detail: str = ""  # free text copied into a fault event (e.g. the CAN error message)
 
 

@@ -368,6 +368,7 @@ class McapLogger:
         self._reason = f"write failed ({name}): {exc.strerror or exc}; logging stopped, the cycle continues"
         log.error("MCAP log %s: %s", self._files[-1] if self._files else self.settings.dir, self._reason)
         stream, self._stream, self._writer = self._stream, None, None
+        self._chunk_first_ns = None  # no open chunk any more: the quiet-cycle flush must not touch the closed file
         if stream is not None:
             with contextlib.suppress(OSError):  # the buffered tail cannot be written either; recovered at next start
                 stream.close()

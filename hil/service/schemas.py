@@ -91,8 +91,9 @@ CHANNELS: dict[str, dict[str, Any]] = {
         "fault_detail": {"type": "string", "description": "more about the fault (e.g. the CAN error); empty if none"},
         "degraded": {"type": "boolean", "description": "true while something short of a fault is degraded"},
         "degraded_causes": {"type": "array", "items": {"type": "string", "enum": ["logging", "pressures"]},
-                            "description": "what is degraded: logging (MCAP writes failed), pressures (chamber "
-                                           "pressures invalid or stale: the servo uses nominal pressures)"},
+                            "description": "what is degraded: logging (MCAP writes failed), pressures (the "
+                                           "firmware reports a failed pressure sensor: the servo uses nominal "
+                                           "pressures, the measured-power term is unknown)"},
         "spikes_rejected": {"type": "array", "items": {"type": "integer", "minimum": 0}, "minItems": 3,
                             "maxItems": 3, "description": "displacement readings the Kalman gate rejected since "
                                                           "start, per HDU (hip, knee, ankle)"},
