@@ -29,7 +29,7 @@ def test_loop_entry_from_a_service_summary() -> None:
     e = loop_entry(1000.0, 2.0, _summary(2000, 3))
     assert e["achieved_hz"] == 1000.0 and e["deadline_miss_pct"] == 0.15
     assert set(e["latency_us"]) == {"p50", "p99", "max"} and set(e["compute_us"]) == {"p50", "p99"}
-    assert set(e["stages_us"]) == {"receive/decode", "network", "MCAP + telemetry"}
+    assert set(e["stages_us"]) == {"receive/decode", "setpoint (network)", "MCAP + telemetry"}
     assert not holds(e)  # 0.15 % misses
     assert holds(loop_entry(1000.0, 2.0, _summary(2000, 1)))
     assert not holds(loop_entry(1000.0, 2.0, _summary(2000, 0, fault="stale_feedback")))
@@ -68,7 +68,7 @@ def test_markdown_and_note_with_a_loop_that_misses_the_aim() -> None:
     result["loop"] = [median_entry([loop_entry(1000.0, 1.0, _summary(1000, 5))])]
     result["loop_status"] = {}
     note = closing_note(result)
-    assert "not reached" in note and "receive/decode 100" in note
+    assert "not reached" in note and "receive/decode 100" in note and "setpoint (network) 100" in note
     text = markdown(result, "hil bench --quick", note)
     assert "| 1000 | 1,000.0 | 0.500" in text and "Where a cycle's time goes" in text
 

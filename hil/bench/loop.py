@@ -29,8 +29,11 @@ MISS_LIMIT_PCT = 0.1  # the highest rate that "holds" has fewer deadline misses 
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
 # Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
-STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy", "ik": "network",
-               "servo": "servo", "write": "encode", "energy": "energy", "publish": "MCAP + telemetry"}  # fmt: skip
+# "ik" is the whole setpoint (trajectory, EIKNN, drive map); "write" runs from the servo's end to the frames encoded,
+# so it holds the lifecycle update too.
+STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy",
+               "ik": "setpoint (network)", "servo": "servo", "write": "lifecycle + encode", "energy": "energy",
+               "publish": "MCAP + telemetry"}  # fmt: skip
 
 
 class NamespaceError(Exception):
