@@ -17,8 +17,10 @@ Robustness, in the order the cycle meets it:
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
   the lifecycle decides what a stale estimate means (MODEL.md-free policy lives there, not here).
 
-filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs (a dozen tiny ``numpy.dot`` calls
-and defensive copies); :func:`measure` prints the figure for the three HDUs of a leg.
+filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
+``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
+update per cycle, with results identical to three 2-state filters (block-diagonal F, Q, H, R keep P block diagonal).
+:func:`measure` prints the figure for the three HDUs of a leg.
 """
 
 from __future__ import annotations
@@ -85,17 +87,36 @@ def fill_process_noise(Q: Array, dt: float, accel_sigma: float) -> Array:
     return Q
 
 
-class HduEstimator:
-    """Filter of one HDU. Feed it ``update(t, z)`` for each decoded displacement, ``predict(t)`` when none came."""
+def _filter(dim_z: int, dim_x: int = 2) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=dim_x, dim_z=dim_z)
+    # S is diagonal (one 1×1 block per HDU: the HDUs are independent): invert it elementwise, not as a matrix
+    kf.inv = np.reciprocal if dim_z == 1 else _inverse_diagonal
+    return kf
 
-    def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
+
+def _inverse_diagonal(S: Array) -> Array:
+    return np.diag(1.0 / np.diag(S))
+
+
+class HduEstimator:
+    """Filter of one HDU. Feed it ``update(t, z)`` for each decoded displacement, ``predict(t)`` when none came.
+
+    Standalone it owns a 2-state filterpy filter. Inside a :class:`LegEstimator` its state is block ``block`` of the
+    leg's one 6-state filter (``shared``): the policy (gating, re-initialisation, timestamps, counters) stays here,
+    and the leg runs the algebra of the three HDUs in one predict and one update.
+    """
+
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings(), *,
+                 shared: KalmanFilter | None = None, block: int = 0) -> None:  # fmt: skip
         self.settings = settings
         self.counters = EstimatorCounters()
         self.consecutive_rejections = 0
-        self._kf = KalmanFilter(dim_x=2, dim_z=1)
-        self._kf.H = np.array([[1.0, 0.0]])
-        self._kf.R = np.array([[settings.measurement_variance]])
-        self._kf.inv = np.reciprocal  # S is 1×1: skip the general matrix inverse
+        self._kf = _filter(1) if shared is None else shared
+        if shared is None:
+            self._kf.H = np.array([[1.0, 0.0]])
+            self._kf.R = np.array([[settings.measurement_variance]])
+        self._i = 2 * block  # index of this HDU's position in the filter state
+        self._R = settings.measurement_variance
         self._Q = np.zeros((2, 2))  # filled in place each step: allocation costs more than the arithmetic
         self._t: float | None = None  # time of the filter state
         self._t_accepted = -math.inf
@@ -106,39 +127,53 @@ class HduEstimator:
 
     def reset(self, t: float, z: float) -> None:
         """Start over at measurement z taken at time t, velocity unknown (σ = v_sigma0)."""
-        self._kf.x = np.array([[z], [0.0]])
-        self._kf.P = np.diag([self.settings.measurement_variance, self.settings.v_sigma0**2])
+        i, kf = self._i, self._kf
+        kf.x[i, 0], kf.x[i + 1, 0] = z, 0.0
+        kf.P[i : i + 2, :] = 0.0
+        kf.P[:, i : i + 2] = 0.0
+        kf.P[i, i], kf.P[i + 1, i + 1] = self._R, self.settings.v_sigma0**2
         self._t = t
         self._t_accepted = t
         self.consecutive_rejections = 0
 
+    def advance(self, t: float) -> float:
+        """Move the filter's time to t; returns the step dt to predict over (0.0: nothing to predict)."""
+        if self._t is None or t <= self._t:
+            return 0.0
+        dt = t - self._t
+        self._t = t
+        return dt
+
+    def fill_transition(self, F: Array, Q: Array, dt: float) -> None:
+        """This HDU's blocks of the transition F and process noise Q for a step of dt (in place)."""
+        i = self._i
+        F[i, i + 1] = dt
+        Q[i : i + 2, i : i + 2] = fill_process_noise(self._Q, dt, self.settings.accel_sigma)
+
     def predict(self, t: float) -> None:
         """Advance the state to time t without a measurement (no-op before the first one or for t ≤ now)."""
-        if self._t is None or t <= self._t:
-            return
-        dt = t - self._t
-        self._kf.F[0, 1] = dt
-        self._kf.predict(Q=fill_process_noise(self._Q, dt, self.settings.accel_sigma))
-        self._t = t
+        dt = self.advance(t)
+        if dt > 0.0:
+            self._kf.F[0, 1] = dt
+            self._kf.predict(Q=fill_process_noise(self._Q, dt, self.settings.accel_sigma))
 
     def normalised_innovation(self, z: float) -> float:
         """y²/S of measurement z against the current prediction (call after :meth:`predict`)."""
-        x, P = self._kf.x, self._kf.P
-        y = z - x[0, 0]
-        return y * y / (P[0, 0] + self._kf.R[0, 0])
+        i, x, P = self._i, self._kf.x, self._kf.P
+        y = z - x[i, 0]
+        return y * y / (P[i, i] + self._R)
 
-    def update(self, t: float, z: float) -> bool:
-        """Fold in displacement z (m) measured at t (s). Returns False when the gate rejected it as a spike."""
+    def begin_update(self, t: float, z: float) -> str:
+        """The policy of :meth:`update` up to the algebra: "update" (gate passed: fold z in, then
+        :meth:`accepted`), "initialised" or "reinitialised" (done), or "rejected" (a spike)."""
         if not math.isfinite(z):
             raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
         if self._t is None:
             self.reset(t, z)
             self.counters.accepted += 1
-            return True
+            return "initialised"
         if t < self._t:
             self.counters.out_of_order += 1
-        else:
-            self.predict(t)
         if self.normalised_innovation(z) > self.settings.gate:
             self.counters.rejected += 1
             self.consecutive_rejections += 1
@@ -146,24 +181,38 @@ class HduEstimator:
                 self.counters.reinitialised += 1
                 self.reset(self._t, z)
                 self.counters.accepted += 1
-                return True
-            return False
-        self._kf.update(z)
+                return "reinitialised"
+            return "rejected"
+        return "update"
+
+    def accepted(self, t: float) -> None:
+        """Book-keeping after the filter folded in the measurement taken at t."""
         self.consecutive_rejections = 0
         self.counters.accepted += 1
         self._t_accepted = max(self._t_accepted, t)
-        return True
+
+    def update(self, t: float, z: float) -> bool:
+        """Fold in displacement z (m) measured at t (s). Returns False when the gate rejected it as a spike."""
+        if not math.isfinite(z):
+            raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
+        if self._t is not None and t >= self._t:
+            self.predict(t)
+        verdict = self.begin_update(t, z)
+        if verdict == "update":
+            self._kf.update(z)
+            self.accepted(t)
+        return verdict != "rejected"
 
     def estimate(self, t: float) -> HduEstimate:
         """The state extrapolated to time t (read-only: the filter itself stays at its last step)."""
         age = t - self._t_accepted
         if self._t is None:
             return HduEstimate(math.nan, math.nan, math.inf, False, True, math.inf)
-        x, P = self._kf.x, self._kf.P
+        i, x, P = self._i, self._kf.x, self._kf.P
         h = max(t - self._t, 0.0)
-        x0, x1 = float(x[0, 0]), float(x[1, 0])
+        x0, x1 = float(x[i, 0]), float(x[i + 1, 0])
         g0 = 0.5 * h * h * self.settings.accel_sigma
-        var = float(P[0, 0] + 2.0 * h * P[0, 1] + h * h * P[1, 1]) + g0 * g0
+        var = float(P[i, i] + 2.0 * h * P[i, i + 1] + h * h * P[i + 1, i + 1]) + g0 * g0
         return HduEstimate(
             position=x0 + h * x1,
             velocity=x1,
@@ -176,7 +225,8 @@ class HduEstimator:
     @property
     def covariance(self) -> Array:
         """P at the filter's own time (a copy)."""
-        return self._kf.P.copy()
+        i = self._i
+        return self._kf.P[i : i + 2, i : i + 2].copy()
 
 
 @dataclass(frozen=True)
@@ -196,10 +246,22 @@ class LegEstimate:
 
 
 class LegEstimator:
-    """Three :class:`HduEstimator` (hip, knee, ankle) stepped together once per control cycle."""
+    """Three :class:`HduEstimator` (hip, knee, ankle) stepped together once per control cycle.
+
+    Their states are the blocks of one 6-state filterpy filter, so a cycle costs one predict and one update for the
+    leg instead of three of each. F, Q, H and R are block diagonal, so P stays block diagonal (its off-block entries
+    are exact zeros) and the result is the three independent 2-state filters'.
+    """
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
-        self.hdus = tuple(HduEstimator(settings) for _ in range(3))
+        self._kf = _filter(3, dim_x=6)
+        self.hdus = tuple(HduEstimator(settings, shared=self._kf, block=i) for i in range(3))
+        self._F = np.eye(6)
+        self._Q = np.zeros((6, 6))
+        self._H = np.zeros((3, 6))
+        self._H[0, 0] = self._H[1, 2] = self._H[2, 4] = 1.0
+        self._R = np.eye(3) * settings.measurement_variance
+        self._z = np.zeros((3, 1))
 
     def step(
         self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None
@@ -207,12 +269,40 @@ class LegEstimator:
         """One cycle: fold in the displacement frame (taken at ``t_meas``; None when no frame came this cycle),
         skipping HDUs whose ``valid`` entry is False (sensor fault flag), predict the rest, and return the
         estimate extrapolated to ``t_now``."""
-        rejected = np.zeros(3, dtype=bool)
+        measuring = [t_meas is not None and displacements is not None and (valid is None or bool(valid[i]))
+                     for i in range(3)]  # fmt: skip
+        z = [float(displacements[i]) if measuring[i] else 0.0 for i in range(3)]  # type: ignore[index]
+        for i in range(3):
+            if measuring[i] and not math.isfinite(z[i]):
+                raise ValueError(f"displacement {z[i]!r} is not finite; the codec must reject such a frame")
+        # one predict: each HDU to the measurement time (or to now when it has no measurement)
+        F, Q = self._F, self._Q
+        stepped = False
         for i, hdu in enumerate(self.hdus):
-            if t_meas is not None and displacements is not None and (valid is None or valid[i]):
-                rejected[i] = not hdu.update(t_meas, float(displacements[i]))
+            dt = hdu.advance(t_meas if measuring[i] else t_now)  # type: ignore[arg-type]
+            hdu.fill_transition(F, Q, dt)
+            stepped |= dt > 0.0
+        if stepped:
+            self._kf.predict(F=F, Q=Q)
+        # gate each measurement against its own prediction, then one update with the accepted ones
+        rejected = np.zeros(3, dtype=bool)
+        rows = []
+        for i, hdu in enumerate(self.hdus):
+            if measuring[i]:
+                verdict = hdu.begin_update(t_meas, z[i])  # type: ignore[arg-type]
+                rejected[i] = verdict == "rejected"
+                if verdict == "update":
+                    rows.append(i)
+        if rows:
+            if len(rows) == 3:
+                H, R, zc = self._H, self._R, self._z
+                zc[:, 0] = z
             else:
-                hdu.predict(t_now)
+                H, R = self._H[rows], self._R[np.ix_(rows, rows)]
+                zc = np.array([[z[i]] for i in rows])
+            self._kf.update(zc, R=R, H=H)
+            for i in rows:
+                self.hdus[i].accepted(t_meas)  # type: ignore[arg-type]
         est = tuple(hdu.estimate(t_now) for hdu in self.hdus)
         return LegEstimate(
             positions=np.array([e.position for e in est]),
