@@ -33,7 +33,7 @@ STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes
 # so it holds the lifecycle update too.
 STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy",
                "ik": "setpoint (network)", "servo": "servo", "write": "lifecycle + encode", "energy": "energy",
-               "publish": "MCAP + telemetry"}  # fmt: skip
+               "records": "records", "publish": "MCAP + telemetry"}  # fmt: skip
 
 
 class NamespaceError(Exception):

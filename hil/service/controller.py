@@ -160,6 +160,7 @@ class Controller:
         self._firmware_restarts = 0  # the receiver's count of Booting rising edges already acted on
         self._firmware_restarted = False  # a restart seen; cleared once the firmware stops saying Booting
         self._accounted_to: float | None = None
+        self._energy_ns = 0  # time spent in the accounting during this cycle's filter stage
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
@@ -249,9 +250,12 @@ class Controller:
         sent = self._frames(active, u, now)
         t_write = clock()
 
-        stages = {"read": (t_read - t_start) / 1e3, "estimate_energy": (t_est - t_read) / 1e3,
-                  "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3, "write": (t_write - t_servo) / 1e3}
         records = self._records(now, est, x_ref, v_ref, theta, X_des, u, active, self._energy_record)
+        t_records = clock()
+        energy_ns, self._energy_ns = self._energy_ns, 0
+        stages = {"read": (t_read - t_start) / 1e3, "filter": (t_est - t_read - energy_ns) / 1e3,
+                  "energy": energy_ns / 1e3, "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3,
+                  "write": (t_write - t_servo) / 1e3, "records": (t_records - t_write) / 1e3}  # fmt: skip
         self.cycle += 1
         return CycleOutput(sent, state, records, self._events(), stages)
 
@@ -293,8 +297,10 @@ class Controller:
         for t, dx, valid in fb.dx_frames:
             est = self.estimator.step(t, t, dx, valid)
             if self._accounted_to is not None and t > self._accounted_to:
+                t_energy = time.perf_counter_ns()  # timed apart from the filter: two stages in the /timing record
                 self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, t - self._accounted_to,
                                                              pressures_ok)  # fmt: skip
+                self._energy_ns += time.perf_counter_ns() - t_energy
             self._accounted_to = t if self._accounted_to is None else max(t, self._accounted_to)
         fb.dx_frames.clear()
         assert est is not None
