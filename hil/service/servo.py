@@ -102,9 +102,10 @@ def limit_setpoint(sp: Setpoint, limits: Limits = LEG.limits, margin: float = Se
     """Clip to the stroke [margin, stroke − margin], |v| ≤ v_max, |a| ≤ a_max; no motion pushing into a clipped end.
     Non-finite entries stay non-finite (the servo law and the lifecycle report them)."""
     lo, hi = margin, limits.stroke - margin
-    x = np.clip(sp.position, lo, hi)
-    v = np.clip(sp.velocity, -limits.v_max, limits.v_max)
-    a = np.clip(sp.acceleration, -limits.a_max, limits.a_max)
+    # np.minimum(np.maximum(·)) is np.clip (NaN stays NaN) without its dispatch: a few µs per call on (3,) arrays
+    x = np.minimum(np.maximum(sp.position, lo), hi)
+    v = np.minimum(np.maximum(sp.velocity, -limits.v_max), limits.v_max)
+    a = np.minimum(np.maximum(sp.acceleration, -limits.a_max), limits.a_max)
     outward = ((x >= hi) & (v > 0.0)) | ((x <= lo) & (v < 0.0))
     v = np.where(outward, 0.0, v)
     a = np.where(outward, 0.0, a)
@@ -142,7 +143,7 @@ def servo_law(
     if gains.ki != 0.0:
         winding = saturated & (np.sign(e) == np.sign(u))
         step = np.where(winding | ~np.isfinite(e), 0.0, gains.ki * e * dt)
-        integral = np.clip(integral + step, -gains.i_max, gains.i_max)
+        integral = np.minimum(np.maximum(integral + step, -gains.i_max), gains.i_max)
     return ServoOutput(u=u, v_star=v_star, integral=integral, saturated=saturated, finite=all_finite)
 
 
