@@ -41,6 +41,9 @@ class LatticeSettings:
     W: int | None = None  # lattice velocity bound; None: sized from N_θ (§3.2)
     A: int | None = None  # lattice acceleration bound; None: sized from N_θ
     k_lim: float = K_LIM
+    # Posture prior: J per rad² per s of deviation from a reference hip angle (solve_nodes' hip_reference). 0: off.
+    # Guided labelling (hil.offline.dataset) uses it to pull the DP towards what a network can follow.
+    reference_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_theta < 16:
@@ -183,8 +186,12 @@ def solve_nodes(
     settings: LatticeSettings = LatticeSettings(),
     leg: Leg = LEG,
     stage_power: StagePower | None = None,
+    hip_reference: Array | None = None,
 ) -> LatticeResult:
-    """Run the lattice DP on foot nodes X (N, 2) at uniformly spaced times t (N,)."""
+    """Run the lattice DP on foot nodes X (N, 2) at uniformly spaced times t (N,).
+
+    ``hip_reference`` (N,) rad with ``settings.reference_weight`` > 0 adds w·T·(θ1 − ref_k)² at every node: the
+    minimum of energy plus a posture prior (the reported ``cost`` includes it)."""
     started = time.perf_counter()
     t = np.asarray(t, dtype=float)
     X = np.asarray(X, dtype=float)
@@ -207,10 +214,19 @@ def solve_nodes(
     table = np.ascontiguousarray(power.power)
     v_lo, dv = float(power.velocity[0]), float(power.dv)
     delta = float(tables.theta1[1] - tables.theta1[0])
+    node_cost = np.zeros((0, 0))
+    if settings.reference_weight > 0.0 and hip_reference is not None:
+        ref = np.asarray(hip_reference, dtype=float)
+        if ref.shape != (len(t),) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"hip_reference must be (N,) = ({len(t)},) finite angles, got shape {ref.shape}")
+        node_cost = np.ascontiguousarray(settings.reference_weight * T * (tables.theta1[None, :] - ref[:, None]) ** 2)
 
     def run(terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return backward_pass(tables.s, tables.feasible, terminal, T, W, A, table, v_lo, dv, load,
-                             settings.k_lim, leg.limits.v_max, leg.limits.a_max)
+        V0, policy = backward_pass(tables.s, tables.feasible, terminal, T, W, A, table, v_lo, dv, load,
+                                   settings.k_lim, leg.limits.v_max, leg.limits.a_max, node_cost)
+        if node_cost.shape[0]:
+            V0 = V0 + node_cost[0][:, None]
+        return V0, policy
 
     fixed_j: int | None = None
     if settings.start is not None:

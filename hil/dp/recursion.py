@@ -45,16 +45,19 @@ def backward_pass(
     k_lim: float,
     v_max: float,
     a_max: float,
+    node_cost: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """V_0 (N_θ, 2W+1) and the policy a*(k, j, w) (N−1, N_θ, 2W+1) as int8.
 
     s: (N, N_θ, 3) HDU lengths; feasible: (N, N_θ); terminal: (N_θ,) V_{N−1}(j) (0 or inf, any w);
     load: (N, N_θ, 3) model-S cylinder loads F_L, or shape (0, 0, 0) for none. At k = 0 only w = 0 (start at
-    rest, previous node = the node itself) is evaluated; the other columns of V_0 stay inf.
+    rest, previous node = the node itself) is evaluated; the other columns of V_0 stay inf. node_cost: (N, N_θ)
+    J added on entering each node (a posture prior), or shape (0, 0) for none; node 0's is the caller's to add.
     """
     n_nodes, m, _ = s.shape
     nw = 2 * W + 1
     use_load = load.shape[0] > 0
+    use_node_cost = node_cost.shape[0] > 0
     acc_bound = a_max * T * T  # |s̈| ≤ a_max ⇔ |Δs_forward − Δs_backward| ≤ a_max·T²
     v_next = np.empty((m, nw))
     for j in range(m):
@@ -89,6 +92,8 @@ def backward_pass(
                     if abs(v) > v_max:
                         violations += 1
                 ahead[d + W] = T * power + k_lim * violations + tail
+                if use_node_cost:
+                    ahead[d + W] += node_cost[k + 1, jn]
             w_lo, w_hi = (0, 0) if k == 0 else (-W, W)
             for w in range(w_lo, w_hi + 1):
                 jp = j - w

@@ -3,11 +3,13 @@
 Exact closure: the network chooses the redundancy (θ1); IK case 1 completes θ2, θ3 so the foot lands exactly on the
 desired point. A θ1 outside the feasible band at that point is clamped to the nearest feasible hip angle.
 
-Given the sample period, exact closure also limits how fast θ1 may move from one sample to the next: no faster than
-the hip HDU's speed limit allows (|Δθ1| ≤ 0.8·v_max·T/|J_s1|). The network's hip output is smooth inside the
-workspace, but where it leaves the feasible band the clamp can jump from one band edge to another; the rate limit
-turns such a jump into a motion the hip cylinder can make. Only the feasibility clamp may move θ1 faster (the band
-itself moved): limits come first.
+Given the sample period, exact closure also keeps the three HDU speeds within their limit. With θ1 prescribed, the
+knee and ankle rates follow from the foot velocity (MODEL.md Eq. 47): [θ̇2 θ̇3] = [J2 J3]⁻¹(Ẋ − J1 θ̇1), so every
+piston speed ṡ_i = J_s,i θ̇_i is affine in θ̇1, and |ṡ_i| ≤ 0.8·v_max is an interval of θ̇1. The network's wish
+(θ1_net − θ1_prev)/T is clipped into the intersection of the three intervals (or, when they do not meet, the θ̇1
+with the least overspeed is taken). Near the workspace edges the network's hip angle can sit where the cylinders
+would have to race, or leave the feasible band so that the clamp jumps; this turns both into motions the rig can
+make. Only the stroke clamp may move θ1 further (the feasible band itself moved): stroke limits come first.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from hil.leg.feasibility import (
     nearest_feasible_hip_kernel,
     pose_within_limits_kernel,
 )
+from hil.leg.kinematics import jacobian_kernel
 from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
@@ -35,22 +38,64 @@ MODES: tuple[Mode, ...] = ("exact", "network")
 
 _predict = numba.njit(cache=True)(predict_kernel)
 _drive = numba.njit(cache=True)(drive_kernel)
+_jacobian = numba.njit(cache=True)(jacobian_kernel)
 
 
-RATE_MARGIN = 0.8  # of the hip HDU speed limit that the exact-closure rate limit allows
+RATE_MARGIN = 0.8  # of the HDU speed limit that exact closure keeps to
+_SINGULAR = 1e-6  # m²: |det[J2 J3]| = l2 l3 |sin θ3| below this (θ3 ≈ 0.01°) the knee/ankle rates are not defined
 
 
 @numba.njit(cache=True)
-def _online_step(xin, weights, exact, limits, prev, max_hdu_step):
+def _overspeed(a, b, r, v_lim):
+    worst = 0.0
+    for i in range(3):
+        worst = max(worst, abs(a[i] + b[i] * r) - v_lim)
+    return worst
+
+
+@numba.njit(cache=True)
+def _hip_rate(prev, foot_velocity, wanted_rate, limits, v_lim):
+    """θ̇1 nearest ``wanted_rate`` that keeps every |ṡ_i| ≤ v_lim at the previous pose (module docstring)."""
+    l1, l2, l3, a_, b_, kappa, sigma = limits[0], limits[1], limits[2], limits[3], limits[4], limits[5], limits[6]
+    s1, s2, s3, c1, c2, c3 = _jacobian(prev[0], prev[1], prev[2], l1, l2, l3)
+    det = s3 * c2 - s2 * c3  # det [J2 J3] with J2 = (−s2, c2), J3 = (−s3, c3)
+    if abs(det) < _SINGULAR:
+        return wanted_rate
+    _, arm, _ = _drive(prev, a_, b_, kappa, sigma)
+    xd, yd = foot_velocity[0], foot_velocity[1]
+    # [θ̇2 θ̇3] = [J2 J3]⁻¹ (Ẋ − J1 θ̇1), J1 = (−s1, c1): a constant part and a part per unit θ̇1
+    q2_0, q3_0 = (c3 * xd + s3 * yd) / det, (-c2 * xd - s2 * yd) / det
+    q2_1, q3_1 = (c3 * s1 - s3 * c1) / det, (-c2 * s1 + s2 * c1) / det
+    a = np.array([0.0, arm[1] * q2_0, arm[2] * q3_0])
+    b = np.array([arm[0], arm[1] * q2_1, arm[2] * q3_1])
+    lo, hi = -np.inf, np.inf
+    for i in range(3):
+        if abs(b[i]) > 1e-12:
+            r1, r2 = (-v_lim - a[i]) / b[i], (v_lim - a[i]) / b[i]
+            lo, hi = max(lo, min(r1, r2)), min(hi, max(r1, r2))
+    if lo <= hi:
+        return min(max(wanted_rate, lo), hi)
+    # no θ̇1 keeps all three: the least overspeed (a convex function of θ̇1) by golden-section search
+    left, right = min(lo, hi), max(lo, hi)
+    for _ in range(60):
+        m1, m2 = left + 0.382 * (right - left), left + 0.618 * (right - left)
+        if _overspeed(a, b, m1, v_lim) <= _overspeed(a, b, m2, v_lim):
+            right = m2
+        else:
+            left = m1
+    return 0.5 * (left + right)
+
+
+@numba.njit(cache=True)
+def _online_step(xin, weights, exact, limits, prev, period, v_lim):
     W1, b1, W2, b2, in_lo, in_hi, out_lo, out_hi = weights
     theta = _predict(xin, W1, b1, W2, b2, in_lo, in_hi, out_lo, out_hi)
     if not exact:
         return theta, pose_within_limits_kernel(theta, *limits[3:]), False
     wanted = theta[0]
-    if max_hdu_step > 0.0 and np.all(np.isfinite(prev)):
-        _, arm, _ = _drive(prev, limits[3], limits[4], limits[5], limits[6])
-        step = max_hdu_step / abs(arm[0])
-        wanted = min(max(wanted, prev[0] - step), prev[0] + step)
+    if period > 0.0 and np.all(np.isfinite(prev)):
+        foot_velocity = np.array([(xin[2] - xin[0]) / period, (xin[3] - xin[1]) / period])
+        wanted = prev[0] + period * _hip_rate(prev, foot_velocity, (wanted - prev[0]) / period, limits, v_lim)
     th1 = nearest_feasible_hip_kernel(xin[2], xin[3], wanted, 2048, *limits)
     if not np.isfinite(th1):  # no band on the coarse grid: look again on a fine one (workspace edge)
         th1 = nearest_feasible_hip_kernel(xin[2], xin[3], wanted, 32768, *limits)
@@ -71,7 +116,7 @@ class EiknnSolver:
     """Joint angles from two consecutive desired foot positions.
 
     ``period`` (s) is the time between consecutive calls of :meth:`step` (the control period); with it, exact
-    closure rate-limits θ1 (module docstring). Without it every call stands alone, as the paper's network.
+    closure keeps the HDU speeds within their limit (module docstring). Without it every call stands alone.
     """
 
     def __init__(self, net: Eiknn, mode: Mode = "exact", leg: Leg = LEG, period: float | None = None) -> None:
@@ -84,7 +129,8 @@ class EiknnSolver:
                               ("W1", "b1", "W2", "b2", "in_lo", "in_hi", "out_lo", "out_hi"))  # fmt: skip
         self._limits = feasibility_args(0.0, leg)
         self._xin = np.zeros(4)
-        self._max_hdu_step = 0.0 if period is None else RATE_MARGIN * leg.limits.v_max * period
+        self._period = 0.0 if period is None else float(period)
+        self._v_lim = RATE_MARGIN * leg.limits.v_max
         self._prev = np.full(3, np.nan)
 
     def reset(self) -> None:
@@ -112,6 +158,6 @@ class EiknnSolver:
         xin = self._xin
         xin[0], xin[1], xin[2], xin[3] = x_prev, y_prev, x, y
         theta, ok, clamped = _online_step(xin, self._weights, self.mode == "exact", self._limits, self._prev,
-                                          self._max_hdu_step)  # fmt: skip
+                                          self._period, self._v_lim)  # fmt: skip
         self._prev = theta if ok else np.full(3, np.nan)
         return theta, ok, clamped

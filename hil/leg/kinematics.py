@@ -54,12 +54,23 @@ def foot_position(theta: ArrayLike, leg: Leg = LEG) -> Array:
 
 def jacobian(theta: ArrayLike, leg: Leg = LEG) -> Array:
     """J = ∂X/∂θ, shape (..., 2, 3)."""
-    l1, l2, l3 = leg.geometry.links
-    t1, t12, t123 = _cumulative(theta)
+    th = np.asarray(theta, dtype=float)
+    s1, s2, s3, c1, c2, c3 = jacobian_kernel(th[..., 0], th[..., 1], th[..., 2], *leg.geometry.links)
+    return np.stack([np.stack([-s1, -s2, -s3], axis=-1), np.stack([c1, c2, c3], axis=-1)], axis=-2)
+
+
+def jacobian_kernel(
+    theta1: Array, theta2: Array, theta3: Array, l1: float, l2: float, l3: float
+) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """The Jacobian's entries as (s1, s2, s3, c1, c2, c3) with J = [[−s1, −s2, −s3], [c1, c2, c3]].
+
+    Plain numpy arithmetic on arrays or floats, so numba compiles it for the online solver.
+    """
+    t12 = theta1 + theta2
+    t123 = t12 + theta3
     s3, c3 = l3 * np.sin(t123), l3 * np.cos(t123)
     s2, c2 = l2 * np.sin(t12) + s3, l2 * np.cos(t12) + c3
-    s1, c1 = l1 * np.sin(t1) + s2, l1 * np.cos(t1) + c2
-    return np.stack([np.stack([-s1, -s2, -s3], axis=-1), np.stack([c1, c2, c3], axis=-1)], axis=-2)
+    return l1 * np.sin(theta1) + s2, s2, s3, l1 * np.cos(theta1) + c2, c2, c3
 
 
 def jacobian_dot_qdot(theta: ArrayLike, theta_dot: ArrayLike, leg: Leg = LEG) -> Array:

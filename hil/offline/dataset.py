@@ -73,10 +73,26 @@ def node_count(duration: float, node_step: float | None, n_nodes: int) -> int:
 
 
 def label_trajectory(trajectory: Any, settings: LatticeSettings, node_step: float | None = NODE_STEP,
-                     leg: Leg = LEG) -> LatticeResult:
-    """The DP on one trajectory, on nodes spaced ≤ ``node_step`` (or ``settings.n_nodes`` when it is None)."""
+                     leg: Leg = LEG, guide: Any = None) -> LatticeResult:
+    """The DP on one trajectory, on nodes spaced ≤ ``node_step`` (or ``settings.n_nodes`` when it is None).
+
+    ``guide`` (an EIKNN network) with ``settings.reference_weight`` > 0 gives guided labels: the DP minimises the
+    energy plus a prior towards the hip angles the network's exact closure takes on this trajectory. The DP optimum
+    depends on the whole path while the network sees two samples (MODEL.md §3.6); labels pulled towards a
+    posture the network can follow, and the network retrained on them, converge to a policy it can represent.
+    """
     nodes = trajectory.resample(node_count(trajectory.duration, node_step, settings.n_nodes))
-    return solve_nodes(nodes.t, nodes.X, settings, leg)
+    reference = None
+    if guide is not None and settings.reference_weight > 0.0:
+        from hil.eiknn import EiknnSolver
+
+        period = float(nodes.t[1] - nodes.t[0])
+        previous = np.concatenate([nodes.X[:1], nodes.X[:-1]])
+        solution = EiknnSolver(guide, "exact", leg, period=period).solve(previous, nodes.X)
+        reference = solution.theta[:, 0]
+        if not np.all(np.isfinite(reference)):  # where the network has no feasible pose: no prior there
+            reference = np.where(np.isfinite(reference), reference, np.nanmean(reference))
+    return solve_nodes(nodes.t, nodes.X, settings, leg, hip_reference=reference)
 
 
 def _init_worker() -> None:
@@ -85,7 +101,7 @@ def _init_worker() -> None:
     numba.set_num_threads(1)  # one process per core already; nested threads would only contend
 
 
-def _label_job(job: tuple[Any, LatticeSettings, float | None, Leg]) -> LatticeResult:
+def _label_job(job: tuple[Any, LatticeSettings, float | None, Leg, Any]) -> LatticeResult:
     return label_trajectory(*job)
 
 
@@ -97,12 +113,14 @@ def generate_labels(
     workers: int | None = None,
     progress: Callable[[int], None] | None = None,
     leg: Leg = LEG,
+    guide: Any = None,
 ) -> LabelSet:
     """Run the DP on every trajectory (in a process pool of ``workers``, default ``os.cpu_count()``) and collect
-    the node samples. ``progress(1)`` is called after each trajectory. ``seed`` is recorded as provenance."""
+    the node samples. ``progress(1)`` is called after each trajectory. ``seed`` is recorded as provenance.
+    ``guide``: an EIKNN network for guided labels (see :func:`label_trajectory`)."""
     settings = LatticeSettings() if settings is None else settings
     workers = (os.cpu_count() or 1) if workers is None else workers
-    jobs = [(trajectory, settings, node_step, leg) for trajectory in trajectories]
+    jobs = [(trajectory, settings, node_step, leg, guide) for trajectory in trajectories]
     results: list[LatticeResult] = []
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
@@ -117,7 +135,11 @@ def generate_labels(
                 results.append(result)
                 if progress is not None:
                     progress(1)
-    return assemble(trajectories, results, settings, node_step, seed, leg)
+    labels = assemble(trajectories, results, settings, node_step, seed, leg)
+    if guide is not None:
+        labels.provenance["guide"] = {"hidden": guide.hidden, "weight": settings.reference_weight,
+                                      "training": guide.provenance.get("training", {})}
+    return labels
 
 
 def assemble(trajectories: Sequence[Any], results: Sequence[LatticeResult], settings: LatticeSettings,
