@@ -1,10 +1,13 @@
 """``firmware-sim``: the simulated rig as its own process on any python-can bus, paced in real time.
 
     firmware-sim --interface socketcan --channel vcan0 [--rate 1000] [--faults FILE] [--seed N] [--duration S]
-                 [--truth-out FILE.json]
+                 [--truth-out FILE.json] [--plant-step S] [--when-late skip|slow]
 
-Absolute deadlines (next += period; an overrun is counted and the schedule skips ahead rather than bursting).
-Frames are handled as they arrive while waiting for the next deadline. SIGTERM/SIGINT stop it cleanly: the bus is
+Absolute deadlines (next += period; an overrun is counted and the schedule skips ahead rather than bursting, or,
+with ``--when-late slow``, the rig's clock falls behind the wall clock: slow motion on a CPU too slow for real time,
+such as the emulated one of ops/vcan-vm). Frames are handled as they arrive while waiting for the next deadline.
+A failing bus (an interface taken down) is survived: one line on stderr when it fails and one when it is back;
+the rig keeps simulating meanwhile. SIGTERM/SIGINT stop it cleanly: the bus is
 shut down and the truth file written. Exit 0 on a clean stop, 2 on bad arguments, a bad fault file or a missing
 CAN interface.
 """
@@ -25,6 +28,7 @@ import numpy as np
 
 from firmware_sim.faults import FaultFileError, FaultSchedule, load_faults
 from firmware_sim.firmware import FirmwareConfig, Rig
+from firmware_sim.plant import PlantConfig
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
 
@@ -65,19 +69,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="s to run (default: until SIGTERM)")
     p.add_argument("--truth-out", type=Path, default=None, help="write the ground truth JSON here on exit")
+    p.add_argument("--plant-step", type=float, default=None, help="RK4 step of the plant, s (default 20 µs, ≤ 100 µs)")
+    p.add_argument("--when-late", choices=("skip", "slow"), default="skip",
+                   help="a late period: skip ahead to the wall clock (default), or let the rig's clock fall behind")
     return p
 
 
-def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event) -> dict[str, int]:
+class BusLink:
+    """send/recv that survive a failing interface: errors are counted, reported once per outage, never raised."""
+
+    def __init__(self, bus: can.BusABC, where: str) -> None:
+        self.bus, self.where = bus, where
+        self.errors = 0
+        self._down = False
+
+    def _failed(self, what: str, exc: Exception) -> None:
+        self.errors += 1
+        if not self._down:
+            self._down = True
+            print(f"firmware-sim: CAN {self.where}: {what} failed: {exc}; simulating on until the interface is back",
+                  file=sys.stderr, flush=True)
+
+    def _ok(self) -> None:
+        if self._down:
+            self._down = False
+            print(f"firmware-sim: CAN {self.where}: interface back", file=sys.stderr, flush=True)
+
+    def recv(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:
+            self._failed("receive", exc)
+            if timeout > 0.0:
+                time.sleep(timeout)  # a downed interface may fail at once: do not spin until the deadline
+            return None
+
+    def send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            self._failed("send", exc)
+        else:
+            self._ok()
+
+
+def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event,
+        when_late: str = "skip") -> dict[str, float]:
     """The real-time loop; returns loop statistics.
 
     Period k: wait for the deadline start + k·tick (tick: TICK, or the frame period when that is shorter), handling
     each frame when it arrives (the plant is first integrated to the arrival time, so a command acts from then on);
     then integrate to k·tick and send the frames due. A period that ends more than one tick late counts as an overrun
-    and the schedule skips ahead.
+    and the schedule skips ahead ("skip"), or the rig's clock is set back by the lateness ("slow": where the CPU
+    cannot integrate in real time, catching up would integrate ever longer spans per period and never recover).
     """
     tick = min(TICK, rig.frame_period)  # above 1 kHz the loop follows the frame rate: one feedback sample per tick
-    start = time.monotonic()
+    link = bus if isinstance(bus, BusLink) else BusLink(bus, str(bus.channel_info))
+    begin = start = time.monotonic()
     k = 0
     overruns = handled = 0
     while not stop.is_set() and (duration is None or k * tick < duration):
@@ -85,7 +133,7 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
         deadline = k * tick
         while not stop.is_set():
             remaining = start + deadline - time.monotonic()
-            msg = bus.recv(timeout=max(remaining, 0.0))
+            msg = link.recv(timeout=max(remaining, 0.0))
             if msg is None:
                 if remaining <= 0.0:
                     break
@@ -96,12 +144,17 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
             handled += 1
         rig.step_until(deadline)
         for out in rig.frames_due(deadline):
-            bus.send(out)
+            link.send(out)
         late = time.monotonic() - start - deadline
         if late > tick:
             overruns += 1
-            k += int(late / tick)  # skip ahead instead of bursting
-    return {"overruns": overruns, "frames_handled": handled, "periods": k}
+            if when_late == "slow":
+                start += late  # the rig falls behind the wall clock instead of integrating the gap at once
+            else:
+                k += int(late / tick)  # skip ahead instead of bursting
+    wall = time.monotonic() - begin
+    return {"overruns": overruns, "frames_handled": handled, "periods": k, "bus_errors": link.errors,
+            "wall_s": wall, "rig_s": rig.t, "realtime_factor": rig.t / wall if wall > 0 else 0.0}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -112,6 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command_timeout is not None:
             kwargs["command_timeout"] = args.command_timeout
         config = FirmwareConfig(**kwargs)
+        plant = PlantConfig(step=args.plant_step) if args.plant_step is not None else PlantConfig()
     except (FaultFileError, ValueError) as exc:
         print(f"firmware-sim: {exc}", file=sys.stderr)
         return 2
@@ -122,12 +176,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    stats: dict[str, int] = {}
-    rig = Rig(joint_angle(HOME), config, faults=faults)
+    stats: dict[str, float] = {}
+    rig = Rig(joint_angle(HOME), config, plant, faults=faults)
     try:
         where = f"{args.interface}:{args.channel}"
         print(f"firmware-sim: running on {where} at {config.rate:g} Hz", file=sys.stderr, flush=True)
-        stats = run(rig, bus, args.duration, stop)
+        stats = run(rig, bus, args.duration, stop, when_late=args.when_late)
     finally:
         bus.shutdown()
         for sig, handler in previous.items():
