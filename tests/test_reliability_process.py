@@ -38,7 +38,7 @@ from hil.service.mcap_log import LogSettings, McapLogger, is_finished, read_log
 from hil.service.runner import Service
 
 REPO = Path(__file__).resolve().parent.parent
-HIL = [sys.executable, "-m", "hil.cli", "run"]
+HIL = [str(Path(sys.executable).with_name("hil")), "run"]  # the installed command
 VALVE_CMD = CODEC.layout(ValveCommand).frame_id
 
 

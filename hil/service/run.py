@@ -14,6 +14,7 @@ from hil.cli import UsageError
 from hil.eiknn import ModelFileError
 from hil.service.closed_loop import build_controller
 from hil.service.config import ConfigError, load_config
+from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.runner import BusOpenError, Service, open_bus
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
@@ -30,6 +31,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channel", default=None, help="override bus.channel (e.g. can0, vcan0)")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the run's figures here at exit")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def check_reachable(controller: Controller) -> None:
+    """Refuse, before anything moves, a trajectory with a point the leg cannot reach within its limits: the cycle
+    would otherwise start and fault (output_invalid) at that point. Same solver, same samples as the cycle; stops
+    at the first bad sample (an unreachable solve is slow)."""
+    X = controller.trajectory.samples
+    solver = controller.solver
+    try:
+        for k in range(1, len(X)):
+            _, ok, _ = solver.step(X[k - 1, 0], X[k - 1, 1], X[k, 0], X[k, 1])
+            if not ok:
+                raise UsageError(f"trajectory (kind {controller.config.trajectory.kind!r}): the foot position "
+                                 f"({X[k, 0]:.3f}, {X[k, 1]:.3f}) m at t = {k * controller.period:.3f} s has no "
+                                 "pose within the joint and HDU limits; choose points inside the leg's workspace "
+                                 "(x forward, y up from the hip, in metres)")
+    finally:
+        solver.reset()
 
 
 def main(args: argparse.Namespace) -> int:
@@ -51,6 +70,7 @@ def main(args: argparse.Namespace) -> int:
         controller = build_controller(config)
     except (ModelFileError, TrajectoryError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    check_reachable(controller)
     try:
         bus = open_bus(config.bus)
     except BusOpenError as exc:
