@@ -223,7 +223,9 @@ spool_target = _jit(spool_target)
 hdu_forces_jit = _jit(hdu_forces)
 _solve3 = _jit(_solve3)
 plant_rhs_jit = _jit(plant_rhs)
-rk4_advance_jit = _jit(rk4_advance)
+# nogil: the integration releases the interpreter lock, so a rig thread beside the controller (hil demo) runs on the
+# other core instead of taking turns with the control cycle
+rk4_advance_jit = numba.njit(cache=True, fastmath=False, nogil=True)(rk4_advance)
 # the names the kernels call resolve at compile time to the compiled versions above
 hdu_forces = hdu_forces_jit
 plant_rhs = plant_rhs_jit

@@ -18,10 +18,15 @@ from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 
+# The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
+# holds with few deadline misses where 1 kHz does not (the service alone, across processes: BENCHMARKS.md).
+DEMO_RATE = 200.0
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=6.0, help="how long to run (default 6 s)")
-    parser.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: the configuration's)")
+    parser.add_argument("--rate", type=float, default=DEMO_RATE,
+                        help=f"control rate, Hz (default {DEMO_RATE:g}: what rig and service sustain in one process)")
     parser.add_argument("--trajectory", choices=("table8", "gait"), default="table8")
     parser.add_argument("--config", type=Path, default=None, help="start from this TOML instead of the default")
     parser.add_argument("--log-dir", type=Path, default=Path("logs/demo"), help="MCAP folder (default logs/demo)")
@@ -43,8 +48,10 @@ def demo_config(args: argparse.Namespace) -> Config:
         if not 5 <= args.rate <= 5000:
             raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
         control = replace(control, rate_hz=args.rate)
-    # the estimator must tolerate one control period between frames it folds in (low rates)
-    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, 2.5 / control.rate_hz))
+    # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
+    # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
+    # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
+    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, 0.05, 2.5 / control.rate_hz))
     trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
     logging = replace(config.logging, dir=args.log_dir)
     telemetry = config.telemetry
@@ -61,12 +68,14 @@ def main(args: argparse.Namespace) -> int:
     from firmware_sim.firmware import FirmwareConfig
 
     config = demo_config(args)
-    # the rig's own command timeout: a few control periods, never shorter than its 5 ms default
-    firmware = FirmwareConfig(command_timeout=max(0.005, 3.0 / config.control.rate_hz))
+    # the rig's own command timeout: a few control periods, and never below 50 ms here: rig and service share one
+    # interpreter in the demo, so a long pause of one (a collection, the machine's load) must not trip the other
+    firmware = FirmwareConfig(command_timeout=max(0.05, 5.0 / config.control.rate_hz))
     logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
     try:
         gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds
+        sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
         if args.lockstep:
             result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
         else:

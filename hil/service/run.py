@@ -83,6 +83,8 @@ def main(args: argparse.Namespace) -> int:
     log.info("running on %s:%s at %g Hz, mode %s, %s", config.bus.interface, config.bus.channel,
              config.control.rate_hz, config.control.mode, "armed" if config.control.arm else "not armed")  # fmt: skip
     gc.freeze()  # start-up objects are never collected: keeps collections in the loop short
+    # the logger and publisher threads hand the interpreter back to the cycle within 0.5 ms, not the default 5 ms
+    sys.setswitchinterval(0.0005)
     try:
         with service.signals():
             service.run(duration=args.seconds)
