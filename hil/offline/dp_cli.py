@@ -1,7 +1,8 @@
 """`hil dp`: minimum-energy DP labels along foot trajectories, written as a label dataset (.npz).
 
     hil dp --out labels.npz [--trajectories 32] [--seed 1] [--n-theta 1024] [--nodes N | --node-step 0.0161]
-           [--margin 0.0] [--model P|S] [--trajectory FILE.csv ...] [--workers N]
+           [--margin 0.0] [--model P|S] [--trajectory FILE.csv ...] [--workers N] [--points 8]
+           [--guide MODEL.npz --guide-weight 20]
 
 Random training trajectories come from ``random_set(seed, count)``; CSV files (``t,x,y``) are labelled instead
 when given (and as well, when --trajectories is given explicitly too).
@@ -38,6 +39,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectory", action="append", default=[], metavar="FILE.csv",
                         help="label this t,x,y CSV trajectory (repeatable)")
     parser.add_argument("--workers", type=int, default=None, help="processes (default: one per CPU core)")
+    parser.add_argument("--points", type=int, default=8,
+                        help="via points per random trajectory (default 8; 2 gives single rest-to-rest lines)")
+    parser.add_argument("--guide", default=None, metavar="MODEL.npz",
+                        help="guided labels: a posture prior towards this network's exact-closure hip angle")
+    parser.add_argument("--guide-weight", type=float, default=20.0,
+                        help="weight of the posture prior, J per rad² per s (default 20; with --guide)")
 
 
 def _trajectories(args: argparse.Namespace) -> list[Any]:
@@ -48,6 +55,8 @@ def _trajectories(args: argparse.Namespace) -> list[Any]:
     count = args.trajectories if args.trajectories is not None else (0 if args.trajectory else DEFAULT_TRAJECTORIES)
     if count < 0:
         raise UsageError(f"--trajectories must be ≥ 0, got {count}")
+    if args.points < 2:
+        raise UsageError(f"--points must be ≥ 2, got {args.points}")
     found: list[Any] = []
     for name in args.trajectory:
         try:
@@ -56,7 +65,7 @@ def _trajectories(args: argparse.Namespace) -> list[Any]:
             raise UsageError(str(exc)) from None
     if count:
         try:
-            found.extend(random_set(args.seed, count))
+            found.extend(random_set(args.seed, count, n_points=args.points))
         except ValueError as exc:
             raise UsageError(f"--seed {args.seed}: {exc}") from None
     if not found:
@@ -73,9 +82,19 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--node-step must be > 0 s, got {args.node_step}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
+    guide = None
+    if args.guide is not None:
+        from hil.eiknn import ModelFileError, load_model
+
+        if not args.guide_weight > 0:
+            raise UsageError(f"--guide-weight must be > 0, got {args.guide_weight}")
+        try:
+            guide = load_model(args.guide)
+        except ModelFileError as exc:
+            raise UsageError(str(exc)) from None
     try:
         settings = LatticeSettings(n_theta=args.n_theta, n_nodes=args.nodes or 125, margin=args.margin * 1e-3,
-                                   model=args.model)
+                                   model=args.model, reference_weight=args.guide_weight if guide else 0.0)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     trajectories = _trajectories(args)
@@ -83,7 +102,7 @@ def main(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with tqdm(total=len(trajectories), desc="DP", unit="traj", file=sys.stderr, disable=None) as bar:
         labels = generate_labels(trajectories, settings, node_step, seed=args.seed, workers=args.workers,
-                                 progress=bar.update)
+                                 progress=bar.update, guide=guide)
     elapsed = time.perf_counter() - started
     counts = labels.provenance["counts"]
     if counts["samples"] == 0:

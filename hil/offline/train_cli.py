@@ -1,7 +1,7 @@
 """`hil train`: fit the EIKNN network to DP labels and write a model file with its provenance.
 
     hil train --labels labels.npz --out model.npz [--hidden 13 | --hidden 4-13 | --hidden 6,9,13]
-              [--seed 0] [--restarts 4] [--epochs 1000]
+              [--seed 0] [--restarts 4] [--epochs 1000] [--fk-weight 20] [--labels-extra more.npz ...]
 
 Several hidden sizes are trained one after another on the same split and the one with the lowest validation MSE
 is kept (paper Eq. 53: h ∈ 4…13); the comparison is printed and stored in the provenance.
@@ -14,6 +14,8 @@ import hashlib
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hil.cli import UsageError
 from hil.eiknn import save_model
@@ -48,6 +50,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--restarts", type=int, default=defaults.restarts,
                         help=f"initialisations per size, best on validation kept (default {defaults.restarts})")
     parser.add_argument("--epochs", type=int, default=defaults.epochs, help="LM epoch limit (default 1000)")
+    parser.add_argument("--fk-weight", type=float, default=defaults.fk_weight,
+                        help="weight (1/m) of the foot-position residual beside the joint one; 0 = joints only, as "
+                             f"the paper (default {defaults.fk_weight:g})")
+    parser.add_argument("--labels-extra", type=Path, nargs="*", default=[],
+                        help="more label files to train on together with --labels (same leg parameters)")
 
 
 def file_digest(path: Path) -> str:
@@ -72,9 +79,18 @@ def main(args: argparse.Namespace) -> int:
     except DatasetError as exc:
         raise UsageError(str(exc)) from None
     inputs, targets = dataset.inputs, dataset.targets
+    extra = []
+    for path in args.labels_extra:
+        try:
+            more = load_dataset(path)
+        except DatasetError as exc:
+            raise UsageError(str(exc)) from None
+        inputs, targets = np.concatenate([inputs, more.inputs]), np.concatenate([targets, more.targets])
+        extra.append({"file": path.name, "sha256": file_digest(path), "samples": len(more.inputs), **more.provenance})
     provenance: dict[str, Any] = {
-        "dataset": {"file": args.labels.name, "sha256": file_digest(args.labels), "samples": len(inputs),
+        "dataset": {"file": args.labels.name, "sha256": file_digest(args.labels), "samples": len(dataset.inputs),
                     **dataset.provenance},
+        "datasets_extra": extra,
         "params_digest": LEG.digest(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
@@ -82,7 +98,8 @@ def main(args: argparse.Namespace) -> int:
     best = None
     table = []
     for h in sizes:
-        settings = TrainSettings(hidden=h, epochs=args.epochs, restarts=args.restarts, seed=args.seed)
+        settings = TrainSettings(hidden=h, epochs=args.epochs, restarts=args.restarts, seed=args.seed,
+                                 fk_weight=args.fk_weight)
         try:
             net, report = train(inputs, targets, settings, provenance, LEG)
         except ValueError as exc:

@@ -129,12 +129,14 @@ class Controller:
         quantum = next(s.lsb for s in CODEC.layout(HduDisplacement).signals if s.name == "Displacement1")
         self.estimator = LegEstimator(replace(config.estimator, quantum=quantum))
         self.lifecycle = Lifecycle(config.lifecycle)
-        # The inverted valve makes each HDU an integrator (command → velocity). Sampled with a zero-order hold, the PI
-        # loop x⁺ = x + T·(kp·e + ∫) stays well damped for kp·T ≤ 0.5 and ki·T² ≤ 0.05; at low rates (the paper's
-        # 5 Hz) the configured gains are capped to keep it so.
+        # The inverted valve makes each HDU an integrator (command → velocity). Sampled with a zero-order hold and the
+        # command applied within the period it was computed in, the PI loop e⁺ = (1 − kp·T)·e − T·∫ is deadbeat at
+        # kp·T = 1 and stays well damped, with room for a ±20 % flow-model error, for kp·T ≤ 0.8 and ki·T² ≤ 0.05;
+        # at low rates (the paper's 5 Hz) the configured gains are capped to keep it so. At ≥ 100 Hz the configured
+        # gains (hydraulic limit, hil.service.servo) are far below these caps.
         gains = config.servo
         T = self.period
-        self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.5 / T), ki=min(gains.ki, 0.05 / T**2)), leg)
+        self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg)
         self.accounting = EnergyAccountant(leg)
         self.cmd_counter = RollingCounter(CODEC.layout(ValveCommand).counter_modulus)
         self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
