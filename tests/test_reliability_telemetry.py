@@ -3,8 +3,12 @@
 The service runs in real time (1 kHz, virtual bus) with its Zenoh publisher in four conditions: a subscriber that
 keeps up (the reference), no subscriber at all, a subscriber whose callback is slow (another process, 50 ms per
 sample), and a configured peer that is unreachable (a closed port). The conditions are measured in interleaved
-blocks, so load changes on the machine hit all of them alike; the figure is the ratio of each condition's p99
-compute time (drain + step + send + publish) to the reference's, which must stay within 10 %.
+blocks (one round = one block of each condition), so load changes on the machine hit all of them alike. The figure
+is, per round, the ratio of each condition's p99 compute time (drain + step + send + publish) to the reference's
+in the same round; its median over the rounds must stay within 10 % (the median, because on a shared 2-core CI
+machine a burst of foreign load can land on any single block and move its p99 by a factor of 3). A second
+reference block per round (an A/A comparison) measures the noise floor: when the machine is so loaded that two
+identical conditions differ by more than 5 %, a 10 % bound cannot be resolved and the test skips, saying so.
 """
 
 from __future__ import annotations
@@ -26,8 +30,8 @@ from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher, TelemetrySettings
 
 PREFIX = "eiknn/rel"
-ROUNDS = 6
-BLOCK_S = 0.4
+ROUNDS = 9
+BLOCK_S = 0.3
 
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, time, zenoh
@@ -68,14 +72,16 @@ def subscribers() -> Iterator[dict[str, str]]:
             if proc.stdin is not None:
                 proc.stdin.close()
             try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
+                proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:  # the slow one may still be sleeping through its backlog
                 proc.kill()
+                proc.wait()
 
 
 def settings_for(condition: str, endpoints: dict[str, str]) -> TelemetrySettings:
     own = (f"tcp/127.0.0.1:{free_port()}",)
-    connect = {"reference": (endpoints["fast"],), "absent": (), "slow": (endpoints["slow"],),
+    connect = {"reference": (endpoints["fast"],), "reference again": (endpoints["fast"],), "absent": (),
+               "slow": (endpoints["slow"],),
                "unreachable": (f"tcp/127.0.0.1:{free_port()}",)}[condition]  # nothing listens on that port
     return TelemetrySettings(rate_hz=100.0, key_prefix=PREFIX, listen=own, connect=connect)
 
@@ -92,18 +98,24 @@ def block(condition: str, endpoints: dict[str, str]) -> tuple[list[float], int]:
 
 
 def test_absent_slow_or_unreachable_subscribers_leave_the_cycle_p99_unchanged(subscribers: dict[str, str]) -> None:
-    conditions = ("reference", "absent", "slow", "unreachable")
-    compute: dict[str, list[float]] = {c: [] for c in conditions}
+    conditions = ("reference", "absent", "reference again", "slow", "unreachable")
+    rounds: list[dict[str, float]] = []
     published: dict[str, int] = dict.fromkeys(conditions, 0)
     for _ in range(ROUNDS):
+        p99 = {}
         for condition in conditions:
             times, n = block(condition, subscribers)
-            compute[condition] += times
+            p99[condition] = float(np.percentile(times, 99))
             published[condition] += n
-    p99 = {c: float(np.percentile(compute[c], 99)) for c in conditions}
-    ratios = {c: p99[c] / p99["reference"] for c in conditions}
-    print("p99 compute us:", {c: round(v, 1) for c, v in p99.items()}, "ratio:", {c: round(v, 3) for c, v in
-                                                                                 ratios.items()})  # fmt: skip
+        rounds.append(p99)
+    ratios = {c: float(np.median([r[c] / r["reference"] for r in rounds])) for c in conditions}
+    print("p99 compute us, median over rounds:", {c: round(float(np.median([r[c] for r in rounds])), 1)
+                                                  for c in conditions},
+          "median ratio:", {c: round(v, 3) for c, v in ratios.items()})  # fmt: skip
     assert all(published[c] > 0 for c in conditions)  # the publisher really ran in every condition
+    noise = abs(ratios["reference again"] - 1.0)
+    if noise > 0.05:
+        pytest.skip(f"machine too loaded to resolve 10 %: two identical reference conditions differ by "
+                    f"{100 * noise:.0f} % (median p99 ratio {ratios['reference again']:.3f})")
     for condition in ("absent", "slow", "unreachable"):
         assert ratios[condition] <= 1.10, (condition, ratios)
