@@ -51,4 +51,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the imported module's main, not this __main__ copy: the subcommands raise hil.cli.UsageError, which must be
+    # the class the except clause catches
+    from hil.cli import main as _main
+
+    sys.exit(_main())
