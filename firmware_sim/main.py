@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant-step", type=float, default=None, help="RK4 step of the plant, s (default 20 µs, ≤ 100 µs)")
     p.add_argument("--when-late", choices=("skip", "slow"), default="skip",
                    help="a late period: skip ahead to the wall clock (default), or let the rig's clock fall behind")
+    p.add_argument("--tick", type=float, default=None,
+                   help="s, loop period (default 1 ms, or the frame period above 1 kHz); at most the frame period")
     return p
 
 
@@ -81,6 +83,7 @@ class BusLink:
     def __init__(self, bus: can.BusABC, where: str) -> None:
         self.bus, self.where = bus, where
         self.errors = 0
+        self.sent = 0
         self._down = False
 
     def _failed(self, what: str, exc: Exception) -> None:
@@ -110,11 +113,12 @@ class BusLink:
         except (can.CanError, OSError) as exc:
             self._failed("send", exc)
         else:
+            self.sent += 1
             self._ok()
 
 
 def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event,
-        when_late: str = "skip") -> dict[str, float]:
+        when_late: str = "skip", tick: float | None = None) -> dict[str, float]:
     """The real-time loop; returns loop statistics.
 
     Period k: wait for the deadline start + k·tick (tick: TICK, or the frame period when that is shorter), handling
@@ -123,7 +127,9 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
     and the schedule skips ahead ("skip"), or the rig's clock is set back by the lateness ("slow": where the CPU
     cannot integrate in real time, catching up would integrate ever longer spans per period and never recover).
     """
-    tick = min(TICK, rig.frame_period)  # above 1 kHz the loop follows the frame rate: one feedback sample per tick
+    # above 1 kHz the loop follows the frame rate: one feedback sample per tick; a longer tick (a slow CPU) still
+    # handles each frame on arrival, only the feedback is sampled on the coarser grid
+    tick = min(TICK, rig.frame_period) if tick is None else tick
     link = bus if isinstance(bus, BusLink) else BusLink(bus, str(bus.channel_info))
     begin = start = time.monotonic()
     k = 0
@@ -149,12 +155,15 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
         if late > tick:
             overruns += 1
             if when_late == "slow":
-                start += late  # the rig falls behind the wall clock instead of integrating the gap at once
+                # the rig falls behind the wall clock instead of integrating the gap at once: the next period
+                # starts now, with no wait (waiting a full tick after each late one would halve the rate again)
+                start += late - tick
             else:
                 k += int(late / tick)  # skip ahead instead of bursting
     wall = time.monotonic() - begin
-    return {"overruns": overruns, "frames_handled": handled, "periods": k, "bus_errors": link.errors,
-            "wall_s": wall, "rig_s": rig.t, "realtime_factor": rig.t / wall if wall > 0 else 0.0}
+    return {"overruns": overruns, "frames_handled": handled, "periods": k, "frames_sent": link.sent,
+            "bus_errors": link.errors, "wall_s": wall, "rig_s": rig.t,
+            "realtime_factor": rig.t / wall if wall > 0 else 0.0}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -166,6 +175,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             kwargs["command_timeout"] = args.command_timeout
         config = FirmwareConfig(**kwargs)
         plant = PlantConfig(step=args.plant_step) if args.plant_step is not None else PlantConfig()
+        if args.tick is not None and not 0.0 < args.tick <= 1.0 / config.rate + 1e-12:
+            raise ValueError(f"--tick {args.tick:g}: must be positive and at most the frame period "
+                             f"({1.0 / config.rate:g} s at --rate {config.rate:g})")
     except (FaultFileError, ValueError) as exc:
         print(f"firmware-sim: {exc}", file=sys.stderr)
         return 2
@@ -181,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         where = f"{args.interface}:{args.channel}"
         print(f"firmware-sim: running on {where} at {config.rate:g} Hz", file=sys.stderr, flush=True)
-        stats = run(rig, bus, args.duration, stop, when_late=args.when_late)
+        stats = run(rig, bus, args.duration, stop, when_late=args.when_late, tick=args.tick)
     finally:
         bus.shutdown()
         for sig, handler in previous.items():
