@@ -1,0 +1,305 @@
+"""The verdict of ops/rig-scenario: reads what the scenario left in its folder, checks it, prints the figures.
+
+    python ops/rig_check.py check OUT    # in the VM, after the run: exit 0 when every check passed
+    python ops/rig_check.py warm         # on the host: compile the numba kernels into NUMBA_CACHE_DIR
+
+The evidence: the service's --summary-json and stderr log, the MCAP file (read back: that is the validity check),
+the telemetry lines the subscriber printed, firmware-sim's truth file and log, and the scenario's own times
+(scenario.env: link down/up, exit statuses). :func:`assess` is pure: evidence in, figures and problems out.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# The stated bound: peak foot error while active and tracking, per axis, in % of that axis's peak-to-peak travel
+# (the convention of hil.service.closed_loop.Tracking). Lockstep gives 3 % at 5 Hz; the VM rig runs the same
+# loop at 10 Hz over real CAN with the plant in slow motion (docs/rig.md has the measured values).
+TRACKING_BOUND_PCT = 5.0
+MIN_RATE_HZ = 5.0  # the paper's rate: the achieved control rate must not fall below it
+MIN_TRACKED_S = 10.0  # at least this much of the trajectory followed before the link goes down
+SAFE_STATE_WITHIN_S = 2.0  # link down → fault (can_error) in the log, at most
+RECOVERY_WITHIN_S = 5.0  # link up → inactive, at most
+SERVICE_DOWN_LINE = "valves held at null until the interface is back"
+SERVICE_BACK_LINE = "returning to inactive"
+BROKEN_RUN_REASON = "no such CAN device"
+
+Log = dict[str, list[tuple[int, dict[str, Any]]]]
+
+
+@dataclass
+class Evidence:
+    """Everything the scenario left behind, parsed; missing pieces stay empty and become problems."""
+
+    env: dict[str, str] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+    truth: dict[str, Any] = field(default_factory=dict)
+    log: Log = field(default_factory=dict)
+    mcap_files: list[str] = field(default_factory=list)
+    mcap_finished: bool = False
+    mcap_error: str = ""
+    schema_problems: list[str] = field(default_factory=list)
+    telemetry: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    service_log: str = ""
+    firmware_log: str = ""
+    broken_log: str = ""
+
+
+def _float(env: dict[str, str], key: str) -> float:
+    try:
+        return float(env[key])
+    except (KeyError, ValueError):
+        return float("nan")
+
+
+def _first_after(records: list[tuple[float, dict[str, Any]]], t: float, state: str) -> float | None:
+    return next((when for when, r in records if when >= t and r.get("state") == state), None)
+
+
+def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
+    """Figures of the run and the list of failed checks (empty: passed)."""
+    problems: list[str] = []
+    fig: dict[str, Any] = {}
+    env = ev.env
+    rate = _float(env, "rate_hz")
+    fig["configured_rate_hz"] = rate
+
+    # the deliberately broken run
+    broken_rc = env.get("broken_rc", "?")
+    fig["broken_run"] = f"exit {broken_rc}: " + (ev.broken_log.strip().splitlines() or ["(no message)"])[-1]
+    if broken_rc in ("0", "?") or BROKEN_RUN_REASON not in ev.broken_log:
+        problems.append(f"hil run --channel vcan9 should exit non-zero saying '{BROKEN_RUN_REASON}'; "
+                        f"got {fig['broken_run']}")  # fmt: skip
+    for who in ("service", "firmware"):
+        if env.get(f"{who}_rc") != "0":
+            problems.append(f"{who} process exit status {env.get(f'{who}_rc', '?')} (expected 0 after SIGTERM)")
+
+    # the MCAP file: readable, finished, records valid
+    fig["mcap"] = ", ".join(ev.mcap_files) or "none"
+    if ev.mcap_error:
+        problems.append(f"MCAP log unreadable: {ev.mcap_error}")
+    elif len(ev.mcap_files) != 1 or not ev.mcap_finished:
+        problems.append(f"expected one finished MCAP file, got {fig['mcap']} (finished: {ev.mcap_finished})")
+    problems += [f"MCAP record invalid: {p}" for p in ev.schema_problems]
+
+    health = [(t / 1e9, r) for t, r in ev.log.get("/health", [])]
+    states = [r.get("state") for _, r in health]
+    if "active" not in states:
+        problems.append(f"the service never reached active (states seen: {sorted(set(states)) or 'none'})")
+
+    # control rate achieved: cycles per second of log time, start to stop
+    if len(health) >= 2:
+        span = health[-1][0] - health[0][0]
+        cycles = health[-1][1]["cycle"] - health[0][1]["cycle"]
+        fig["achieved_rate_hz"] = cycles / span if span > 0 else float("nan")
+    else:
+        fig["achieved_rate_hz"] = float("nan")
+    timing = ev.summary.get("timing", {})
+    fig["overruns"] = timing.get("overruns")
+    fig["cycles"] = ev.summary.get("cycles")
+    fig["compute_ms_p50_p99"] = [round(timing.get("compute_us", {}).get(q, float("nan")) / 1e3, 2)
+                                 for q in ("p50", "p99")]  # fmt: skip
+    if not fig["achieved_rate_hz"] >= MIN_RATE_HZ:
+        problems.append(f"achieved control rate {fig['achieved_rate_hz']:.2f} Hz is below {MIN_RATE_HZ:g} Hz")
+
+    # tracking: cycles that were active and following the trajectory, before the link went down
+    down_at, up_at = _float(env, "link_down_at"), _float(env, "link_up_at")
+    state_by_cycle = {r["cycle"]: r.get("state") for _, r in health}
+    tracked = [(t / 1e9, r) for t, r in ev.log.get("/foot", [])
+               if r.get("tracking") and state_by_cycle.get(r["cycle"]) == "active" and t / 1e9 < down_at]
+    if tracked:
+        desired = np.array([r["desired"] for _, r in tracked], dtype=float)
+        actual = np.array([[np.nan if v is None else v for v in r["actual"]] for _, r in tracked], dtype=float)
+        travel = np.ptp(desired, axis=0)  # the trajectory's peak-to-peak travel over the tracked passes
+        error = np.abs(actual - desired)
+        peak = np.nanmax(error, axis=0)
+        fig["tracked_s"] = tracked[-1][0] - tracked[0][0]
+        fig["travel_mm"] = [round(v * 1e3, 1) for v in travel]
+        fig["peak_error_mm"] = [round(v * 1e3, 2) for v in peak]
+        fig["peak_error_pct"] = [round(100 * p / t, 2) if t > 0 else float("nan")
+                                 for p, t in zip(peak, travel, strict=True)]
+        fig["rms_error_mm"] = round(float(np.sqrt(np.nanmean(np.sum(error**2, axis=1)))) * 1e3, 2)
+        if not fig["tracked_s"] >= MIN_TRACKED_S:
+            problems.append(f"tracked only {fig['tracked_s']:.1f} s of the trajectory (at least {MIN_TRACKED_S:g} s)")
+        if not all(p <= TRACKING_BOUND_PCT for p in fig["peak_error_pct"]):
+            problems.append(f"peak tracking error {fig['peak_error_pct']} % of travel exceeds {TRACKING_BOUND_PCT:g} %")
+        if np.isnan(actual).any():
+            problems.append("the measured foot position is missing in some tracked cycles")
+    else:
+        problems.append("no cycle was active and tracking the trajectory before the link went down")
+
+    # frames and checksums, both directions
+    frames = ev.summary.get("frames", {})
+    loop = ev.truth.get("loop", {})
+    rig_rejected = ev.truth.get("firmware", {}).get("receiver", {})
+    rejected = ev.summary.get("rejected", {})
+    fig["frames_service"] = {"sent": frames.get("sent"), "received": frames.get("received")}
+    fig["frames_firmware"] = {"sent": loop.get("frames_sent"), "handled": loop.get("frames_handled")}
+    fig["bad_checksum"] = {"service": rejected.get("bad_checksum"), "firmware": rig_rejected.get("bad_checksum")}
+    fig["rejected_service"] = {k: v for k, v in rejected.items() if v}
+    fig["rig_realtime_factor"] = loop.get("realtime_factor")
+    fig["bus_errors"] = {"service": ev.summary.get("bus_errors"), "firmware": loop.get("bus_errors")}
+    if not (frames.get("sent") and frames.get("received") and loop.get("frames_sent") and loop.get("frames_handled")):
+        problems.append(f"frames not exchanged both ways: service {fig['frames_service']}, "
+                        f"firmware {fig['frames_firmware']}")  # fmt: skip
+    if fig["bad_checksum"] != {"service": 0, "firmware": 0}:
+        problems.append(f"checksum errors: {fig['bad_checksum']} (expected zero on both sides)")
+
+    # telemetry received by the subscriber process
+    keys = sorted({k.rsplit("/", 1)[-1] for k, _ in ev.telemetry})
+    fig["telemetry_messages"] = len(ev.telemetry)
+    fig["telemetry_channels"] = keys
+    telemetry_states = {r.get("state") for k, r in ev.telemetry if k.endswith("/health")}
+    fig["telemetry_states"] = sorted(s for s in telemetry_states if s)
+    if not {"health", "state", "foot"} <= set(keys):
+        problems.append(f"the subscriber did not receive /health, /state and /foot (got {keys or 'nothing'})")
+
+    # the link down: safe state with a clear line, back to inactive when the link is up
+    fault_at = next((t for t, r in health if t >= down_at and r.get("state") == "fault"), None)
+    fault = next((r for t, r in health if t >= down_at and r.get("state") == "fault"), {})
+    inactive_at = _first_after(health, up_at, "inactive") if fault_at is not None else None
+    fig["link_down_to_fault_s"] = None if fault_at is None else round(fault_at - down_at, 3)
+    fig["link_up_to_inactive_s"] = None if inactive_at is None else round(inactive_at - up_at, 3)
+    fig["fault"] = f"{fault.get('fault')} ({fault.get('fault_detail')})" if fault else None
+    if fault_at is None or fault.get("fault") != "can_error":
+        problems.append(f"no can_error fault in the log after the link went down (first fault: {fig['fault']})")
+    elif fault_at - down_at > SAFE_STATE_WITHIN_S:
+        problems.append(f"safe state {fault_at - down_at:.2f} s after the link went down (> {SAFE_STATE_WITHIN_S:g} s)")
+    if fault_at is not None and inactive_at is None:
+        problems.append("the service did not return to inactive after the link came back")
+    elif inactive_at is not None and inactive_at - up_at > RECOVERY_WITHIN_S:
+        problems.append(f"inactive only {inactive_at - up_at:.2f} s after the link came back "
+                        f"(> {RECOVERY_WITHIN_S:g} s)")
+    commanded_while_down = [r for t, r in ev.log.get("/command", []) if down_at + SAFE_STATE_WITHIN_S <= t / 1e9
+                            and r.get("enabled")]  # fmt: skip
+    if commanded_while_down:
+        problems.append(f"{len(commanded_while_down)} enabled valve commands after the link went down")
+    down_line = next((ln for ln in ev.service_log.splitlines() if SERVICE_DOWN_LINE in ln), None)
+    back_line = next((ln for ln in ev.service_log.splitlines() if SERVICE_BACK_LINE in ln), None)
+    fig["service_down_line"] = down_line.split(": ", 1)[-1] if down_line else None
+    fig["service_back_line"] = back_line.split(": ", 1)[-1] if back_line else None
+    if down_line is None or back_line is None:
+        problems.append(f"the service log lacks the line '{SERVICE_DOWN_LINE}' or '{SERVICE_BACK_LINE}'")
+    if "interface back" not in ev.firmware_log:
+        problems.append("firmware-sim did not report the interface back (its log: firmware.log)")
+    return fig, problems
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)
+
+
+def format_figures(fig: dict[str, Any]) -> str:
+    rows = [
+        ("control rate", f"{_fmt(fig.get('achieved_rate_hz'))} Hz achieved ({_fmt(fig.get('configured_rate_hz'))} Hz "
+                         f"configured; {fig.get('cycles')} cycles, {fig.get('overruns')} overruns, compute p50/p99 "
+                         f"{fig.get('compute_ms_p50_p99')} ms)"),
+        ("rig", f"real-time factor {_fmt(fig.get('rig_realtime_factor'))} (simulated s per wall s; < 1 = slow motion)"),
+        ("tracking", f"{_fmt(fig.get('tracked_s'))} s tracked; peak error x, y {fig.get('peak_error_mm')} mm = "
+                     f"{fig.get('peak_error_pct')} % of travel {fig.get('travel_mm')} mm (bound "
+                     f"{TRACKING_BOUND_PCT:g} %); rms {fig.get('rms_error_mm')} mm"),
+        ("frames", f"service {fig.get('frames_service')}, firmware {fig.get('frames_firmware')}"),
+        ("checksum errors", f"{fig.get('bad_checksum')}; other rejections {fig.get('rejected_service') or 'none'}"),
+        ("bus errors", str(fig.get("bus_errors"))),
+        ("telemetry", f"{fig.get('telemetry_messages')} messages received by the subscriber; channels "
+                      f"{fig.get('telemetry_channels')}; states {fig.get('telemetry_states')}"),
+        ("link down", f"fault {fig.get('fault')} {fig.get('link_down_to_fault_s')} s after; log: "
+                      f"{fig.get('service_down_line')}"),
+        ("link up", f"inactive {fig.get('link_up_to_inactive_s')} s after; log: {fig.get('service_back_line')}"),
+        ("broken run", str(fig.get("broken_run"))),
+        ("mcap", str(fig.get("mcap"))),
+    ]
+    return "\n".join(f"  {name:<16} {text}" for name, text in rows)
+
+
+# ---- I/O ------------------------------------------------------------------------------------------------------
+def _read_text(path: Path) -> str:
+    return path.read_text(errors="replace") if path.exists() else ""
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def gather(out: Path) -> Evidence:
+    from hil.service import schemas
+    from hil.service.mcap_log import is_finished, read_log
+
+    ev = Evidence()
+    for line in _read_text(out / "scenario.env").splitlines():
+        key, _, value = line.partition("=")
+        ev.env[key.strip()] = value.strip()
+    ev.summary = _read_json(out / "summary.json")
+    ev.truth = _read_json(out / "truth.json")
+    files = sorted((out / "logs").glob("*.mcap"))
+    ev.mcap_files = [p.name for p in files]
+    if files:
+        try:
+            ev.log = read_log(files[-1])
+            ev.mcap_finished = is_finished(files[-1])
+        except Exception as exc:  # any reader error is the verdict "invalid", with its text
+            ev.mcap_error = f"{files[-1].name}: {type(exc).__name__}: {exc}"
+        for channel, records in ev.log.items():
+            if records and channel in schemas.CHANNELS:
+                middle = records[len(records) // 2][1]
+                ev.schema_problems += [f"{channel}: {p}" for p in schemas.problems(channel, middle)]
+    for line in _read_text(out / "telemetry.jsonl").splitlines():
+        key, _, payload = line.partition(" ")
+        try:
+            ev.telemetry.append((key, json.loads(payload)))
+        except ValueError:
+            continue
+    ev.service_log = _read_text(out / "service.log")
+    ev.firmware_log = _read_text(out / "firmware.log")
+    ev.broken_log = _read_text(out / "broken.log")
+    return ev
+
+
+def warm() -> int:
+    """Run the scenario's loop briefly in lockstep, so every numba kernel of both processes lands in the cache."""
+    from dataclasses import replace
+
+    from firmware_sim.firmware import FirmwareConfig
+    from hil.service.closed_loop import run_lockstep
+    from hil.service.config import Config
+
+    base = Config()
+    config = replace(base, control=replace(base.control, rate_hz=10.0),
+                     estimator=replace(base.estimator, max_age_s=0.35))  # fmt: skip
+    run_lockstep(config, 2.0, firmware=FirmwareConfig(rate=30.0, command_timeout=0.5))
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    if argv[:1] == ["warm"] and len(argv) == 1:
+        return warm()
+    if argv[:1] != ["check"] or len(argv) != 2:
+        print("usage: rig_check.py check OUT | rig_check.py warm", file=sys.stderr)
+        return 2
+    out = Path(argv[1])
+    fig, problems = assess(gather(out))
+    print("rig scenario figures (ops/rig-scenario, SocketCAN vcan0 in the QEMU guest):")
+    print(format_figures(fig))
+    (out / "figures.json").write_text(json.dumps({"figures": fig, "problems": problems}, indent=1, default=str))
+    if problems:
+        print("rig scenario FAILED:", file=sys.stderr)
+        for p in problems:
+            print(f"  - {p}", file=sys.stderr)
+        return 1
+    print("rig scenario passed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
