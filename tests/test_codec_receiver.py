@@ -204,3 +204,16 @@ def test_random_frames_never_crash_and_are_counted_exactly_once(frames: list[tup
             for s in layout.signals:
                 assert s.minimum - s.lsb / 2 <= values[s.name] <= s.maximum + s.lsb / 2
             assert result == CODEC.frame_type(frame_id).from_signals(values)
+
+
+def test_a_late_older_frame_is_rejected_as_reordered_and_a_real_gap_is_counted() -> None:
+    rx = FrameReceiver(CODEC, CONTROLLER)
+    for k in (0, 1, 2):
+        assert not isinstance(rx.receive(*displacement(k), k * DT), Rejection)
+    # delay jitter: frame 1 again? no, an older frame (counter 1) arrives 1 ms after frame 2
+    late = rx.receive(*displacement(1), 3 * DT)
+    assert isinstance(late, Rejection) and late.kind is RejectKind.REORDERED
+    assert rx.counters.lost_frames == 0 and rx.counters.reordered == 1
+    # a genuine gap: 10 frames lost over 11 ms is plausible, accepted and counted
+    assert not isinstance(rx.receive(*displacement(13), 14 * DT), Rejection)
+    assert rx.counters.counter_skips == 1 and rx.counters.lost_frames == 10

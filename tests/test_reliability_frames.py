@@ -39,6 +39,7 @@ FEEDBACK = (HduDisplacement, CapPressures, RodPressures, FirmwareStatus)
 IDS = {t: CODEC.layout(t).frame_id for t in FEEDBACK}
 RECEIVED_IDS = set(IDS.values())
 MODULUS = {fid: CODEC.layout(t).counter_modulus for t, fid in IDS.items()}
+CYCLE = {fid: CODEC.layout(t).cycle_time for t, fid in IDS.items()}  # s, the DBC's GenMsgCycleTime
 DT = 1e-4  # s between injected frames: every id's valid frames stay well inside the resync window
 
 
@@ -82,20 +83,27 @@ class Oracle:
     def __init__(self) -> None:
         self.counts: collections.Counter[str] = collections.Counter()
         self.last_counter: dict[int, int] = {}
+        self.last_time: dict[int, float] = {}
         self.last_valid: dict[int, object] = {}
         self.accepted_dx: list[tuple[float, float, float]] = []
 
-    def valid(self, fid: int, counter: int, frame: object) -> None:
+    def valid(self, fid: int, counter: int, frame: object, t: float) -> None:
         last = self.last_counter.get(fid)
         step = None if last is None else (counter - last) % MODULUS[fid]
         if step == 0:
             self.counts["repeated_counter"] += 1
+            return
+        # a jump that claims more lost frames than the time since the last frame allows (twice the DBC rate, plus
+        # two) is an older frame arriving late: rejected as stale, like a repeat
+        if step is not None and step - 1 > 2.0 * (t - self.last_time[fid]) / CYCLE[fid] + 2.0:
+            self.counts["reordered"] += 1
             return
         if step is not None and step > 1:
             self.counts["counter_skips"] += 1
             self.counts["lost_frames"] += step - 1
         self.counts["accepted"] += 1
         self.last_counter[fid] = counter
+        self.last_time[fid] = t
         self.last_valid[fid] = frame
         if isinstance(frame, HduDisplacement):
             self.accepted_dx.append(frame.dx)
@@ -150,7 +158,7 @@ def fuzz_stream(seed: int = 7) -> tuple[list[tuple[int, bytes, float]], Oracle]:
             oracle.counts["out_of_range"] += 1
         else:
             frames.append((fid, data, t))
-            oracle.valid(fid, counter, CODEC.decode(fid, data))  # the value as quantised on the wire
+            oracle.valid(fid, counter, CODEC.decode(fid, data), t)  # the value as quantised on the wire
             next_counter[fid] = (oracle.last_counter[fid] + 1) % MODULUS[fid]
     return frames, oracle
 
@@ -162,12 +170,12 @@ def test_fuzzed_frames_are_counted_exactly_and_only_valid_values_reach_the_contr
     invalid = controller._read(frames)  # the controller's whole receive path, without a bus
     counters = controller.receiver.counters.as_dict()
     for kind in ("accepted", "unknown_id", "wrong_length", "bad_checksum", "out_of_range", "repeated_counter",
-                 "counter_skips", "lost_frames"):  # fmt: skip
+                 "reordered", "counter_skips", "lost_frames"):  # fmt: skip
         assert counters[kind] == oracle.counts[kind], (kind, counters[kind], oracle.counts[kind])
     assert counters["not_data_frame"] == counters["resyncs"] == counters["sender_restarts"] == 0
-    for kind in ("wrong_length", "bad_checksum", "out_of_range", "repeated_counter"):
+    for kind in ("wrong_length", "bad_checksum", "out_of_range", "repeated_counter", "reordered"):
         assert oracle.counts[kind] > 5000, kind  # each kind was really exercised
-    # integrity rejections (not frames of other nodes) are what the invalid-frame burst counts
+    # integrity rejections (not frames of other nodes, not late ones) are what the invalid-frame burst counts
     assert invalid == sum(oracle.counts[k] for k in ("wrong_length", "bad_checksum", "out_of_range",
                                                       "repeated_counter"))  # fmt: skip
     fb = controller.feedback

@@ -27,6 +27,7 @@ class RejectKind(StrEnum):
     BAD_CHECKSUM = "bad_checksum"  # CRC mismatch
     OUT_OF_RANGE = "out_of_range"  # a decoded value outside its signal's DBC [min, max]
     REPEATED_COUNTER = "repeated_counter"  # same counter as the last accepted frame of that id (stale repeat)
+    REORDERED = "reordered"  # an older frame arriving after a newer one (delay jitter): stale, not corrupt
 
 
 class RejectedFrameError(ValueError):

@@ -36,6 +36,7 @@ class ReceiverCounters:
     bad_checksum: int = 0
     out_of_range: int = 0
     repeated_counter: int = 0
+    reordered: int = 0
     counter_skips: int = 0  # accepted frames that came after one or more lost frames
     lost_frames: int = 0  # sum over skips of the frames missing in the counter sequence
     resyncs: int = 0  # counter sequences restarted after silence
@@ -121,6 +122,13 @@ class FrameReceiver:
                 if step == 0:
                     return self._reject(
                         RejectKind.REPEATED_COUNTER, arbitration_id, f"{layout.name}: counter {counter} repeated"
+                    )
+                if step > 1 and step - 1 > 2.0 * (time - stream.time) / layout.cycle_time + 2.0:
+                    # more frames "lost" than the time since the last one allows: an older frame arriving late
+                    # (reordered by delay jitter), which must not overwrite the newer value
+                    return self._reject(
+                        RejectKind.REORDERED, arbitration_id,
+                        f"{layout.name}: counter {counter} after {last} is older (reordered frame)",
                     )
                 if step > 1:
                     self.counters.counter_skips += 1
