@@ -210,7 +210,7 @@ def test_a_late_older_frame_is_rejected_as_reordered_and_a_real_gap_is_counted()
     rx = FrameReceiver(CODEC, CONTROLLER)
     for k in (0, 1, 2):
         assert not isinstance(rx.receive(*displacement(k), k * DT), Rejection)
-    # delay jitter: frame 1 again? no, an older frame (counter 1) arrives 1 ms after frame 2
+    # delay jitter: the older frame with counter 1 arrives again, 1 ms after frame 2
     late = rx.receive(*displacement(1), 3 * DT)
     assert isinstance(late, Rejection) and late.kind is RejectKind.REORDERED
     assert rx.counters.lost_frames == 0 and rx.counters.reordered == 1
