@@ -50,6 +50,7 @@ class ControlSettings:
     invalid_count: int = 5
     invalid_window_s: float = 0.1
     following_error: float = LifecycleSettings.following_error_m  # m, |s_ref − ŝ| beyond which commanding stops
+    approach_speed: float = 0.5  # of the HDU speed and acceleration limits, for the move to the trajectory's start
     mode: str = "exact"  # EIKNN "exact": network picks θ1, IK case 1 closes the foot exactly; "network": pure NN
 
     @property
@@ -210,7 +211,8 @@ def _section(name: str, table: Any, spec: Mapping[str, Check | type[_Path]], bas
 _BUS = {"interface": _interface, "channel": _channel, "bitrate": _positive(integer=True),
         "receive_own_messages": _bool}
 _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(1, None, integer=True),
-            "invalid_burst": None, "following_error": _positive(), "mode": _choice("exact", "network")}
+            "invalid_burst": None, "following_error": _positive(), "approach_speed": _number(0.01, 1.0),
+            "mode": _choice("exact", "network")}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}

@@ -101,10 +101,10 @@ class CycleOutput:
 class Approach:
     """A rest-to-rest quintic in HDU space from where the leg is to where the trajectory starts."""
 
-    def __init__(self, start: Array, goal: Array, leg: Leg) -> None:
+    def __init__(self, start: Array, goal: Array, leg: Leg, fraction: float = 0.5) -> None:
         distance = float(np.max(np.abs(goal - start)))
-        # quintic peaks: speed 1.875·D/T, acceleration 5.77·D/T²; use half of each limit
-        v, a = 0.5 * leg.limits.v_max, 0.5 * leg.limits.a_max
+        # quintic peaks: speed 1.875·D/T, acceleration 5.77·D/T²; use `fraction` of each limit
+        v, a = fraction * leg.limits.v_max, fraction * leg.limits.a_max
         self.duration = max(0.1, 1.875 * distance / v, float(np.sqrt(5.77 * distance / a)))
         self.start, self.delta = start, goal - start
 
@@ -343,7 +343,8 @@ class Controller:
                 theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
                 if not ok:
                     return x_hat.copy(), np.zeros(3), theta0, X0, False
-                self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg)
+                self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg,
+                                          self.config.control.approach_speed)  # fmt: skip
                 self._approach_t0 = now
             t = now - self._approach_t0
             self.phase = "approach"
