@@ -44,7 +44,7 @@ from hil.codec import (
 )
 
 BOOT_TIME = 0.5  # s with Booting = 1 after a (re)start (DBC comment of FW_STATUS.Booting)
-TRUTH_PERIOD = 1e-3  # s, the rig never integrates longer than this between truth samples
+TRUTH_PERIOD = 1e-3  # s, default: the rig never integrates longer than this between truth samples
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,7 @@ class FirmwareConfig:
     resolution_p: float = 0.0  # Pa, likewise before the frame's 250 Pa
     latency: float = 0.0  # s from sampling to the frame appearing on the bus
     relief_pressure: float = 1.1e7  # Pa, above it FaultOverPressure is raised (nothing is relieved)
+    truth_period: float = TRUTH_PERIOD  # s between ground-truth samples (longer: cheaper, coarser energies)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -67,6 +68,8 @@ class FirmwareConfig:
             raise ValueError(f"firmware frame rate must be within 5..5000 Hz, got {self.rate!r}")
         if not self.command_timeout > 0.0:
             raise ValueError(f"command timeout must be > 0 s, got {self.command_timeout!r}")
+        if not 0.0 < self.truth_period <= 0.1:
+            raise ValueError(f"truth period must be in (0, 0.1] s, got {self.truth_period!r}")
         if self.latency < 0.0 or self.noise_x < 0.0 or self.noise_p < 0.0:
             raise ValueError("latency and sensor noise must be >= 0")
 
@@ -158,12 +161,12 @@ class Rig:
 
     # -- time --------------------------------------------------------------------------------------------------
     def step_until(self, t: float) -> None:
-        """Integrate to t, in pieces no longer than TRUTH_PERIOD, nulling the valves exactly at a command timeout."""
+        """Integrate to t, in pieces no longer than the truth period, nulling the valves exactly at a timeout."""
         while self.t < t - 1e-12:
             for _ in self.faults.fire(self.t, "counter_restart"):
                 self.resets += 1
                 self._boot(self.t)
-            target = min(t, self.t + TRUTH_PERIOD)
+            target = min(t, self.t + self.config.truth_period)
             deadline = self._timeout_deadline()
             if deadline is not None and self.t < deadline < target:
                 target = deadline

@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="s to run (default: until SIGTERM)")
     p.add_argument("--truth-out", type=Path, default=None, help="write the ground truth JSON here on exit")
+    p.add_argument("--truth-period", type=float, default=None,
+                   help="s between ground-truth samples (default 1 ms; longer is cheaper on a slow CPU)")
     p.add_argument("--plant-step", type=float, default=None, help="RK4 step of the plant, s (default 20 µs, ≤ 100 µs)")
     p.add_argument("--when-late", choices=("skip", "slow"), default="skip",
                    help="a late period: skip ahead to the wall clock (default), or let the rig's clock fall behind")
@@ -173,6 +175,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         kwargs = {"rate": args.rate, "seed": args.seed}
         if args.command_timeout is not None:
             kwargs["command_timeout"] = args.command_timeout
+        if args.truth_period is not None:
+            kwargs["truth_period"] = args.truth_period
         config = FirmwareConfig(**kwargs)
         plant = PlantConfig(step=args.plant_step) if args.plant_step is not None else PlantConfig()
         if args.tick is not None and not 0.0 < args.tick <= 1.0 / config.rate + 1e-12:

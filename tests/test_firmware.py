@@ -44,7 +44,7 @@ class Controller:
 
     def read(self, t: float) -> None:
         while (msg := self.bus.recv(timeout=0.0)) is not None:
-            frame = self.rx.receive(msg.arbitration_id, bytes(msg.data), t)
+            frame = self.rx.receive(msg.arbitration_id, bytes(msg.data), min(msg.timestamp, t))
             self.frames.append(frame)
             if isinstance(frame, HduDisplacement):
                 self.x = np.array(frame.dx)
@@ -62,8 +62,9 @@ class Controller:
 @pytest.fixture
 def buses(request: pytest.FixtureRequest) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     channel = f"fw-{request.node.name}"
-    rig_bus = can.Bus(interface="virtual", channel=channel)
-    ctl_bus = can.Bus(interface="virtual", channel=channel)
+    # lockstep: frames keep the rig's release time (its clock), as the receiver's counter rules need real spacing
+    rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    ctl_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     yield rig_bus, ctl_bus
     rig_bus.shutdown()
     ctl_bus.shutdown()
