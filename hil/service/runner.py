@@ -32,6 +32,8 @@ from hil.service.telemetry import TelemetryPublisher
 
 log = logging.getLogger("hil.service")
 
+REARM_PATIENCE = 5.0  # s after the interface is back in which the service keeps asking to leave the outage's fault
+
 
 class BusOpenError(Exception):
     """The CAN interface could not be opened; the message says what to do."""
@@ -127,6 +129,8 @@ class Service:
         self.received_frames = 0
         self.bus_errors = 0
         self._can_down_since: float | None = None
+        self._fault_since: float | None = None  # monotonic s when the current fault began
+        self._rearm_until: float | None = None  # after an outage: keep requesting re-arm until then
         self._wall_offset = time.time() - time.monotonic()  # CAN timestamps are wall clock; cycles are monotonic
         self.final_state: State | None = None
 
@@ -188,12 +192,35 @@ class Service:
 
     def _bus_ok(self) -> None:
         if self._can_down_since is not None:
+            down_since = self._can_down_since
             log.warning("CAN %s: interface back after %.2f s; returning to inactive (arm again to move)",
-                        self.bus.channel_info, time.monotonic() - self._can_down_since)  # fmt: skip
+                        self.bus.channel_info, time.monotonic() - down_since)  # fmt: skip
             self._can_down_since = None
             self.controller.set_can_status(True)
-            if self.controller.lifecycle.fault is FaultReason.CAN_ERROR:
+            # The outage is the cause when the fault is the CAN error, or came with it: a link going down shows first
+            # as missing or repeated feedback in the cycle before the socket reports the error.
+            lc = self.controller.lifecycle
+            if lc.fault is FaultReason.CAN_ERROR or (
+                self._fault_since is not None and self._fault_since >= down_since - 3 * self.period
+            ):
+                self._rearm_until = time.monotonic() + REARM_PATIENCE
+
+    def _track_fault(self, state: State) -> None:
+        """Remember when the current fault began; keep asking to re-arm after an outage until it is granted
+        (the lifecycle refuses while fresh feedback is still missing)."""
+        now = time.monotonic()
+        if state is not State.FAULT:
+            self._fault_since, self._rearm_until = None, None
+            return
+        if self._fault_since is None:
+            self._fault_since = now
+        if self._rearm_until is not None:
+            if now <= self._rearm_until:
                 self.controller.rearm()
+            else:
+                log.error("CAN %s: still in fault %s %.0f s after the interface came back; re-arm by hand",
+                          self.bus.channel_info, self.controller.lifecycle.fault, REARM_PATIENCE)  # fmt: skip
+                self._rearm_until = None
 
     def _publish(self, out: CycleOutput, now: float) -> None:
         t_ns = int((now + self._wall_offset) * 1e9)
@@ -266,6 +293,7 @@ class Service:
         out = self.controller.step(now, frames)
         if self._send(out.frames):
             self._bus_ok()
+        self._track_fault(out.state)
         if newest is not None:
             self.timing.latency_us.append((time.monotonic() - newest) * 1e6)
         c1 = time.perf_counter()
