@@ -64,7 +64,6 @@ def test_scores_agree_with_an_independent_recomputation(s1t1):
     assert sum(geo.energy_P_hdu_J) == pytest.approx(geo.energy_J["model_P"])
 
 
-@MISSES_BOUND
 def test_pure_network_meets_the_paper_error_bound_on_random_paths(heldout):
     """Paper Table 7 method 2: 1.50-1.63 % (x) and 3.91-4.00 % (y) of travel; our bound 1.6 % and 3.9 %."""
     for ev in heldout:
