@@ -56,10 +56,6 @@ Array = NDArray[np.float64]
 
 HEARTBEAT_PERIOD = 0.01  # s, the DBC's cycle time of CTRL_HEARTBEAT
 BOOTING_FOR = 0.5  # s the heartbeat carries the Booting flag after start (restart detection on the rig)
-# A reading that stays bit-identical while the commanded flow should have moved the piston this far means the loop
-# does not move what it measures (a stuck sensor, a blocked or saturated valve): sensor noise alone changes a live
-# reading every few frames, and 20 quanta is far above what a valve null leaks.
-STUCK_MOTION_QUANTA = 20
 # Frame integrity failures count towards the invalid-frame burst; frames of other nodes (unknown ids) do not.
 INTEGRITY_REJECTIONS = frozenset(
     {RejectKind.WRONG_LENGTH, RejectKind.BAD_CHECKSUM, RejectKind.OUT_OF_RANGE, RejectKind.REPEATED_COUNTER}
@@ -319,7 +315,8 @@ class Controller:
 
     @property
     def motion_mismatch(self) -> bool:
-        return bool(np.any(self._unchanged_motion > STUCK_MOTION_QUANTA * self._quantum))
+        quanta = self.config.control.stuck_sensor_quanta
+        return quanta > 0 and bool(np.any(self._unchanged_motion > quanta * self._quantum))
 
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
