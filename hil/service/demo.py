@@ -21,6 +21,7 @@ from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 # The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
 # holds with few deadline misses where 1 kHz does not (the service alone, across processes: BENCHMARKS.md).
 DEMO_RATE = 200.0
+GAIT_PERIOD = 4.0  # s per step of the swing gait (hil.trajectory.swing_gait's default, within the HDU limits)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +54,8 @@ def demo_config(args: argparse.Namespace) -> Config:
     # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
     estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, 0.05, 2.5 / control.rate_hz))
     trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
+    if args.trajectory == "gait":
+        trajectory = replace(trajectory, duration=GAIT_PERIOD)
     logging = replace(config.logging, dir=args.log_dir)
     telemetry = config.telemetry
     if args.port is not None:
