@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hil.atomic_file import atomic_write
 from hil.eiknn.network import N_IN, N_OUT, Eiknn
 from hil.leg.params import LEG, Leg
 
@@ -30,7 +30,7 @@ class ModelFileError(ValueError):
 
 
 def save_model(path: str | os.PathLike[str], net: Eiknn, leg: Leg = LEG) -> Path:
-    """Write atomically (temp file + rename), so a crash never leaves half a model behind."""
+    """Write atomically (temp file, fsync, rename), so a crash never leaves half a model behind."""
     path = Path(path)
     meta = {
         "format": FORMAT,
@@ -43,14 +43,8 @@ def save_model(path: str | os.PathLike[str], net: Eiknn, leg: Leg = LEG) -> Path
     arrays = {name: np.asarray(getattr(net, name), dtype=np.float64) for name in _SHAPES}
     arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as fh:
+        np.savez(fh, **arrays)
     return path
 
 

@@ -13,7 +13,6 @@ import json
 import math
 import multiprocessing
 import os
-import tempfile
 from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -26,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import hil
+from hil.atomic_file import atomic_write
 from hil.dp.lattice import LatticeResult, LatticeSettings, solve_nodes
 from hil.leg.params import LEG, Leg
 
@@ -189,17 +189,9 @@ def save_dataset(path: str | os.PathLike[str], labels: LabelSet) -> Path:
     if path.suffix != ".npz":
         raise DatasetError(f"{path}: label files end in .npz; choose a name like labels.npz")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, inputs=labels.inputs, targets=labels.targets, trajectory=labels.trajectory,
-                                node=labels.node, t=labels.t, provenance=np.array(json.dumps(labels.provenance)))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        np.savez_compressed(f, inputs=labels.inputs, targets=labels.targets, trajectory=labels.trajectory,
+                            node=labels.node, t=labels.t, provenance=np.array(json.dumps(labels.provenance)))
     return path
 
 

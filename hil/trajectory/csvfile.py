@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from hil.atomic_file import atomic_write
 from hil.leg import kinematics
 from hil.leg.params import LEG, Leg
 from hil.trajectory.foot import FootTrajectory, TrajectoryError
@@ -122,13 +122,5 @@ def write_trajectory_csv(path: str | os.PathLike[str], foot: FootTrajectory) -> 
     """Write ``foot`` as ``t,x,y`` with full float precision, atomically (nothing half-written on a crash)."""
     path = Path(path)
     body = "".join(f"{t!r},{x!r},{y!r}\n" for t, (x, y) in zip(foot.t.tolist(), foot.X.tolist(), strict=True))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(",".join(HEADER) + "\n" + body)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(",".join(HEADER) + "\n" + body)
