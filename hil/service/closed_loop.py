@@ -27,7 +27,6 @@ from hil.leg.drive import joint_angle
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
-from hil.service.lifecycle import State
 from hil.service.mcap_log import McapLogger
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
@@ -266,6 +265,3 @@ def _result(mode: str, config: Config, controller: Controller, rig: Rig, trackin
         tracked_cycles=tracking.samples, frames=frames, timing=timing,
         rejected=controller.receiver.counters.as_dict(),
     )  # fmt: skip
-
-
-__all__ = ["ClosedLoopResult", "State", "build_controller", "run_lockstep", "run_realtime"]

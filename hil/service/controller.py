@@ -148,8 +148,6 @@ class Controller:
         self._approach: Approach | None = None
         self._motion_t0: float | None = None  # trajectory time origin, once the approach is done
         self._x_ref_prev: Array | None = None
-        self._last_u: tuple[float, float, float] = NULL_COMMAND
-        self.last_theta = np.full(3, np.nan)
         self.clamped_cycles = 0
         self.invalid_by_kind: dict[str, int] = {}
         self.can_ok, self.can_detail = True, ""
@@ -330,7 +328,6 @@ class Controller:
             # not moving: hold where the leg is (nothing is commanded anyway)
             X0 = traj.start
             theta, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
-            self.last_theta = theta
             self._x_ref_prev = None
             self.phase = "hold"
             return x_hat.copy(), np.zeros(3), theta, X0, True
@@ -361,13 +358,11 @@ class Controller:
         x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
         v_ref = (x_next - x_ref) / T
         self._x_ref_prev = x_next
-        self.last_theta = theta
         return x_ref, v_ref, theta, X_k, ok and bool(np.all(np.isfinite(x_next)))
 
     def _frames(self, active: bool, u: tuple[float, float, float], now: float,
                 force_heartbeat: bool = False) -> list[EncodedFrame]:  # fmt: skip
         frames = [CODEC.encode(ValveCommand(u=u, enable=active, counter=self.cmd_counter.next()))]
-        self._last_u = u
         if force_heartbeat or now >= self._next_heartbeat:
             self._next_heartbeat = now + HEARTBEAT_PERIOD
             booting = self.t0 is not None and now - self.t0 < BOOTING_FOR
