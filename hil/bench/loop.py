@@ -66,7 +66,8 @@ def service_config(rate_hz: float, log_dir: Path, zenoh_port: int) -> str:
     """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on."""
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
             f"[control]\nrate_hz = {rate_hz:g}\narm = true\n\n"
-            f"[estimator]\nmax_age_s = {max(0.005, 2.0 / rate_hz):g}\n\n"  # the config needs ≥ 2 periods
+            # the same allowance as the shipped 5 ms at 1 kHz: 5 periods of feedback before stale, at any rate
+            f"[estimator]\nmax_age_s = {max(0.005, 5.0 / rate_hz):g}\n\n"
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
             f'[telemetry]\nenabled = true\nlisten = ["tcp/127.0.0.1:{zenoh_port}"]\n')  # fmt: skip
 
