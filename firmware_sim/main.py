@@ -15,7 +15,6 @@ CAN interface.
 from __future__ import annotations
 
 import argparse
-import errno
 import signal
 import sys
 import threading
@@ -29,34 +28,12 @@ import numpy as np
 from firmware_sim.faults import FaultFileError, FaultSchedule, load_faults
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.plant import PlantConfig
+from hil.bus import BusOpenError, open_bus
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
 
 TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
 HOME = np.full(3, LEG.limits.L0 + 0.035)  # mid-stroke pin lengths: the rig's pose at power-up
-
-
-class StartupError(Exception):
-    """A reason the process cannot start, in words for the operator."""
-
-
-def open_bus(interface: str, channel: str) -> can.BusABC:
-    """can.Bus with the errors the operator can act on turned into one line."""
-    try:
-        return can.Bus(interface=interface, channel=channel)
-    except OSError as exc:
-        if exc.errno == errno.EAFNOSUPPORT:
-            raise StartupError(
-                f"interface {channel}: SocketCAN is not available in this kernel (errno 97); "
-                "use --interface virtual or run inside the VM rig (ops/vcan-vm)"
-            ) from exc
-        if exc.errno == errno.ENODEV:
-            raise StartupError(
-                f"interface {channel}: no such CAN device; create it (ip link add ...) or fix --channel"
-            ) from exc
-        raise StartupError(f"interface {interface}:{channel}: cannot open the bus ({exc})") from exc
-    except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
-        raise StartupError(f"interface {interface}:{channel}: cannot open the bus ({exc})") from exc
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         bus = open_bus(args.interface, args.channel)
-    except StartupError as exc:
+    except BusOpenError as exc:
         print(f"firmware-sim: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -44,11 +44,9 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError(str(exc)) from None
     if not args.seconds > 0:
         raise UsageError(f"--seconds {args.seconds}: must be positive")
-    control = replace(config.control, arm=True)
-    if args.rate is not None:
-        if not 5 <= args.rate <= 5000:
-            raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
-        control = replace(control, rate_hz=args.rate)
+    if not 5 <= args.rate <= 5000:
+        raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
+    control = replace(config.control, arm=True, rate_hz=args.rate)
     # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
     # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
     # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).

@@ -10,13 +10,14 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from hil.bus import BusOpenError, open_bus
 from hil.cli import UsageError
 from hil.eiknn import ModelFileError
 from hil.service.closed_loop import build_controller
 from hil.service.config import ConfigError, load_config
 from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
-from hil.service.runner import BusOpenError, Service, open_bus
+from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 from hil.trajectory import TrajectoryError
 
@@ -72,7 +73,8 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     check_reachable(controller)
     try:
-        bus = open_bus(config.bus)
+        b = config.bus
+        bus = open_bus(b.interface, b.channel, bitrate=b.bitrate, receive_own_messages=b.receive_own_messages)
     except BusOpenError as exc:
         raise UsageError(str(exc)) from None
     logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz})

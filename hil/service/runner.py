@@ -9,7 +9,6 @@ valve command, the MCAP file is finished and the Zenoh session closed.
 
 from __future__ import annotations
 
-import errno
 import logging
 import os
 import signal
@@ -24,7 +23,6 @@ import can
 import numpy as np
 
 from hil.codec import EncodedFrame
-from hil.service.config import BusSettings
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
@@ -33,30 +31,6 @@ from hil.service.telemetry import TelemetryPublisher
 log = logging.getLogger("hil.service")
 
 REARM_PATIENCE = 5.0  # s after the interface is back in which the service keeps asking to leave the outage's fault
-
-
-class BusOpenError(Exception):
-    """The CAN interface could not be opened; the message says what to do."""
-
-
-def open_bus(settings: BusSettings) -> can.BusABC:
-    """Open the configured python-can bus, turning the usual failures into instructions."""
-    kwargs: dict[str, Any] = {"interface": settings.interface, "channel": settings.channel,
-                              "receive_own_messages": settings.receive_own_messages}  # fmt: skip
-    if settings.bitrate is not None:
-        kwargs["bitrate"] = settings.bitrate
-    where = f"interface {settings.interface} channel {settings.channel}"
-    try:
-        return can.Bus(**kwargs)
-    except OSError as exc:
-        if exc.errno == errno.EAFNOSUPPORT:
-            raise BusOpenError(f"{where}: SocketCAN is not available in this kernel (errno 97); use interface "
-                               "virtual, or run inside the VM rig (ops/vcan-vm)") from None  # fmt: skip
-        if exc.errno in (errno.ENODEV, errno.ENXIO):
-            raise BusOpenError(f"{where}: no such CAN device; bring it up with ops/can-up {settings.channel}") from None
-        raise BusOpenError(f"{where}: {exc.strerror or exc}") from None
-    except (can.CanError, ValueError, ImportError) as exc:
-        raise BusOpenError(f"{where}: {exc}") from None
 
 
 @dataclass
