@@ -44,9 +44,10 @@ def config_at(rate_hz: float) -> Config:
                    estimator=replace(base.estimator, max_age_s=max_age))  # fmt: skip
 
 
+WANTED = ("/state", "/energy", "/health")  # the subscriber process stays until it has one sample of each
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, threading, zenoh
-    endpoint, prefix, want = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    endpoint, prefix, want = sys.argv[1], sys.argv[2], {sys.argv[2] + ch for ch in sys.argv[3:]}
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -57,7 +58,7 @@ SUBSCRIBER = textwrap.dedent("""
     def on_sample(sample):
         key = str(sample.key_expr)
         got.setdefault(key, json.loads(sample.payload.to_bytes()))
-        if len(got) >= want:
+        if want <= set(got):
             done.set()
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(prefix + "/**", on_sample)
@@ -75,16 +76,20 @@ def line_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     prefix = "eiknn/test"
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, prefix, "4"], stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)  # fmt: skip
     telemetry = TelemetryPublisher(TelemetrySettings(rate_hz=50.0, key_prefix=prefix, listen=(endpoint,)))
+    telemetry.start()  # listening before the subscriber connects (run_lockstep's start() is then a no-op)
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, prefix, *WANTED], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)  # fmt: skip
     logger = McapLogger(LogSettings(dir=log_dir), run_id="line")
     try:
         assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+        # a lockstep run lasts a few wall seconds: it must not start before the subscriber's route exists
+        assert telemetry.wait_for_subscribers(WANTED, timeout=30)
         result, controller, rig = run_lockstep(config_at(1000.0), SECONDS, logger=logger, telemetry=telemetry)
         received, _ = sub.communicate(timeout=60)
     finally:
         sub.kill()
+        telemetry.stop()  # idempotent; an open session would keep the test process from exiting
     return {"result": result, "controller": controller, "rig": rig, "log_dir": log_dir,
             "received": json.loads(received.strip().splitlines()[-1]), "prefix": prefix}  # fmt: skip
 
@@ -122,7 +127,7 @@ def test_mcap_log_has_every_channel(line_run: dict) -> None:
 
 def test_telemetry_reached_a_subscriber_process(line_run: dict) -> None:
     got, prefix = line_run["received"], line_run["prefix"]
-    assert {f"{prefix}/state", f"{prefix}/energy", f"{prefix}/health"} <= set(got)
+    assert {prefix + channel for channel in WANTED} <= set(got)
     assert got[f"{prefix}/health"]["state"] in ("inactive", "active")
     assert len(got[f"{prefix}/state"]["s_filt"]) == 3
 

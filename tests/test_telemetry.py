@@ -240,3 +240,15 @@ def test_monitor_view_formats_every_channel() -> None:
     assert "s [mm] 21.1 34.9 30.1" in summary_line("/state", schemas.EXAMPLES["/state"])
     assert "error 0.28 mm" in summary_line("/foot", schemas.EXAMPLES["/foot"])
     assert "loss [J] 3.30 3.65 0.48" in summary_line("/energy", schemas.EXAMPLES["/energy"])
+
+
+def test_wait_for_subscribers_reports_whether_a_route_exists(publisher) -> None:
+    pub, endpoint = publisher
+    assert not pub.wait_for_subscribers(("/state",), timeout=0.2)  # nobody has subscribed
+    assert not TelemetryPublisher(TelemetrySettings()).wait_for_subscribers(("/state",), timeout=0.0)  # not started
+    config = zenoh.Config()
+    for key, value in config_entries(TelemetrySettings(listen=(), connect=(endpoint,))):
+        config.insert_json5(key, value)
+    with zenoh.open(config) as session, session.declare_subscriber("eiknn/leg/state", lambda s: None):
+        assert pub.wait_for_subscribers(("/state",), timeout=30)
+        assert not pub.wait_for_subscribers(("/energy",), timeout=0.2)  # routed per key, not per session

@@ -149,6 +149,15 @@ class TelemetryPublisher:
                 return False
             return True
 
+    def wait_for_subscribers(self, channels: tuple[str, ...], timeout: float) -> bool:
+        """Wait until Zenoh routes each of `channels` to at least one subscriber; False on timeout or before
+        start(). Puts with no route are dropped, so a short run started before a subscriber's declaration has
+        arrived would publish to nobody."""
+        deadline = time.monotonic() + timeout
+        return all(channel in self._publishers and
+                   _wait_matched(self._publishers[channel], max(0.0, deadline - time.monotonic()))
+                   for channel in channels)  # fmt: skip
+
     def stats(self) -> TelemetryStats:
         return TelemetryStats(self.settings.enabled, self._published, self._superseded, self._dropped,
                               self._rejected, self._errors, self._last_error)
@@ -214,6 +223,15 @@ class TelemetryPublisher:
             self._last_error = str(exc)
             if self._errors == 1 or self._errors % 1000 == 0:
                 log.error("Zenoh put on %s failed %d times; latest: %s", self.key(channel), self._errors, exc)
+
+
+def _wait_matched(publisher: zenoh.Publisher, timeout: float) -> bool:
+    matched = threading.Event()
+    listener = publisher.declare_matching_listener(lambda status: status.matching and matched.set())
+    try:  # the status is read after the listener exists, so a match in between is not missed
+        return publisher.matching_status.matching or matched.wait(timeout)
+    finally:
+        listener.undeclare()
 
 
 def measure(n: int = 200_000) -> dict[str, float]:
