@@ -12,6 +12,7 @@ import sys
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "dp": ("hil.offline.dp_cli", "generate minimum-energy DP labels along foot trajectories"),
+    "field": ("hil.offline.field_cli", "fit the exact-closure hip-angle field to energy; write it as labels"),
     "train": ("hil.offline.train_cli", "train the EIKNN network on DP labels"),
     "evaluate": ("hil.offline.evaluate_cli", "compare EIKNN with DP and the baselines (error, energy, limits)"),
     "run": ("hil.service.run", "run the controller service on a CAN bus"),

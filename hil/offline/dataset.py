@@ -165,22 +165,32 @@ def assemble(trajectories: Sequence[Any], results: Sequence[LatticeResult], sett
 
     labels_in = stack(inputs, 4, np.float64)
     reasons = Counter(entry["reason"].split(":")[1].split("(")[0].strip() for entry in skipped)
-    provenance = {
+    provenance = label_provenance(settings.as_dict(), node_step, seed, trajectories, len(labels_in), skipped,
+                                  dict(reasons), leg)  # fmt: skip
+    return LabelSet(inputs=labels_in, targets=stack(outputs, 3, np.float64),
+                    trajectory=stack(traj_index, None, np.int32), node=stack(node_index, None, np.int32),
+                    t=stack(times, None, np.float64), provenance=provenance)
+
+
+def label_provenance(settings: dict[str, Any], node_step: float | None, seed: int | None,
+                     trajectories: Sequence[Any], samples: int, skipped: list[dict[str, str]] | None = None,
+                     skip_reasons: dict[str, int] | None = None, leg: Leg = LEG) -> dict[str, Any]:
+    """The provenance every label file carries (:data:`PROVENANCE_KEYS`); ``settings`` says how the labels
+    were made (the DP settings, or those of the energy field)."""
+    skipped = skipped or []
+    return {
         "format": FORMAT,
         "leg_digest": leg.digest(),
         "code_version": hil.__version__,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "dp_settings": settings.as_dict(),
+        "dp_settings": settings,
         "node_step": node_step,
         "seed": seed,
         "trajectories": [str(trajectory.name) for trajectory in trajectories],
         "counts": {"trajectories": len(trajectories), "feasible": len(trajectories) - len(skipped),
-                   "skipped": len(skipped), "samples": len(labels_in), "skip_reasons": dict(reasons)},
+                   "skipped": len(skipped), "samples": samples, "skip_reasons": skip_reasons or {}},
         "skipped": skipped,
-    }
-    return LabelSet(inputs=labels_in, targets=stack(outputs, 3, np.float64),
-                    trajectory=stack(traj_index, None, np.int32), node=stack(node_index, None, np.int32),
-                    t=stack(times, None, np.float64), provenance=provenance)
+    }  # fmt: skip
 
 
 def save_dataset(path: str | os.PathLike[str], labels: LabelSet) -> Path:

@@ -1,0 +1,130 @@
+"""The exact-closure energy field: the torch objective against the numpy leg and energy models, the fit, its
+labels, and `hil field` (good and bad input)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hil import cli
+from hil.eiknn import EiknnSolver, load_model
+from hil.eiknn.energy_field import (
+    LABEL_SPACINGS,
+    ExactClosureEnergy,
+    FieldSettings,
+    feasible_band,
+    field_labels,
+    fit_field,
+)
+from hil.energy.losses import model_p_power, trajectory_energy
+from hil.leg.drive import hdu_length
+from hil.leg.kinematics import foot_position, ik_hip, within_limits
+from hil.offline.dataset import load_dataset
+from hil.trajectory import random_set, table8_line
+
+NET = load_model()
+LINES = [table8_line("S1T2"), table8_line("S2T3")]
+
+
+def _theta1(objective: ExactClosureEnergy, net=NET) -> torch.Tensor:
+    w = [torch.tensor(a) for a in (net.W1, net.b1, net.W2[0], net.b2[0])]
+    return objective.hip_angle(*w)
+
+
+def test_the_torch_objective_is_the_numpy_exact_closure_energy() -> None:
+    """Same network, clamp, IK case 1, drive map and model P (steady-state friction) in numpy: to the table's
+    interpolation error."""
+    settings = FieldSettings(sample_dt=0.005)
+    objective = ExactClosureEnergy(LINES, NET, settings)
+    energy, outside = objective(_theta1(objective))
+    for i, foot in enumerate(LINES):
+        t = np.arange(0.0, foot.duration, settings.sample_dt)
+        X = foot.position(t)
+        inputs = np.concatenate([foot.position(np.maximum(t - settings.online_period, 0.0)), X], axis=1)
+        lo, hi = feasible_band(X, settings.band_resolution)
+        theta = ik_hip(X, np.clip(NET.predict(inputs)[:, 0], lo, hi))
+        assert within_limits(theta).all()
+        v = np.diff(hdu_length(theta), axis=0) / settings.sample_dt
+        reference = model_p_power(v).total.sum() * settings.sample_dt
+        assert float(energy[i]) == pytest.approx(reference, rel=2e-3)
+    assert float(outside) >= 0.0
+
+
+def test_the_objective_tracks_what_evaluate_measures() -> None:
+    """The exact-closure solver on the 1 ms samples, scored by trajectory_energy (LuGre, central differences):
+    the 10 ms objective is within 5 % of it, so fitting it lowers the evaluated figure."""
+    objective = ExactClosureEnergy(LINES, NET)
+    energy, _ = objective(_theta1(objective))
+    for i, foot in enumerate(LINES):
+        previous = np.concatenate([foot.X[:1], foot.X[:-1]])
+        theta = EiknnSolver(NET, "exact", period=1e-3).solve(previous, foot.X).theta
+        assert float(energy[i]) == pytest.approx(trajectory_energy(foot.t, theta).E_P, rel=0.05)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    paths = random_set(21, 2, n_points=3)
+    return paths, *fit_field(NET, paths, FieldSettings(iterations=40))
+
+
+def test_fitting_lowers_the_energy_and_only_touches_the_hip_output(fitted) -> None:
+    paths, field, report = fitted
+    assert report.energy_after_J < report.energy_before_J
+    assert report.iterations == 40 and report.history[0][0] == 0
+    np.testing.assert_array_equal(field.W2[1:], NET.W2[1:])
+    np.testing.assert_array_equal(field.b2[1:], NET.b2[1:])
+    assert not np.array_equal(field.W1, NET.W1)
+    assert field.provenance["energy_field"]["energy_after_J"] == report.energy_after_J
+    again = fit_field(NET, paths, FieldSettings(iterations=40))[0]
+    np.testing.assert_array_equal(again.W1, field.W1)  # full batch: deterministic
+
+
+def test_field_labels_close_the_foot_exactly_and_vary_the_previous_point(fitted) -> None:
+    paths, field, _ = fitted
+    settings = FieldSettings()
+    inputs, theta, index, t = field_labels(field, paths, settings)
+    assert len(inputs) == len(theta) == len(index) == len(t) > 100
+    np.testing.assert_allclose(foot_position(theta), inputs[:, 2:], atol=1e-12)
+    assert within_limits(theta).all()
+    back = np.linalg.norm(inputs[:, 2:] - inputs[:, :2], axis=1)
+    moving = (t > 0.3) & (back > 0)
+    assert moving.sum() > 50
+    assert np.ptp(np.log(back[moving])) > np.log(LABEL_SPACINGS[-1] / LABEL_SPACINGS[0]) / 2  # many spacings
+
+
+def test_settings_and_paths_are_checked() -> None:
+    with pytest.raises(ValueError, match="positive"):
+        FieldSettings(sample_dt=0.0)
+    with pytest.raises(ValueError, match="iterations"):
+        FieldSettings(iterations=0)
+    with pytest.raises(ValueError, match="no trajectories"):
+        ExactClosureEnergy([], NET)
+
+
+def test_hil_field_writes_labels_that_hil_train_takes(tmp_path, capsys) -> None:
+    out = tmp_path / "field.npz"
+    assert cli.main(["field", "--model", "hil/models/eiknn_default.npz", "--out", str(out), "--trajectories", "0",
+                     "--lines", "2", "--lines-seed", "12", "--iterations", "3"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert f"wrote {out}" in text and "exact-closure energy on them" in text
+    labels = load_dataset(out)
+    assert labels.provenance["dp_settings"]["energy_field"]["iterations"] == 3
+    assert labels.provenance["trajectories"] == ["random-12-0", "random-12-1"]
+    model = tmp_path / "model.npz"
+    assert cli.main(["train", "--labels", str(out), "--out", str(model), "--hidden", "4", "--restarts", "1",
+                     "--epochs", "3"]) == 0  # fmt: skip
+    assert load_model(model).hidden == 4
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--model", "nope.npz"], "nope.npz"),
+    (["--model", "hil/models/eiknn_default.npz", "--seed", "403"], "held-out"),
+    (["--model", "hil/models/eiknn_default.npz", "--trajectories", "0", "--lines", "0"], "not both 0"),
+    (["--model", "hil/models/eiknn_default.npz", "--iterations", "0"], "iterations"),
+])  # fmt: skip
+def test_hil_field_bad_input_exits_2_with_the_reason(extra, message, tmp_path, capsys) -> None:
+    out = tmp_path / "field.npz"
+    assert cli.main(["field", "--out", str(out), "--trajectories", "1", "--lines", "0", *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
