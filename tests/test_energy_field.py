@@ -3,6 +3,8 @@ labels, and `hil field` (good and bad input)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -10,10 +12,9 @@ import torch
 from hil import cli
 from hil.eiknn import EiknnSolver, load_model
 from hil.eiknn.energy_field import (
-    LABEL_SPACINGS,
     ExactClosureEnergy,
     FieldSettings,
-    feasible_band,
+    field_band,
     field_labels,
     fit_field,
 )
@@ -42,7 +43,7 @@ def test_the_torch_objective_is_the_numpy_exact_closure_energy() -> None:
         t = np.arange(0.0, foot.duration, settings.sample_dt)
         X = foot.position(t)
         inputs = np.concatenate([foot.position(np.maximum(t - settings.online_period, 0.0)), X], axis=1)
-        lo, hi = feasible_band(X, settings.band_resolution)
+        lo, hi = field_band(X, settings)
         theta = ik_hip(X, np.clip(NET.predict(inputs)[:, 0], lo, hi))
         assert within_limits(theta).all()
         v = np.diff(hdu_length(theta), axis=0) / settings.sample_dt
@@ -62,35 +63,46 @@ def test_the_objective_tracks_what_evaluate_measures() -> None:
         assert float(energy[i]) == pytest.approx(trajectory_energy(foot.t, theta).E_P, rel=0.05)
 
 
+# the shipped network with its hip output moved away from the field it was fitted to
+OFF = replace(NET, b2=NET.b2 + np.array([0.2, 0.0, 0.0]))
+
+
 @pytest.fixture(scope="module")
 def fitted():
     paths = random_set(21, 2, n_points=3)
-    return paths, *fit_field(NET, paths, FieldSettings(iterations=40))
+    return paths, *fit_field(OFF, paths, FieldSettings(iterations=40))
 
 
 def test_fitting_lowers_the_energy_and_only_touches_the_hip_output(fitted) -> None:
     paths, field, report = fitted
     assert report.energy_after_J < report.energy_before_J
     assert report.iterations == 40 and report.history[0][0] == 0
-    np.testing.assert_array_equal(field.W2[1:], NET.W2[1:])
-    np.testing.assert_array_equal(field.b2[1:], NET.b2[1:])
-    assert not np.array_equal(field.W1, NET.W1)
+    np.testing.assert_array_equal(field.W2[1:], OFF.W2[1:])
+    np.testing.assert_array_equal(field.b2[1:], OFF.b2[1:])
+    assert not np.array_equal(field.W1, OFF.W1)
     assert field.provenance["energy_field"]["energy_after_J"] == report.energy_after_J
-    again = fit_field(NET, paths, FieldSettings(iterations=40))[0]
+    again = fit_field(OFF, paths, FieldSettings(iterations=40))[0]
     np.testing.assert_array_equal(again.W1, field.W1)  # full batch: deterministic
 
 
-def test_field_labels_close_the_foot_exactly_and_vary_the_previous_point(fitted) -> None:
+def test_field_labels_close_the_foot_exactly_at_the_given_spacings(fitted) -> None:
     paths, field, _ = fitted
-    settings = FieldSettings()
-    inputs, theta, index, t = field_labels(field, paths, settings)
+    spacings = (1e-3, 0.2)
+    inputs, theta, index, t = field_labels(field, paths, FieldSettings(label_spacings=spacings))
     assert len(inputs) == len(theta) == len(index) == len(t) > 100
     np.testing.assert_allclose(foot_position(theta), inputs[:, 2:], atol=1e-12)
     assert within_limits(theta).all()
-    back = np.linalg.norm(inputs[:, 2:] - inputs[:, :2], axis=1)
-    moving = (t > 0.3) & (back > 0)
-    assert moving.sum() > 50
-    assert np.ptp(np.log(back[moving])) > np.log(LABEL_SPACINGS[-1] / LABEL_SPACINGS[0]) / 2  # many spacings
+    for i, foot in enumerate(paths):
+        mine = index == i
+        back = t[mine] - np.resize(spacings, len(t))[mine]
+        np.testing.assert_allclose(inputs[mine, :2], foot.position(np.maximum(back, 0.0)), atol=1e-12)
+    # θ1 is the field's at the fitting's own input (X one online period back), clamped into the band
+    settings = FieldSettings()
+    X_prev = np.concatenate([p.position(np.maximum(t[index == i] - settings.online_period, 0.0))
+                             for i, p in enumerate(paths)])  # fmt: skip
+    lo, hi = field_band(inputs[:, 2:], settings)
+    wanted = np.clip(field.predict(np.concatenate([X_prev, inputs[:, 2:]], axis=1))[:, 0], lo, hi)
+    np.testing.assert_allclose(theta[:, 0], wanted, atol=1e-12)
 
 
 def test_settings_and_paths_are_checked() -> None:
@@ -98,6 +110,8 @@ def test_settings_and_paths_are_checked() -> None:
         FieldSettings(sample_dt=0.0)
     with pytest.raises(ValueError, match="iterations"):
         FieldSettings(iterations=0)
+    with pytest.raises(ValueError, match="positive"):
+        FieldSettings(label_spacings=())
     with pytest.raises(ValueError, match="no trajectories"):
         ExactClosureEnergy([], NET)
 
@@ -105,12 +119,14 @@ def test_settings_and_paths_are_checked() -> None:
 def test_hil_field_writes_labels_that_hil_train_takes(tmp_path, capsys) -> None:
     out = tmp_path / "field.npz"
     assert cli.main(["field", "--model", "hil/models/eiknn_default.npz", "--out", str(out), "--trajectories", "0",
-                     "--lines", "2", "--lines-seed", "12", "--iterations", "3"]) == 0  # fmt: skip
+                     "--lines", "3", "--lines-seed", "12", "--iterations", "3", "--label-trajectories", "0",
+                     "--label-lines", "2"]) == 0  # fmt: skip
     text = capsys.readouterr().out
-    assert f"wrote {out}" in text and "exact-closure energy on them" in text
+    assert f"wrote {out}" in text and "exact-closure energy on the 3 fitting paths" in text
     labels = load_dataset(out)
     assert labels.provenance["dp_settings"]["energy_field"]["iterations"] == 3
     assert labels.provenance["trajectories"] == ["random-12-0", "random-12-1"]
+    assert labels.provenance["dp_settings"]["fitted_on"] == ["random-12-0", "random-12-1", "random-12-2"]
     model = tmp_path / "model.npz"
     assert cli.main(["train", "--labels", str(out), "--out", str(model), "--hidden", "4", "--restarts", "1",
                      "--epochs", "3"]) == 0  # fmt: skip
@@ -120,7 +136,8 @@ def test_hil_field_writes_labels_that_hil_train_takes(tmp_path, capsys) -> None:
 @pytest.mark.parametrize(("extra", "message"), [
     (["--model", "nope.npz"], "nope.npz"),
     (["--model", "hil/models/eiknn_default.npz", "--seed", "403"], "held-out"),
-    (["--model", "hil/models/eiknn_default.npz", "--trajectories", "0", "--lines", "0"], "not both 0"),
+    (["--model", "hil/models/eiknn_default.npz", "--trajectories", "0", "--lines", "0"], "not both be 0"),
+    (["--model", "hil/models/eiknn_default.npz", "--label-lines", "-1"], "must be ≥ 0"),
     (["--model", "hil/models/eiknn_default.npz", "--iterations", "0"], "iterations"),
 ])  # fmt: skip
 def test_hil_field_bad_input_exits_2_with_the_reason(extra, message, tmp_path, capsys) -> None:
@@ -128,3 +145,12 @@ def test_hil_field_bad_input_exits_2_with_the_reason(extra, message, tmp_path, c
     assert cli.main(["field", "--out", str(out), "--trajectories", "1", "--lines", "0", *extra]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_fit_never_ends_worse_than_its_start(fitted) -> None:
+    """From the shipped network, already fitted: Adam's first steps overshoot (measured: the last iterate is
+    worse), and the best weights seen are returned instead."""
+    paths = fitted[0]
+    field, report = fit_field(NET, paths, FieldSettings(iterations=40))
+    assert report.energy_after_J <= report.energy_before_J
+    assert max(energy for _, energy in report.history) > report.energy_before_J  # the overshoot happened

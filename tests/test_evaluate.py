@@ -14,6 +14,7 @@ from hil.eiknn import DEFAULT_MODEL, load_model
 from hil.leg import kinematics
 from hil.offline.evaluate import METHODS, EvaluateSettings, evaluate
 from hil.trajectory import random_set, table8_line, write_trajectory_csv
+from hil.trajectory.table8 import TABLE8_LINES
 
 COARSE = EvaluateSettings(n_theta=512)
 # The shipped model does not meet these acceptance bounds yet (figures in docs/offline.md). The bounds stay as the
@@ -80,10 +81,13 @@ def test_exact_closure_is_near_the_dp_optimum_on_heldout_paths(heldout):
         assert exact.energy_J["model_P"] <= 1.10 * dp.energy_J["model_P"], ev.foot.name
 
 
-@MISSES_BOUND
-def test_exact_closure_beats_the_geometric_constraint_on_a_table8_line(s1t1):
-    exact, geo = s1t1.runs["eiknn_exact"].score, s1t1.runs["geometric"].score
-    assert geo.within_limits
+@pytest.mark.parametrize("name", sorted(TABLE8_LINES))
+def test_exact_closure_beats_the_geometric_constraint_on_every_table8_line_where_it_is_feasible(name, net):
+    ev = evaluate(table8_line(name), net, EvaluateSettings(methods=("eiknn_exact", "geometric")))
+    exact, geo = ev.runs["eiknn_exact"].score, ev.runs["geometric"].score
+    assert exact.within_limits and exact.velocity_within
+    if not geo.within_limits:
+        pytest.skip(f"{name}: the geometric constraint leaves the HDU strokes, no fair comparison")
     assert exact.energy_J["model_P"] < geo.energy_J["model_P"]
 
 

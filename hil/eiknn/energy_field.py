@@ -40,11 +40,18 @@ class FieldSettings:
     learning_rate: float = 3e-3
     band_weight: float = 1.0  # pull of a θ1 outside the feasible band back into it (rad⁻²), so its gradient lives
     band_resolution: int = 256  # hip angles scanned for the band edges (then refined by bisection)
-    label_dt: float = 0.02  # s between the labels written from the fitted field (a smooth field: fewer suffice)
+    # The field is kept this far (m of stroke) inside the HDU strokes: an HDU parked at its stroke end moves no oil,
+    # so the bare energy optimum rides the band edge, where the limiting stroke can switch from one HDU to another
+    # within a sample and the other two HDUs would have to jump (beyond their speed limit).
+    stroke_margin: float = 1e-3
+    label_dt: float = 0.01  # s between the labels written from the fitted field
+    # how far back X_{k−1} lies in the labels (s), cycled over the samples; the default is the fitting's period
+    label_spacings: tuple[float, ...] = (1e-3,)
 
     def __post_init__(self) -> None:
         if not (self.sample_dt > 0 and self.label_dt > 0 and self.online_period > 0 and self.learning_rate > 0
-                and self.band_weight >= 0):
+                and self.band_weight >= 0 and self.label_spacings and min(self.label_spacings) > 0
+                and self.stroke_margin >= 0):
             raise ValueError(f"field settings must be positive: {self}")
         if self.iterations < 1 or self.band_resolution < 16:
             raise ValueError(f"field settings: iterations ≥ 1 and band_resolution ≥ 16, got {self}")
@@ -73,10 +80,21 @@ def _samples(trajectories: Sequence[FootTrajectory], settings: FieldSettings) ->
     return np.concatenate(inputs), np.concatenate(index)
 
 
-def feasible_band(X: Array, resolution: int, leg: Leg = LEG, chunk: int = 2000) -> tuple[Array, Array]:
-    """The hip band at each position (n, 2), in chunks (the scan holds n × resolution poses)."""
-    parts = [hip_band(X[i : i + chunk], resolution=resolution, leg=leg) for i in range(0, len(X), chunk)]
+def feasible_band(X: Array, resolution: int, margin: float = 0.0, leg: Leg = LEG,
+                  chunk: int = 2000) -> tuple[Array, Array]:  # fmt: skip
+    """The hip band at each position (n, 2) with a stroke ``margin`` (m), in chunks (a chunk's scan holds
+    chunk × resolution poses)."""
+    parts = [hip_band(X[i : i + chunk], margin, resolution, leg) for i in range(0, len(X), chunk)]
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def field_band(X: Array, settings: FieldSettings, leg: Leg = LEG) -> tuple[Array, Array]:
+    """The band the field is kept in: with the stroke margin, or the whole band where the margin leaves none."""
+    lo, hi = feasible_band(X, settings.band_resolution, settings.stroke_margin, leg)
+    empty = ~np.isfinite(lo)
+    if np.any(empty):
+        lo[empty], hi[empty] = feasible_band(X[empty], settings.band_resolution, 0.0, leg)
+    return lo, hi
 
 
 class ExactClosureEnergy:
@@ -88,7 +106,7 @@ class ExactClosureEnergy:
             raise ValueError("energy field: no trajectories to fit on")
         self.settings, self.leg = settings, leg
         inputs, index = _samples(trajectories, settings)
-        lo, hi = feasible_band(inputs[:, 2:], settings.band_resolution, leg)
+        lo, hi = field_band(inputs[:, 2:], settings, leg)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise ValueError("energy field: a trajectory sample has no feasible hip angle; use feasible paths")
         f64 = torch.float64
@@ -156,16 +174,28 @@ def fit_field(net: Eiknn, trajectories: Sequence[FootTrajectory], settings: Fiel
         start, _ = objective(objective.hip_angle(W1, b1, w2, b2))
     optimiser = torch.optim.Adam([W1, b1, w2, b2], lr=settings.learning_rate)
     history = []
-    for it in range(settings.iterations):
+    params = (W1, b1, w2, b2)
+
+    def evaluate() -> tuple[torch.Tensor, torch.Tensor]:
+        energy, outside = objective(objective.hip_angle(*params))
+        return energy, (energy / start).mean() + settings.band_weight * outside
+
+    # Adam's steps are not monotone: keep the best weights seen (the start included), so a fit never ends worse
+    best_loss, best = float("inf"), tuple(p.detach().clone() for p in params)
+    for it in range(settings.iterations + 1):
         optimiser.zero_grad()
-        energy, outside = objective(objective.hip_angle(W1, b1, w2, b2))
-        loss = (energy / start).mean() + settings.band_weight * outside
-        loss.backward()
-        optimiser.step()
-        if it % 50 == 0:
+        energy, loss = evaluate()
+        if float(loss) < best_loss:
+            best_loss, best = float(loss), tuple(p.detach().clone() for p in params)
+        if it % 50 == 0 or it == settings.iterations:
             history.append((it, float(energy.sum().detach())))
             if progress is not None:
                 progress(it, history[-1][1])
+        if it == settings.iterations:
+            break
+        loss.backward()
+        optimiser.step()
+    W1, b1, w2, b2 = best
     with torch.no_grad():
         end, _ = objective(objective.hip_angle(W1, b1, w2, b2))
     W2, B2 = net.W2.copy(), net.b2.copy()
@@ -178,24 +208,20 @@ def fit_field(net: Eiknn, trajectories: Sequence[FootTrajectory], settings: Fiel
     return field, report
 
 
-# previous-point spacings of the labels (s): the service runs at 5 Hz … 1 kHz, so X_{k−1} is 1 to 200 ms back
-LABEL_SPACINGS = (1e-3, 2e-3, 5e-3, 0.01, 0.05, 0.2)
-
-
 def field_labels(field: Eiknn, trajectories: Sequence[FootTrajectory], settings: FieldSettings = FieldSettings(),
                  leg: Leg = LEG) -> tuple[Array, Array, NDArray[np.intp], Array]:  # fmt: skip
     """Labels of the fitted field every ``label_dt``: (inputs (n, 4), θ (n, 3), path index (n,), t (n,)).
 
     θ1 is the field's hip angle (at the online period, clamped into the band), θ2 and θ3 come from IK case 1, so a
-    network fitted to them is consistent in both modes. Each sample's X_{k−1} lies one of :data:`LABEL_SPACINGS`
-    back (cycling), so that the network learns the field, not the control rate it was fitted at.
+    network fitted to them is consistent in both modes. Each sample's X_{k−1} lies one of ``label_spacings`` back
+    (cycling over the samples).
     """
     inputs, index = _samples(trajectories, replace(settings, sample_dt=settings.label_dt))
-    lo, hi = feasible_band(inputs[:, 2:], settings.band_resolution, leg)
-    theta1 = np.clip(field.predict(inputs)[:, 0], lo, hi)
+    lo, hi = field_band(inputs[:, 2:], settings, leg)
+    theta1 = np.clip(field.predict(inputs)[:, 0], lo, hi)  # the field at the fitting's own input
     theta = ik_hip(inputs[:, 2:], theta1, leg=leg)
     times = np.concatenate([np.arange(0.0, foot.duration, settings.label_dt) for foot in trajectories])
-    spacing = np.resize(np.asarray(LABEL_SPACINGS), len(times))
+    spacing = np.resize(np.asarray(settings.label_spacings), len(times))
     X_prev = np.concatenate([foot.position(np.maximum(times[index == i] - spacing[index == i], 0.0))
                              for i, foot in enumerate(trajectories)])  # fmt: skip
     ok = np.all(np.isfinite(theta), axis=1)
