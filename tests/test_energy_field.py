@@ -154,3 +154,5 @@ def test_a_fit_never_ends_worse_than_its_start(fitted) -> None:
     field, report = fit_field(NET, paths, FieldSettings(iterations=40))
     assert report.energy_after_J <= report.energy_before_J
     assert max(energy for _, energy in report.history) > report.energy_before_J  # the overshoot happened
+    objective = ExactClosureEnergy(paths, field)
+    assert float(objective(_theta1(objective, field))[0].sum()) == pytest.approx(report.energy_after_J, rel=1e-12)
