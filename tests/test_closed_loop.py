@@ -136,8 +136,7 @@ def test_telemetry_reached_a_subscriber_process(line_run: dict) -> None:
 def test_paper_rate_of_5_hz_tracks_within_eight_percent() -> None:
     """At the paper's 5 Hz the valve command is held 200 ms while the foot covers up to a fifth of the line, and the
     flow inversion uses the pressures from before each velocity change: the stated bound is 8 % of travel (y travel
-    is only 0.1 m: 8 mm). Measured with the shipped model: x 1.9 %, y 1.2 % (the DP-label model before it: 2.0 %,
-    1.3 %)."""
+    is only 0.1 m: 8 mm). Measured with the shipped model: x 2.0 %, y 1.3 %."""
     result, _, _ = run_lockstep(config_at(5.0), 6.0, firmware=FirmwareConfig(command_timeout=0.6))
     assert result.state == "active" and result.fault is None
     assert result.tracked_cycles >= 10

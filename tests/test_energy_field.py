@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from hil import cli
-from hil.eiknn import EiknnSolver, load_model
+from hil.eiknn import DEFAULT_MODEL, EiknnSolver, load_model
 from hil.eiknn.energy_field import (
     ExactClosureEnergy,
     FieldSettings,
@@ -148,10 +148,11 @@ def test_hil_field_bad_input_exits_2_with_the_reason(extra, message, tmp_path, c
 
 
 def test_a_fit_never_ends_worse_than_its_start(fitted) -> None:
-    """From the shipped network, already fitted: Adam's first steps overshoot (measured: the last iterate is
-    worse), and the best weights seen are returned instead."""
+    """From the candidate network, already fitted to energy: large Adam steps overshoot (the last iterate is worse,
+    measured), and the best weights seen are returned instead."""
     paths = fitted[0]
-    field, report = fit_field(NET, paths, FieldSettings(iterations=40))
+    start = load_model(DEFAULT_MODEL.with_name("eiknn_energy_field.npz"))
+    field, report = fit_field(start, paths, FieldSettings(iterations=5, learning_rate=0.05))
     assert report.energy_after_J <= report.energy_before_J
     assert max(energy for _, energy in report.history) > report.energy_before_J  # the overshoot happened
     objective = ExactClosureEnergy(paths, field)

@@ -177,8 +177,7 @@ def test_delay_beyond_the_staleness_limit_goes_to_the_safe_state() -> None:
 
 def test_stuck_displacement_sensor_goes_to_the_safe_state_before_the_leg_runs_away() -> None:
     """A frozen knee reading while the valve moves the piston: motion_mismatch within 50 ms, true error stays
-    small; re-arm is refused while the reading stays frozen and granted once it lives again, and the leg settles
-    back onto the line."""
+    small; re-arm is refused while the reading stays frozen and granted once it lives again."""
     run = run_fault([{"kind": "stuck_sensor", "at_s": FAULT_AT, "until_s": 0.6, "params": {"hdu": 2}}], 1.4,
                     actions={0.45: lambda c: c.rearm(), **rearm_then_arm(0.65)})  # fmt: skip
     faulted = run.first(lambda i: run.fault[i] == "motion_mismatch")
@@ -187,10 +186,8 @@ def test_stuck_displacement_sensor_goes_to_the_safe_state_before_the_leg_runs_aw
     assert run.peak_pct(0.15, faulted + T) <= 1.0  # caught before the knee ran away (unchecked: 30 %)
     assert any("rearm_refused" in text for t, text in run.events if 0.45 <= t < 0.5)
     assert run.first(lambda i: run.state[i] == "active", after=0.65) <= 0.67
-    # re-armed mid-line, the leg rejoins it with a transient of about 1 % of travel (measured 1.04 % at 1.1 s with
-    # the shipped model, 0.99 % with the previous one) that has settled 0.65 s after the re-arm
-    assert run.peak_pct(1.1) <= 1.5
-    assert run.peak_pct(1.3) <= 0.3
+    assert run.peak_pct(1.1) <= 1.0  # the leg rejoins the line with a transient (measured 0.99 % at 1.1 s) ...
+    assert run.peak_pct(1.3) <= 0.3  # ... that has settled 0.65 s after the re-arm (measured 0.12 %)
 
 
 def test_sensor_spikes_are_gated_by_the_filter_and_counted() -> None:
@@ -249,8 +246,7 @@ def test_firmware_reset_stops_commanding_until_rearmed_after_boot() -> None:
     assert any("rearm_refused" in text for t, text in run.events if 0.7 <= t < 0.75)
     assert run.health[-1]["rejected"]["sender_restarts"] == 1
     assert run.first(lambda i: run.state[i] == "active", after=reset + BOOT_TIME) <= reset + BOOT_TIME + 0.07
-    # the re-engagement under gravity load (integrator restarted from zero) costs a transient (measured 2.06 % of
-    # travel with the shipped model, 1.93 % with the previous one: it depends on the posture), then the 1 % bound
+    # the re-engagement under gravity load (integrator restarted from zero) costs a transient, then the 1 % bound
     resumed = run.first(lambda i: run.true_error[i] is not None, after=reset + BOOT_TIME)
-    assert run.peak_pct(resumed) <= 2.5
+    assert run.peak_pct(resumed) <= 2.0
     assert run.peak_pct(1.6) <= 1.0

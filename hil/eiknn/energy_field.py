@@ -9,7 +9,8 @@ torch, so the energy's gradient reaches the weights. The pure-network outputs θ
 :func:`field_labels` turns the field into labels (θ1 from the field, θ2 and θ3 from IK) and ``hil train`` fits a
 network to them, which is then consistent in both modes.
 
-The best field is a lower bound for any network with these inputs: docs/offline.md compares it with the DP.
+The fitted field is as close to the DP as exact closure gets with these inputs, up to the optimiser (a field with
+three times the hidden units ends at the same energy): docs/offline.md compares the two.
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ class FieldSettings:
     learning_rate: float = 3e-3
     band_weight: float = 1.0  # pull of a θ1 outside the feasible band back into it (rad⁻²), so its gradient lives
     band_resolution: int = 256  # hip angles scanned for the band edges (then refined by bisection)
-    # The field is kept this far (m of stroke) inside the HDU strokes: an HDU parked at its stroke end moves no oil,
-    # so the bare energy optimum rides the band edge, where the limiting stroke can switch from one HDU to another
-    # within a sample and the other two HDUs would have to jump (beyond their speed limit).
+    # The field is kept this far (m of stroke) inside the HDU strokes on the fitting paths: an HDU parked at its
+    # stroke end moves no oil, so the bare energy optimum rides the band edge, where the limiting stroke can switch
+    # from one HDU to another within a sample and the other two would have to jump (beyond their speed limit).
     stroke_margin: float = 1e-3
     label_dt: float = 0.01  # s between the labels written from the fitted field
     # how far back X_{k−1} lies in the labels (s), cycled over the samples; the default is the fitting's period
@@ -185,8 +186,8 @@ def fit_field(net: Eiknn, trajectories: Sequence[FootTrajectory], settings: Fiel
     for it in range(settings.iterations + 1):
         optimiser.zero_grad()
         energy, loss = evaluate()
-        if float(loss) < best_loss:
-            best_loss, best = float(loss), tuple(p.detach().clone() for p in params)
+        if float(loss.detach()) < best_loss:
+            best_loss, best = float(loss.detach()), tuple(p.detach().clone() for p in params)
         if it % 50 == 0 or it == settings.iterations:
             history.append((it, float(energy.sum().detach())))
             if progress is not None:
@@ -203,8 +204,7 @@ def fit_field(net: Eiknn, trajectories: Sequence[FootTrajectory], settings: Fiel
     report = FieldReport(float(start.sum()), float(end.sum()), settings.iterations, time.perf_counter() - started,
                          history)  # fmt: skip
     field = replace(net, W1=W1.detach().numpy().copy(), b1=b1.detach().numpy().copy(), W2=W2, b2=B2,
-                    provenance={**net.provenance, "energy_field": {**settings.as_dict(), **asdict(report),
-                                                                   "history": history}})  # fmt: skip
+                    provenance={**net.provenance, "energy_field": {**settings.as_dict(), **asdict(report)}})
     return field, report
 
 

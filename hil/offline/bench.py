@@ -16,10 +16,9 @@ import numpy as np
 
 from hil.eiknn import Eiknn, EiknnSolver, load_model
 
-# recorded on the 2-core build machine when the shipped model was made (hil/models/README.md): the three `hil dp`
-# runs of the recipe (paths 12.4 s + guided paths 13.9 s + lines 14.2 s, 214 trajectories, 38,358 samples) and
-# `hil field` (278 fitting paths, 29,095 labels, 93 s)
-LABEL_GENERATION = {"trajectories": 214 + 278, "samples": 38358 + 29095, "seconds": 40.5 + 93.0, "workers": 2}
+# recorded on the 2-core build machine when the shipped model was made (hil/models/README.md)
+# (paths 12.4 s + guided paths 13.9 s + lines 14.2 s: the three `hil dp` runs of the recipe)
+LABEL_GENERATION = {"trajectories": 214, "samples": 38358, "seconds": 40.5, "workers": 2}
 TEST_INPUT = (0.0, -0.6, 0.0005, -0.6002)  # (x_{k−1}, y_{k−1}, x_k, y_k), m: a point on S1T1
 
 
