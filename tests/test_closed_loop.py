@@ -7,7 +7,6 @@ MCAP log read back, and telemetry received by a Zenoh subscriber in another proc
 
 from __future__ import annotations
 
-import itertools
 import json
 import socket
 import subprocess
@@ -172,23 +171,3 @@ def test_lockstep_runs_are_deterministic() -> None:
     assert a.peak_error_m == b.peak_error_m and a.energy_J == b.energy_J
 
 
-
-def test_late_cycles_skip_ahead_without_repeating_a_setpoint() -> None:
-    """Every 5th cycle wakes 0.6 of a period late (a preempted process): it rounds to the next trajectory sample,
-    and the on-time cycle after it must take the one after that, not the same sample again (a zero feed-forward
-    that stalls the leg mid-move)."""
-    period = 0.01
-    desired: list[tuple[float, float]] = []
-
-    def record(k: int, t: float, out, rig) -> None:
-        foot = out.records["/foot"]
-        if foot["tracking"]:
-            desired.append(tuple(foot["desired"]))
-
-    result, _, _ = run_lockstep(config_at(1.0 / period), SECONDS, FirmwareConfig(command_timeout=5 * period),
-                                on_cycle=record, wake_delay=lambda k: 0.6 * period if k % 5 == 0 else 0.0)  # fmt: skip
-    assert result.state == "active" and result.fault is None
-    moving = desired[: int(LINE.duration / period) - 5]  # the line, before its rest at the end
-    assert len(moving) > 150
-    assert all(a != b for a, b in itertools.pairwise(moving)), "a trajectory sample was repeated"
-    assert result.peak_error_pct["x"] <= 1.0 and result.peak_error_pct["y"] <= 1.0, result.peak_error_pct

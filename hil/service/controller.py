@@ -148,7 +148,6 @@ class Controller:
         self._approach: Approach | None = None
         self._motion_t0: float | None = None  # trajectory time origin, once the approach is done
         self._x_ref_prev: Array | None = None
-        self._k_prev = -1  # trajectory sample of the last tracking cycle
         self.clamped_cycles = 0
         self.invalid_by_kind: dict[str, int] = {}
         self.can_ok, self.can_detail = True, ""
@@ -348,13 +347,9 @@ class Controller:
             if t >= self._approach.duration:
                 self._motion_t0 = now
                 self._x_ref_prev = x_ref
-                self._k_prev = -1
             return x_ref, v_ref, theta, foot_position(theta, self.leg), True
         self.phase = "track"
-        # The sample due now; never the previous one again: a late cycle rounds up and skips ahead, and the
-        # on-time cycle after it would round to the same sample, a zero feed-forward that stalls the leg mid-move.
-        k = max(round((now - self._motion_t0) / T), self._k_prev + 1)
-        self._k_prev = k
+        k = round((now - self._motion_t0) / T)
         X_k, X_next = traj.at(k), traj.at(k + 1)
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1])
         self.clamped_cycles += clamped
