@@ -121,10 +121,6 @@ class ExactClosureEnergy:
         stage = StagePower(leg=leg)
         self.power_table, self.v_span, self.dv = torch.tensor(stage.power, dtype=f64), stage.v_span, stage.dv
 
-    @property
-    def n_samples(self) -> int:
-        return len(self.inputs)
-
     def hip_angle(self, W1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor, b2: torch.Tensor) -> torch.Tensor:
         """The network's θ1 (its first output: w2 (h,), b2 scalar) at every sample, before the band clamp."""
         in_lo, in_hi, out_lo, out_hi = self.norm

@@ -135,12 +135,10 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  telemetry: TelemetryPublisher | None = None, arm: bool = True,
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
                  theta0: np.ndarray | None = None,
-                 controller: Controller | None = None, wake_delay: Callable[[int], float] | None = None,
-                 ) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+                 controller: Controller | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
     """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
     ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
-    (re-arm it, say); None builds one here. ``wake_delay(k)``: how late (s, under one period) cycle k runs after
-    its deadline, as a preempted process wakes late; the schedule itself stays on the deadlines."""
+    (re-arm it, say); None builds one here."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -162,7 +160,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     try:
         rig_t = 0.0
         for k in range(n):
-            t = k * T + (0.0 if wake_delay is None else wake_delay(k))
+            t = k * T
             # the rig runs at its own frame rate: advance it tick by tick up to the controller's time
             while rig_t + rig.frame_period <= t + 1e-12:
                 rig_t += rig.frame_period
