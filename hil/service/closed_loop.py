@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -135,10 +135,12 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  telemetry: TelemetryPublisher | None = None, arm: bool = True,
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
                  theta0: np.ndarray | None = None,
-                 controller: Controller | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+                 controller: Controller | None = None, late_wakes: Mapping[int, float] | None = None,
+                 ) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
     """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
     ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
-    (re-arm it, say); None builds one here."""
+    (re-arm it, say); None builds one here. ``late_wakes``: cycle index -> s that cycle wakes after its deadline (a
+    loaded machine), the rig running on meanwhile; the cycle after it is on time again."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -160,7 +162,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     try:
         rig_t = 0.0
         for k in range(n):
-            t = k * T
+            deadline = k * T
+            t = deadline + (late_wakes or {}).get(k, 0.0)
             # the rig runs at its own frame rate: advance it tick by tick up to the controller's time
             while rig_t + rig.frame_period <= t + 1e-12:
                 rig_t += rig.frame_period
@@ -170,7 +173,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
             while (msg := bus_ctrl.recv(timeout=0.0)) is not None:
                 frames.append((msg.arbitration_id, bytes(msg.data), msg.timestamp))
             received += len(frames)
-            out = controller.step(t, frames)
+            out = controller.step(t, frames, deadline)
             for f in out.frames:
                 bus_ctrl.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False,
                                           timestamp=t))  # fmt: skip

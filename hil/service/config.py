@@ -51,6 +51,8 @@ class ControlSettings:
     invalid_window_s: float = 0.1
     following_error: float = LifecycleSettings.following_error_m  # m, |s_ref − ŝ| beyond which commanding stops
     approach_speed: float = 0.5  # of the HDU speed and acceleration limits, for the move to the trajectory's start
+    settle_tolerance: float = 0.0005  # m, |s_start − ŝ| of every HDU at which the trajectory's motion may begin
+    settle_timeout: float = 2.0  # s after the approach's end; a leg still further off is a following-error fault
     # Stuck-sensor check: a reading that stays bit-identical while the commanded flow should have moved the piston
     # this many displacement quanta means the loop does not move what it measures (a stuck sensor, a blocked or
     # saturated valve): sensor noise alone changes a live reading every few frames, and 20 quanta is far above what a
@@ -217,6 +219,7 @@ _BUS = {"interface": _interface, "channel": _channel, "bitrate": _positive(integ
         "receive_own_messages": _bool}
 _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(1, None, integer=True),
             "invalid_burst": None, "following_error": _positive(), "approach_speed": _number(0.01, 1.0),
+            "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
             "mode": _choice("exact", "network")}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}

@@ -160,7 +160,10 @@ class Controller:
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
-        self.phase = "hold"  # "hold" (not commanding), "approach" (moving to the start pose), "track"
+        # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
+        # there), "track"
+        self.phase = "hold"
+        self.unsettled = ""  # why the settle timed out (a following-error fault), empty while it has not
         self.state_before_stop: State | None = None
 
     # ---- requests from the shell -----------------------------------------------------------------------------
@@ -190,8 +193,14 @@ class Controller:
         self.logging_ok, self.log_dropped, self.telemetry_dropped = logging_ok, log_dropped, telemetry_dropped
 
     # ---- the cycle -----------------------------------------------------------------------------------------
-    def step(self, now: float, frames: Iterable[tuple[int, bytes, float]]) -> CycleOutput:
-        """One cycle at time ``now`` (s, monotonic) with the frames received since the last one."""
+    def step(self, now: float, frames: Iterable[tuple[int, bytes, float]],
+             deadline: float | None = None) -> CycleOutput:  # fmt: skip
+        """One cycle at time ``now`` (s, monotonic) with the frames received since the last one.
+
+        ``deadline``: the time this cycle was scheduled for (the shell's period grid; None: ``now``). The trajectory
+        is sampled at it, so a cycle that wakes late still takes its own sample, not the next one (which the
+        on-time cycle after it would then take again: a period without feed-forward mid-move).
+        """
         if self.t0 is None:
             self.t0 = now
         clock = time.perf_counter_ns
@@ -208,7 +217,7 @@ class Controller:
         est = self._estimate(now, pressures_ok)
         t_est = clock()
 
-        x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now, est.positions)
+        x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now if deadline is None else deadline, est.positions)
         t_ik = clock()
 
         out = self.servo.command(Setpoint(x_ref, v_ref, np.zeros(3)), est.positions, est.velocities,
@@ -230,15 +239,16 @@ class Controller:
         state = self.lifecycle.update(Observations(
             t=now - self.t0, sensors_ready=sensors_ready, stale=bool(est.stale.any()), invalid_frames=invalid,
             firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
-            following_error=self.following_error, motion_mismatch=self.motion_mismatch,
+            following_error=self.following_error, unsettled=bool(self.unsettled), motion_mismatch=self.motion_mismatch,
             output_ok=output_ok and out.finite,
             can_ok=self.can_ok, logging_ok=self.logging_ok, pressures_ok=not sensor_failed,
-            detail=self.can_detail if not self.can_ok else "",
+            detail=self.can_detail if not self.can_ok else self.unsettled,
         ))  # fmt: skip
         active = self.lifecycle.commands_allowed
         if not active:
             self.servo.reset()
             self._approach = self._motion_t0 = None
+            self.unsettled = ""
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
         v_move = out.v_star - out.integral
         self._v_cmd = np.where(np.isfinite(v_move), v_move, 0.0) if active else np.zeros(3)
@@ -322,7 +332,8 @@ class Controller:
         return fb.p_time is not None and now - fb.p_time <= max_age and bool(np.all(np.isfinite(fb.p1 + fb.p2)))
 
     def _setpoint(self, now: float, x_hat: Array) -> tuple[Array, Array, Array, Array, bool]:
-        """HDU position setpoint for now, velocity feed-forward to the next one, joint angles, desired foot."""
+        """HDU position setpoint for now (the cycle's deadline), velocity feed-forward to the next one, joint angles,
+        desired foot."""
         T, traj = self.period, self.trajectory
         if self.lifecycle.state is not State.ACTIVE:
             # not moving: hold where the leg is (nothing is commanded anyway)
@@ -341,12 +352,21 @@ class Controller:
                                           self.config.control.approach_speed)  # fmt: skip
                 self._approach_t0 = now
             t = now - self._approach_t0
-            self.phase = "approach"
             x_ref, v_ref = self._approach.at(t, T)
             theta = joint_angle(x_ref + self.leg.limits.L0, self.leg)
-            if t >= self._approach.duration:
-                self._motion_t0 = now
-                self._x_ref_prev = x_ref
+            self.phase = "approach" if t < self._approach.duration else "settle"
+            if self.phase == "settle":
+                # the motion starts from the start pose, not from wherever a lagging leg is when the approach's
+                # time is up: hold the goal until the estimate is within the tolerance (bounded: then a fault)
+                control = self.config.control
+                off = float(np.max(np.abs(x_ref - x_hat)))
+                if off <= control.settle_tolerance:
+                    self._motion_t0 = now
+                    self._x_ref_prev = x_ref
+                elif t >= self._approach.duration + control.settle_timeout:
+                    self.unsettled = (f"the leg did not settle at the trajectory's start within "
+                                      f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
+                                      f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
             return x_ref, v_ref, theta, foot_position(theta, self.leg), True
         self.phase = "track"
         k = round((now - self._motion_t0) / T)

@@ -18,7 +18,8 @@ Booting flag rose again: the rig's state is unknown until an operator re-arms), 
 reading unchanged while the commanded flow should have moved the piston by many quanta: a stuck sensor, a blocked or
 saturated valve), a following error
 (setpoint minus estimate) beyond ``following_error_m`` while commanding (a saturated valve or a failing sensor: the
-loop no longer controls what it measures), a network/setpoint output outside limits or not finite, or a CAN error
+loop no longer controls what it measures) or a leg that does not settle at the trajectory's start after the approach,
+a network/setpoint output outside limits or not finite, or a CAN error
 (interface down, bus-off). A logging failure or failed pressure sensors are *not* faults: they only mark the
 health ``degraded`` with their cause (energy records would be lost or the measured-power term unknown; the leg is
 still safe).
@@ -75,6 +76,7 @@ class Observations:
     can_ok: bool = True  # interface up, no bus error
     firmware_restarted: bool = False  # the firmware rebooted since commands were last allowed (Booting still set)
     following_error: float = 0.0  # m, largest |s_ref − ŝ| over the HDUs this cycle (0 when not commanding)
+    unsettled: bool = False  # the leg did not reach the trajectory's start within the settle timeout
     motion_mismatch: bool = False  # a displacement reading did not change while the valve should have moved it
     logging_ok: bool = True  # the MCAP logger keeps up (health only)
     pressures_ok: bool = True  # no pressure sensor reported failed (health only: the servo uses nominal pressures)
@@ -175,7 +177,7 @@ class Lifecycle:
             reasons.append(FaultReason.OUTPUT_INVALID)
         if obs.motion_mismatch:
             reasons.append(FaultReason.MOTION_MISMATCH)
-        if obs.following_error > self.settings.following_error_m:
+        if obs.following_error > self.settings.following_error_m or obs.unsettled:
             reasons.append(FaultReason.FOLLOWING_ERROR)
         return reasons
 

@@ -231,7 +231,7 @@ class Service:
                     now = time.monotonic()
                 if duration is not None and now - t0 >= duration:
                     break
-                out, compute = self._cycle(now)
+                out, compute = self._cycle(now, deadline)
                 timing = self.timing
                 timing.cycles += 1
                 timing.jitter_us.append((now - deadline) * 1e6)
@@ -260,11 +260,11 @@ class Service:
                                           log_stats.dropped if log_stats is not None else 0,
                                           tel_stats.dropped if tel_stats is not None else 0)  # fmt: skip
 
-    def _cycle(self, now: float) -> tuple[CycleOutput, float]:
+    def _cycle(self, now: float, deadline: float) -> tuple[CycleOutput, float]:
         c0 = time.perf_counter()
         self._output_status()
         frames, newest = self._drain()
-        out = self.controller.step(now, frames)
+        out = self.controller.step(now, frames, deadline)
         if self._send(out.frames):
             self._bus_ok()
         self._track_fault(out.state)
