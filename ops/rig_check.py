@@ -135,9 +135,9 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
         error = np.abs(actual - desired)
         peak = np.nanmax(error, axis=0)
         fig["tracked_s"] = tracked[-1][0] - tracked[0][0]
-        fig["travel_mm"] = [round(v * 1e3, 1) for v in travel]
-        fig["peak_error_mm"] = [round(v * 1e3, 2) for v in peak]
-        fig["peak_error_pct"] = [round(100 * p / t, 2) if t > 0 else float("nan")
+        fig["travel_mm"] = [round(float(v) * 1e3, 1) for v in travel]
+        fig["peak_error_mm"] = [round(float(v) * 1e3, 2) for v in peak]
+        fig["peak_error_pct"] = [round(float(100 * p / t), 2) if t > 0 else float("nan")
                                  for p, t in zip(peak, travel, strict=True)]
         fig["rms_error_mm"] = round(float(np.sqrt(np.nanmean(np.sum(error**2, axis=1)))) * 1e3, 2)
         if not fig["tracked_s"] >= MIN_TRACKED_S:
