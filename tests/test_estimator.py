@@ -9,7 +9,7 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from scipy.linalg import solve_discrete_are
 
-from hil.service.estimator import EstimatorSettings, HduEstimator, LegEstimator, fill_process_noise
+from hil.service.estimator import ArrivalJitter, EstimatorSettings, HduEstimator, LegEstimator, fill_process_noise
 
 DT = 1e-3
 SETTINGS = EstimatorSettings()
@@ -168,3 +168,61 @@ def test_non_finite_displacement_is_refused() -> None:
     est = HduEstimator()
     with pytest.raises(ValueError, match="not finite"):
         est.update(0.0, math.nan)
+
+
+# --- arrival jitter: a reading timed by its arrival is off by v·δ when it arrives δ late ----------------------------
+
+
+def test_arrival_jitter_learns_the_scatter_and_not_the_drops() -> None:
+    rng = np.random.default_rng(11)
+    period, sigma = 1 / 30, 2e-3
+    jitter = ArrivalJitter()
+    k = 0
+    for _ in range(3000):
+        step = 2 if rng.random() < 0.1 else 1  # 10 % dropped frames: the counter says two periods passed
+        k += step
+        jitter.add(k * period + rng.normal(0.0, sigma), step)
+    assert jitter.period == pytest.approx(period, rel=0.01)
+    # drops divide the interval by the periods it spans: they neither inflate nor hide the jitter
+    assert math.sqrt(jitter.variance) == pytest.approx(sigma, rel=0.3)
+
+
+def test_arrival_jitter_is_zero_with_exact_timestamps_and_ignores_long_gaps() -> None:
+    jitter = ArrivalJitter()
+    for k in range(100):
+        jitter.add(k * DT)
+    assert jitter.variance == pytest.approx(0.0, abs=1e-18)
+    jitter.add(5.0, 4000)  # a silence of seconds (or a counter restart): not an interval
+    jitter.add(5.0 + DT)
+    assert jitter.variance == pytest.approx(0.0, abs=1e-18)
+
+
+def late_frames(estimator: LegEstimator, late_sigma: float, seed: int = 0) -> tuple[float, float]:
+    """A ramp at 5 mm/s sampled every 33 ms whose frames arrive |N(0, late_sigma)| late; read 50 ms after each
+    (as a 10 Hz cycle does): the worst velocity error (m/s) and position error (m)."""
+    rng = np.random.default_rng(seed)
+    period, v = 1 / 30, 0.005
+    dv, dx = [], []
+    for k in range(400):
+        sampled = k * period
+        arrived = sampled + abs(rng.normal(0.0, late_sigma))
+        out = estimator.step(arrived + 0.05, arrived, np.full(3, 0.03 + v * sampled))
+        if k > 40:
+            dv.append(out.velocities[0] - v)
+            dx.append(out.positions[0] - (0.03 + v * (sampled + 0.05)))
+    return float(np.max(np.abs(dv))), float(np.max(np.abs(dx)))
+
+
+def test_arrival_jitter_widens_r_and_steadies_the_velocity() -> None:
+    fixed = LegEstimator(EstimatorSettings(max_age_s=1.0))
+    fixed.jitter = ArrivalJitter(alpha=0.0)  # never learns: R stays the sensor's
+    adaptive = LegEstimator(EstimatorSettings(max_age_s=1.0))
+    dv_fixed, dx_fixed = late_frames(fixed, 10e-3)
+    dv_adaptive, dx_adaptive = late_frames(adaptive, 10e-3)
+    # measured: 26.5 → 12.1 mm/s and 1.87 → 0.60 mm
+    assert dv_adaptive < 0.6 * dv_fixed
+    assert dx_adaptive < 0.5 * dx_fixed
+    # and with exact arrivals it changes nothing
+    exact_fixed = LegEstimator(EstimatorSettings(max_age_s=1.0))
+    exact_fixed.jitter = ArrivalJitter(alpha=0.0)
+    assert late_frames(LegEstimator(EstimatorSettings(max_age_s=1.0)), 0.0) == late_frames(exact_fixed, 0.0)

@@ -32,6 +32,8 @@ from hil.service.telemetry import TelemetryPublisher, TelemetrySettings
 PREFIX = "eiknn/rel"
 ROUNDS = 9
 BLOCK_S = 0.3
+MIN_CYCLES = 200  # per condition and round, after the start-up transient: a p99 of fewer says little
+MAX_BLOCKS = 4
 
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, time, zenoh
@@ -87,14 +89,24 @@ def settings_for(condition: str, endpoints: dict[str, str]) -> TelemetrySettings
 
 
 def block(condition: str, endpoints: dict[str, str]) -> tuple[list[float], int]:
-    bus = can.Bus(interface="virtual", channel=f"rel-{uuid.uuid4().hex[:8]}")
-    publisher = TelemetryPublisher(settings_for(condition, endpoints))
-    service = Service(build_controller(Config()), bus, None, publisher)
-    try:
-        service.run(duration=BLOCK_S)
-    finally:
-        bus.shutdown()
-    return service.timing.compute_us[50:], publisher.stats().published  # skip the start-up transient
+    """Compute times (µs) of at least MIN_CYCLES cycles under the condition, and the messages published. A
+    block that a burst of foreign load left with fewer cycles is run again (one CI run had under 50 in 0.3 s)."""
+    times: list[float] = []
+    published = 0
+    for _ in range(MAX_BLOCKS):
+        bus = can.Bus(interface="virtual", channel=f"rel-{uuid.uuid4().hex[:8]}")
+        publisher = TelemetryPublisher(settings_for(condition, endpoints))
+        service = Service(build_controller(Config()), bus, None, publisher)
+        try:
+            service.run(duration=BLOCK_S)
+        finally:
+            bus.shutdown()
+        times += service.timing.compute_us[50:]  # skip the start-up transient
+        published += publisher.stats().published
+        if len(times) >= MIN_CYCLES:
+            return times, published
+    pytest.skip(f"machine too loaded: {len(times)} cycles of '{condition}' in {MAX_BLOCKS} blocks of {BLOCK_S} s "
+                f"at 1 kHz (p99 needs {MIN_CYCLES})")
 
 
 def test_absent_slow_or_unreachable_subscribers_leave_the_cycle_p99_unchanged(subscribers: dict[str, str]) -> None:

@@ -76,8 +76,10 @@ class Feedback:
 
     dx: Array | None = None  # (3,) m piston displacements
     dx_time: float | None = None
-    # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one
-    dx_frames: list[tuple[float, Array, NDArray[np.bool_]]] = field(default_factory=list)
+    # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one; with
+    # the sender's periods since the frame before (the counter's step), for the filter's arrival-jitter estimate
+    dx_frames: list[tuple[float, Array, NDArray[np.bool_], int]] = field(default_factory=list)
+    dx_counter: int | None = None
     sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
     p1: Array = field(default_factory=lambda: np.full(3, np.nan))
     p2: Array = field(default_factory=lambda: np.full(3, np.nan))
@@ -138,6 +140,7 @@ class Controller:
         self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
         self.feedback = Feedback()
         self._quantum = quantum
+        self._dx_modulus = CODEC.layout(HduDisplacement).counter_modulus
         self._v_cmd = np.zeros(3)  # m/s of motion the servo asked for (0 when the valves are at null)
         self._unchanged_motion = np.zeros(3)  # m the pistons should have moved since each reading last changed
         self._dx_last: Array | None = None
@@ -281,7 +284,9 @@ class Controller:
                 fb.dx, fb.dx_time = np.asarray(frame.dx, dtype=float), t
                 self._check_frozen(fb.dx, t)
                 fb.sensor_fault = np.asarray(frame.sensor_fault, dtype=bool)
-                fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault))
+                periods = 1 if fb.dx_counter is None else (frame.counter - fb.dx_counter) % self._dx_modulus
+                fb.dx_counter = frame.counter
+                fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault, periods))
             elif isinstance(frame, CapPressures):
                 fb.p1, fb.p_time = np.asarray(frame.p1, dtype=float), t
             elif isinstance(frame, RodPressures):
@@ -300,8 +305,8 @@ class Controller:
         if not fb.dx_frames:
             return self.estimator.step(now, None, None)
         est = None
-        for t, dx, valid in fb.dx_frames:
-            est = self.estimator.step(t, t, dx, valid)
+        for t, dx, valid, periods in fb.dx_frames:
+            est = self.estimator.step(t, t, dx, valid, periods)
             if self._accounted_to is not None and t > self._accounted_to:
                 t_energy = time.perf_counter_ns()  # timed apart from the filter: two stages in the /timing record
                 self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, t - self._accounted_to,

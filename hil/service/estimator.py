@@ -16,6 +16,10 @@ Robustness, in the order the cycle meets it:
 - *predict-only*: with no frame the filter only predicts; its covariance grows, so the gate widens on its own.
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
   the lifecycle decides what a stale estimate means (MODEL.md-free policy lives there, not here).
+- *arrival jitter*: a reading is timed by its arrival, and one that arrives δ after it was sampled while the piston
+  moves at v reads v·δ off. :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed
+  period, and the leg's filter adds σ_t²·v̂² to R (and so to the gate). With exact timestamps it adds nothing; in
+  the VM rig (~10 ms of scatter) the shipped 2 µm R alone let the velocity swing by ±20 mm/s (docs/rig.md).
 
 filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
 ``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
@@ -74,6 +78,39 @@ class EstimatorCounters:
     rejected: int = 0  # spikes: innovation outside the gate
     reinitialised: int = 0
     out_of_order: int = 0  # timestamp older than the filter's: applied without prediction
+
+
+@dataclass
+class ArrivalJitter:
+    """The scatter of frame arrivals about the sender's fixed period, learnt online from consecutive arrivals.
+
+    Each interval is divided by the sender's periods it spans (from the frame counter, so a dropped frame is not
+    jitter). Independent delays δ on consecutive frames give var(interval) = 2·var(δ), so σ_t² is half the running
+    mean square deviation of the interval from the running period.
+    """
+
+    alpha: float = 0.05  # weight of the newest interval: a memory of about 20 frames
+    max_periods: int = 8  # a longer gap (a silence, a counter restart) says nothing about the jitter
+    period: float | None = None  # s, the sender's period as seen here
+    deviation_sq: float = 0.0  # s², running mean of (interval − period)²
+    _last: float | None = None
+
+    def add(self, t: float, periods: int = 1) -> None:
+        """A frame arrived at t, ``periods`` sender periods after the previous one."""
+        if self._last is not None and t > self._last and 1 <= periods <= self.max_periods:
+            interval = (t - self._last) / periods
+            if self.period is None:
+                self.period = interval
+            else:
+                deviation = interval - self.period
+                self.deviation_sq += self.alpha * (deviation * deviation - self.deviation_sq)
+                self.period += self.alpha * deviation
+        self._last = t if self._last is None else max(self._last, t)
+
+    @property
+    def variance(self) -> float:
+        """σ_t², s²: the variance of one frame's arrival delay."""
+        return 0.5 * self.deviation_sq
 
 
 def fill_process_noise(Q: Array, dt: float, accel_sigma: float) -> Array:
@@ -157,15 +194,22 @@ class HduEstimator:
             self._kf.F[0, 1] = dt
             self._kf.predict(Q=fill_process_noise(self._Q, dt, self.settings.accel_sigma))
 
-    def normalised_innovation(self, z: float) -> float:
-        """y²/S of measurement z against the current prediction (call after :meth:`predict`)."""
+    def normalised_innovation(self, z: float, extra_variance: float = 0.0) -> float:
+        """y²/S of measurement z against the current prediction (call after :meth:`predict`); ``extra_variance``
+        (m²) is added to R."""
         i, x, P = self._i, self._kf.x, self._kf.P
         y = z - x[i, 0]
-        return y * y / (P[i, i] + self._R)
+        return y * y / (P[i, i] + self._R + extra_variance)
 
-    def begin_update(self, t: float, z: float) -> str:
+    @property
+    def predicted_velocity(self) -> float:
+        """v̂ of the filter state (m/s), 0.0 before the first measurement."""
+        return float(self._kf.x[self._i + 1, 0]) if self._t is not None else 0.0
+
+    def begin_update(self, t: float, z: float, extra_variance: float = 0.0) -> str:
         """The policy of :meth:`update` up to the algebra: "update" (gate passed: fold z in, then
-        :meth:`accepted`), "initialised" or "reinitialised" (done), or "rejected" (a spike)."""
+        :meth:`accepted`), "initialised" or "reinitialised" (done), or "rejected" (a spike). ``extra_variance``: m²
+        added to R for the gate (the leg's arrival-jitter term)."""
         if not math.isfinite(z):
             raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
         if self._t is None:
@@ -174,7 +218,7 @@ class HduEstimator:
             return "initialised"
         if t < self._t:
             self.counters.out_of_order += 1
-        if self.normalised_innovation(z) > self.settings.gate:
+        if self.normalised_innovation(z, extra_variance) > self.settings.gate:
             self.counters.rejected += 1
             self.consecutive_rejections += 1
             if self.consecutive_rejections >= self.settings.reinit_after:
@@ -260,15 +304,19 @@ class LegEstimator:
         self._Q = np.zeros((6, 6))
         self._H = np.zeros((3, 6))
         self._H[0, 0] = self._H[1, 2] = self._H[2, 4] = 1.0
-        self._R = np.eye(3) * settings.measurement_variance
+        self._R0 = settings.measurement_variance
+        self._R = np.eye(3) * self._R0
         self._z = np.zeros((3, 1))
+        self.jitter = ArrivalJitter()
 
     def step(
-        self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None
+        self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None,
+        periods: int = 1,
     ) -> LegEstimate:
         """One cycle: fold in the displacement frame (taken at ``t_meas``; None when no frame came this cycle),
         skipping HDUs whose ``valid`` entry is False (sensor fault flag), predict the rest, and return the
-        estimate extrapolated to ``t_now``."""
+        estimate extrapolated to ``t_now``. ``periods``: the sender's periods since its previous frame (the frame
+        counter's step; 1 when unknown), for the arrival-jitter estimate."""
         measuring = [t_meas is not None and displacements is not None and (valid is None or bool(valid[i]))
                      for i in range(3)]  # fmt: skip
         z = [float(displacements[i]) if measuring[i] else 0.0 for i in range(3)]  # type: ignore[index]
@@ -284,12 +332,19 @@ class LegEstimator:
             stepped |= dt > 0.0
         if stepped:
             self._kf.predict(F=F, Q=Q)
-        # gate each measurement against its own prediction, then one update with the accepted ones
+        # gate each measurement against its own prediction, then one update with the accepted ones; R grows by the
+        # error the arrival jitter makes at each HDU's predicted speed
         rejected = np.zeros(3, dtype=bool)
         rows = []
+        if t_meas is not None and any(measuring):
+            self.jitter.add(t_meas, periods)
+        jitter_var = self.jitter.variance
         for i, hdu in enumerate(self.hdus):
             if measuring[i]:
-                verdict = hdu.begin_update(t_meas, z[i])  # type: ignore[arg-type]
+                v = hdu.predicted_velocity
+                extra = jitter_var * v * v
+                self._R[i, i] = self._R0 + extra
+                verdict = hdu.begin_update(t_meas, z[i], extra)  # type: ignore[arg-type]
                 rejected[i] = verdict == "rejected"
                 if verdict == "update":
                     rows.append(i)
