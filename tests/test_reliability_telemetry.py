@@ -30,9 +30,9 @@ from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher, TelemetrySettings
 
 PREFIX = "eiknn/rel"
-ROUNDS = 9
-BLOCK_S = 0.3
-MIN_CYCLES = 200  # per condition and round, after the start-up transient: a p99 of fewer says little
+ROUNDS = 7
+BLOCK_S = 0.8  # s at 1 kHz: ~750 cycles, so a p99 rests on ~8 samples rather than ~2
+MIN_CYCLES = 500  # per condition and round, after the start-up transient: a p99 of fewer says little
 MAX_BLOCKS = 4
 
 SUBSCRIBER = textwrap.dedent("""
