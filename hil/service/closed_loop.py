@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -136,11 +136,12 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
                  theta0: np.ndarray | None = None,
                  controller: Controller | None = None, late_wakes: Mapping[int, float] | None = None,
-                 ) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+                 overruns: Collection[int] = ()) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
     """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
     ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
     (re-arm it, say); None builds one here. ``late_wakes``: cycle index -> s that cycle wakes after its deadline (a
-    loaded machine), the rig running on meanwhile; the cycle after it is on time again."""
+    loaded machine), the rig running on meanwhile; the cycle after it is on time again. ``overruns``: cycle indices
+    whose deadline passes without a cycle (the one before overran), as the real-time loop skips ahead."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -169,6 +170,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                 rig_t += rig.frame_period
                 stepper.advance(rig_t)
             stepper.advance(t)
+            if k in overruns:
+                continue  # the frames wait on the bus for the next cycle
             frames = []
             while (msg := bus_ctrl.recv(timeout=0.0)) is not None:
                 frames.append((msg.arbitration_id, bytes(msg.data), msg.timestamp))

@@ -96,6 +96,9 @@ class CycleOutput:
     stages_us: dict[str, float]
 
 
+STUCK_FRAMES = 3  # consecutive unchanged displacement frames, with the commanded motion, that mean a stuck sensor
+
+
 class Approach:
     """A rest-to-rest quintic in HDU space from where the leg is to where the trajectory starts."""
 
@@ -143,6 +146,7 @@ class Controller:
         self._dx_modulus = CODEC.layout(HduDisplacement).counter_modulus
         self._v_cmd = np.zeros(3)  # m/s of motion the servo asked for (0 when the valves are at null)
         self._unchanged_motion = np.zeros(3)  # m the pistons should have moved since each reading last changed
+        self._unchanged_frames = np.zeros(3, dtype=int)  # frames since each reading last changed
         self._dx_last: Array | None = None
         self._dx_last_t = 0.0
         self.cycle = 0
@@ -151,6 +155,7 @@ class Controller:
         self._approach: Approach | None = None
         self._motion_t0: float | None = None  # trajectory time origin, once the approach is done
         self._x_ref_prev: Array | None = None
+        self._k_ref = 0  # the trajectory sample that _x_ref_prev is the target of
         self.clamped_cycles = 0
         self.invalid_by_kind: dict[str, int] = {}
         self.can_ok, self.can_detail = True, ""
@@ -323,13 +328,18 @@ class Controller:
         """Accumulate the motion the valves commanded since each HDU's reading last changed."""
         if self._dx_last is not None:
             moved = np.abs(self._v_cmd) * max(t - self._dx_last_t, 0.0)
-            self._unchanged_motion = np.where(dx == self._dx_last, self._unchanged_motion + moved, 0.0)
+            same = dx == self._dx_last
+            self._unchanged_motion = np.where(same, self._unchanged_motion + moved, 0.0)
+            self._unchanged_frames = np.where(same, self._unchanged_frames + 1, 0)
         self._dx_last, self._dx_last_t = dx, t
 
     @property
     def motion_mismatch(self) -> bool:
         quanta = self.config.control.stuck_sensor_quanta
-        return quanta > 0 and bool(np.any(self._unchanged_motion > quanta * self._quantum))
+        # A moving piston's reading can repeat in one frame (the valve's lag, a pressure transient as the command
+        # changes; at 500 Hz one repeat already spans 20 quanta of commanded motion), never in several in a row.
+        frozen = (self._unchanged_motion > quanta * self._quantum) & (self._unchanged_frames >= STUCK_FRAMES)
+        return quanta > 0 and bool(np.any(frozen))
 
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
@@ -367,7 +377,7 @@ class Controller:
                 off = float(np.max(np.abs(x_ref - x_hat)))
                 if off <= control.settle_tolerance:
                     self._motion_t0 = now
-                    self._x_ref_prev = x_ref
+                    self._x_ref_prev, self._k_ref = x_ref, 0
                 elif t >= self._approach.duration + control.settle_timeout:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
@@ -381,8 +391,13 @@ class Controller:
         x_next = hdu_displacement(theta, self.leg)
         # track the previous target now, and feed forward the velocity that reaches the next one in one period
         x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
+        behind = k - self._k_ref  # > 0 after skipped deadlines: the previous target is sample k - behind
+        if behind > 0:
+            # skip ahead to sample k (linear in HDU space between the two targets) instead of feeding forward the
+            # whole gap in one period: that was a 2-4x velocity burst after each overrun (500 Hz bench)
+            x_ref = x_ref + (x_next - x_ref) * (behind / (behind + 1))
         v_ref = (x_next - x_ref) / T
-        self._x_ref_prev = x_next
+        self._x_ref_prev, self._k_ref = x_next, k + 1
         return x_ref, v_ref, theta, X_k, ok and bool(np.all(np.isfinite(x_next)))
 
     def _frames(self, active: bool, u: tuple[float, float, float], now: float,
