@@ -11,6 +11,7 @@ Per HDU, accumulated by the trapezoidal rule over the recorder's samples (the ri
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,9 @@ class TruthRecorder:
     """Feed it :class:`PlantState` samples in time order; read energies or write a JSON file.
 
     Samples are buffered and the loss models evaluated on ``BATCH`` of them at once (the energy functions are
-    vectorised; one call per 1 ms sample would cost more than the plant itself).
+    vectorised; one call per 1 ms sample would cost more than the plant itself). Thread-safe: in ``hil demo`` the
+    rig's thread records while the service's thread reads the energies (without the lock a read could integrate a
+    half-appended buffer: a crash, or samples counted twice).
     """
 
     BATCH = 200
@@ -46,13 +49,15 @@ class TruthRecorder:
     t_end: float = 0.0
     _buffer: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
     _next_row: float = 0.0
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def record(self, state: PlantState, u_applied: np.ndarray) -> None:
-        self._buffer.append((state.t, state.v, state.F_f, state.theta))
-        self.t_end = state.t
-        self.E_drawn = state.E_drawn.copy()
-        if len(self._buffer) > self.BATCH:
-            self._flush()
+        with self._lock:
+            self._buffer.append((state.t, state.v, state.F_f, state.theta))
+            self.t_end = state.t
+            self.E_drawn = state.E_drawn.copy()
+            if len(self._buffer) > self.BATCH:
+                self._flush_locked()
         if state.t >= self._next_row - 1e-12:
             self._next_row = state.t + SERIES_PERIOD
             self.series.append(
@@ -68,6 +73,10 @@ class TruthRecorder:
             )
 
     def _flush(self) -> None:
+        with self._lock:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
         """Integrate the buffered samples (trapezoid); keep the last one as the start of the next batch."""
         if len(self._buffer) < 2:
             return
@@ -87,14 +96,16 @@ class TruthRecorder:
     @property
     def E_S(self) -> np.ndarray:
         """Model S energy per HDU, J."""
-        self._flush()
-        return self.E_S_sum
+        with self._lock:
+            self._flush_locked()
+            return self.E_S_sum.copy()
 
     @property
     def E_P(self) -> np.ndarray:
         """Model P energy per HDU, J."""
-        self._flush()
-        return self.E_P_valve + self.E_P_pipe + self.E_P_friction
+        with self._lock:
+            self._flush_locked()
+            return self.E_P_valve + self.E_P_pipe + self.E_P_friction
 
     def summary(self) -> dict[str, Any]:
         self._flush()

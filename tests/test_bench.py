@@ -87,3 +87,20 @@ def test_private_network_is_removed_afterwards() -> None:
     except Exception as exc:  # no permission here: the bench reports "not measured" in that case
         pytest.skip(f"no network namespace: {exc}")
     assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+
+
+def test_the_feedback_trigger_is_reported_beside_the_clock() -> None:
+    result = run(True, (), None, loop=False)
+    result["loop_status"] = {}
+    clock = loop_entry(100.0, 1.0, _summary(100, 0))
+    summary = _summary(100, 0)
+    summary["timing"]["triggered"] = 95
+    summary["timing"]["latency_us"] = {"p50": 50.0, "p99": 80.0, "max": 90.0}
+    feedback = {**loop_entry(100.0, 1.0, summary), "trigger": "feedback"}
+    assert feedback["triggered_pct"] == 95.0 and clock["triggered_pct"] == 0.0
+    result["loop"] = [median_entry([clock])]
+    result["loop_feedback"] = [median_entry([feedback])]
+    text = markdown(result, "hil bench --quick", closing_note(result))
+    assert "Cycle started by the feedback frame" in text
+    assert "| 100 | clock | 100.0 |" in text
+    assert "| 100 | feedback | 100.0 | 0.000 | 50.0 / 80.0 | 100.0 | 95.0 | active | 2.00× |" in text

@@ -1,7 +1,8 @@
 """`hil bench [--quick] [--json]`: measure every headline figure on this machine and write BENCHMARKS.md.
 
 Measures the control loop across processes (firmware-sim and ``hil run`` on udp_multicast in a private network
-namespace) at 100, 500, 1000 and 2000 Hz and the highest rate holding < 0.1 % deadline misses; then each part in
+namespace) at 100, 500, 1000 and 2000 Hz and the highest rate holding < 0.1 % deadline misses, and at 100 and
+500 Hz with each cycle started by the feedback frame (``control.trigger = "feedback"``); then each part in
 isolation through its own ``measure()`` (codec, estimator, inference, servo, MCAP, Zenoh, plant, DP). ``--quick``
 (< 2 min): one short run per rate and small sizes; the full run (< 15 min): three longer runs per rate, a bisection
 for the highest rate, and full sizes. Figures are printed, never asserted.
@@ -23,6 +24,7 @@ from hil.bench.report import AIM, machine, markdown, verdict
 from hil.cli import UsageError
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
+FEEDBACK_RATES = (100.0, 500.0)  # also measured with control.trigger = "feedback", beside the clock
 QUICK = {"seconds": 3.0, "repeats": 1, "refinements": 0}
 FULL = {"seconds": 20.0, "repeats": 3, "refinements": 3}
 
@@ -76,6 +78,11 @@ def run(quick: bool, rates: tuple[float, ...], seconds: float | None, loop: bool
             result["loop"] = measure_rates(rates, seconds, plan["repeats"])
             result["max_rate"] = max_rate(result["loop"], seconds, plan["refinements"])
             result["max_rate_hz"] = result["max_rate"]["max_rate_hz"]
+            feedback_rates = tuple(r for r in rates if r in FEEDBACK_RATES)
+            if feedback_rates:
+                listed = ", ".join(f"{r:g}" for r in feedback_rates)
+                print(f"hil bench: cycles started by the feedback frame at {listed} Hz ...", file=progress, flush=True)
+                result["loop_feedback"] = measure_rates(feedback_rates, seconds, plan["repeats"], trigger="feedback")
         except NamespaceError as exc:
             result["loop_status"] = {"not_measured": f"no private network namespace ({exc}); udp_multicast is "
                                                      "never used outside one"}  # fmt: skip

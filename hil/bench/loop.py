@@ -62,10 +62,10 @@ def private_network() -> Iterator[str]:
         subprocess.run(["ip", "netns", "del", name], capture_output=True)
 
 
-def service_config(rate_hz: float, log_dir: Path, zenoh_port: int) -> str:
+def service_config(rate_hz: float, log_dir: Path, zenoh_port: int, trigger: str = "clock") -> str:
     """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on."""
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n\n"
+            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n\n'
             # the same allowance as the shipped 5 ms at 1 kHz: 5 periods of feedback before stale, at any rate
             f"[estimator]\nmax_age_s = {max(0.005, 5.0 / rate_hz):g}\n\n"
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
@@ -86,11 +86,11 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             proc.wait()
 
 
-def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path) -> dict[str, Any]:
+def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger: str = "clock") -> dict[str, Any]:
     """One run at ``rate_hz``: the loop entry (see :func:`loop_entry`) plus the raw summary."""
     workdir.mkdir(parents=True, exist_ok=True)
     config = workdir / f"service-{rate_hz:g}.toml"
-    config.write_text(service_config(rate_hz, workdir / "logs", 17447))
+    config.write_text(service_config(rate_hz, workdir / "logs", 17447, trigger))
     summary_path = workdir / f"summary-{rate_hz:g}.json"
     rig_log = (workdir / f"firmware-{rate_hz:g}.log").open("w+b")
     svc_log = (workdir / f"service-{rate_hz:g}.log").open("w+b")
@@ -115,7 +115,7 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path) -> dict[
     if svc.returncode != 0 or not summary_path.exists():
         raise RuntimeError(f"hil run at {rate_hz:g} Hz exited {svc.returncode}: {tail}")
     summary = json.loads(summary_path.read_text())
-    return {**loop_entry(rate_hz, seconds, summary), "summary": summary}
+    return {**loop_entry(rate_hz, seconds, summary), "trigger": trigger, "summary": summary}
 
 
 def _wait_for(proc: subprocess.Popen[bytes], log: Any, marker: bytes, timeout: float) -> None:
@@ -147,6 +147,7 @@ def loop_entry(rate_hz: float, seconds: float, summary: dict[str, Any]) -> dict[
         "achieved_hz": round(cycles / seconds, 1),
         "cycles": cycles,
         "deadline_misses": int(timing["overruns"]),
+        "triggered_pct": round(100.0 * timing.get("triggered", 0) / cycles, 1),
         "deadline_miss_pct": round(100.0 * timing["overruns"] / cycles, 3),
         "latency_us": pct(timing["latency_us"]),
         "compute_us": pct(timing["compute_us"], ("p50", "p99")),
@@ -177,14 +178,14 @@ def median_entry(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def measure_rates(rates: tuple[float, ...], seconds: float, repeats: int = 1,
-                  workdir: Path | None = None) -> list[dict[str, Any]]:  # fmt: skip
+                  workdir: Path | None = None, trigger: str = "clock") -> list[dict[str, Any]]:  # fmt: skip
     """Every rate ``repeats`` times in one namespace, one run after the other; one median entry per rate."""
     with tempfile.TemporaryDirectory(prefix="eiknn-bench-") as tmp, private_network() as netns:
         where = workdir or Path(tmp)
         out = []
         for rate in rates:
             try:
-                out.append(median_entry([run_rate(netns, rate, seconds, where) for _ in range(repeats)]))
+                out.append(median_entry([run_rate(netns, rate, seconds, where, trigger) for _ in range(repeats)]))
             except (RuntimeError, subprocess.TimeoutExpired) as exc:  # one rate failing keeps the others
                 out.append({"rate_hz": rate, "error": str(exc)[-600:]})
         return out

@@ -54,6 +54,32 @@ def verdict(result: dict[str, Any]) -> dict[str, Any]:
     return {"measured": True, "reached": all(checks.values()), "checks": checks}
 
 
+def _feedback_section(result: dict[str, Any]) -> list[str]:
+    """The same loop with each cycle started by the feedback frame, beside the clock-paced rows of this run."""
+    feedback = [e for e in result.get("loop_feedback", []) if "error" not in e]
+    clock = {e["rate_hz"]: e for e in result["loop"] if "error" not in e}
+    if not feedback:
+        return []
+    lines = ["### Cycle started by the feedback frame (`control.trigger = \"feedback\"`), beside the clock", "",
+             "Same run, same settings; the cycle waits for the displacement frame (at most half a period past its "
+             "deadline) instead of sleeping to the deadline.", "",
+             "| rate Hz | trigger | achieved Hz | misses % | latency p50 / p99 µs | compute p50 µs | cycles started by "
+             "a frame % | state | latency p50 clock / feedback |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for f in feedback:
+        c = clock.get(f["rate_hz"])
+        for e, name in ((c, "clock"), (f, "feedback")):
+            if e is None:
+                continue
+            lat = e["latency_us"]
+            ratio = (f"{c['latency_us']['p50'] / f['latency_us']['p50']:.2f}×" if name == "feedback" and c is not None
+                     and f["latency_us"]["p50"] > 0 else "")  # fmt: skip
+            lines.append(f"| {e['rate_hz']:g} | {name} | {_f(e['achieved_hz'])} | {_f(e['deadline_miss_pct'], 3)} | "
+                         f"{_f(lat['p50'])} / {_f(lat['p99'])} | {_f(e['compute_us']['p50'])} | "
+                         f"{_f(e.get('triggered_pct', 0.0))} | {e['state']}"
+                         f"{' (' + e['fault'] + ')' if e['fault'] else ''} | {ratio} |")  # fmt: skip
+    return [*lines, ""]
+
+
 def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
     m, comp = result["machine"], result["components"]
     lines = ["# Benchmarks", "",
@@ -89,6 +115,7 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
                   f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
                   + (f" (first failing: {_f(mr['first_failing_hz'], 0)} Hz)" if mr["first_failing_hz"] else "")
                   + (f"; bisection runs: {mr['refined']}" if mr["refined"] else ""), ""]  # fmt: skip
+        lines += _feedback_section(result)
         lines += ["### Where a cycle's time goes (p50 / p99 µs per stage)", ""]
         ran = [e for e in result["loop"] if "error" not in e]
         stages = list(ran[0]["stages_us"]) if ran else []

@@ -59,6 +59,9 @@ class ControlSettings:
     # valve null leaks. 0 turns it off: only for a simulator slower than real time (ops/rig-scenario).
     stuck_sensor_quanta: int = 20
     mode: str = "exact"  # EIKNN "exact": network picks θ1, IK case 1 closes the foot exactly; "network": pure NN
+    # "clock": cycles on a free-running deadline grid; "feedback": each cycle starts when the displacement frame
+    # arrives (the grid locked onto the frames; half a period late at most, then a predict-only cycle)
+    trigger: str = "clock"
 
     @property
     def period(self) -> float:
@@ -221,7 +224,7 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "invalid_burst": None, "following_error": _positive(), "approach_speed": _number(0.01, 1.0),
             "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
-            "mode": _choice("exact", "network")}
+            "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback")}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}

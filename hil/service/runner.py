@@ -1,8 +1,10 @@
 """The service's I/O shell: the CAN bus, the clock, the MCAP log, Zenoh telemetry, signals and systemd.
 
 It owns everything the pure :class:`~hil.service.controller.Controller` does not: it paces cycles by absolute
-deadlines (an overrun is counted and the schedule skips ahead instead of bursting), drains received frames without
-blocking, sends what the cycle produced, and hands the cycle's records to the logger and the publisher, which never
+deadlines (an overrun is counted and the schedule skips ahead instead of bursting) or, with ``control.trigger =
+"feedback"``, starts each cycle when the rig's displacement frame arrives (the deadline grid locked onto the frames,
+the deadline's half period after it as the timeout), drains received frames without blocking, sends what the
+cycle produced, and hands the cycle's records to the logger and the publisher, which never
 block it. Whatever ends the run (duration, SIGTERM/SIGINT, an exception), the last frame on the bus is a null
 valve command, the MCAP file is finished and the Zenoh session closed.
 """
@@ -22,7 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.codec import EncodedFrame
+from hil.codec import CODEC, EncodedFrame, HduDisplacement
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
@@ -44,6 +46,7 @@ class TimingStats:
     stages_us: dict[str, list[float]] = field(default_factory=dict)
     overruns: int = 0
     cycles: int = 0
+    triggered: int = 0  # cycles started by a displacement frame's arrival (control.trigger = "feedback")
 
     def add_stages(self, stages: dict[str, float]) -> None:
         for k, v in stages.items():
@@ -56,7 +59,8 @@ class TimingStats:
             a = np.asarray(values)
             return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
-        return {"cycles": self.cycles, "overruns": self.overruns, "period_us": pct(self.periods_us),
+        return {"cycles": self.cycles, "overruns": self.overruns, "triggered": self.triggered,
+                "period_us": pct(self.periods_us),
                 "jitter_us": pct(self.jitter_us), "compute_us": pct(self.compute_us),
                 "latency_us": pct(self.latency_us),
                 "stages_us": {k: pct(v) for k, v in self.stages_us.items()}}  # fmt: skip
@@ -107,6 +111,9 @@ class Service:
         self._rearm_until: float | None = None  # after an outage: keep requesting re-arm until then
         self._wall_offset = time.time() - time.monotonic()  # CAN timestamps are wall clock; cycles are monotonic
         self.final_state: State | None = None
+        self.on_feedback = controller.config.control.trigger == "feedback"
+        self._feedback_id = CODEC.layout(HduDisplacement).frame_id
+        self._pending: list[can.Message] = []  # received while waiting for the feedback frame, drained next
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -133,14 +140,22 @@ class Service:
     def _drain(self) -> tuple[list[tuple[int, bytes, float]], float | None]:
         frames: list[tuple[int, bytes, float]] = []
         newest = None
+
+        def take(msg: can.Message) -> None:
+            nonlocal newest
+            if msg.is_error_frame:
+                self.bus_errors += 1
+                return
+            t = msg.timestamp - self._wall_offset
+            frames.append((msg.arbitration_id, bytes(msg.data), t))
+            newest = t if newest is None or t > newest else newest
+
+        pending, self._pending = self._pending, []
+        for msg in pending:
+            take(msg)
         try:
             while (msg := self.bus.recv(timeout=0.0)) is not None:
-                if msg.is_error_frame:
-                    self.bus_errors += 1
-                    continue
-                t = msg.timestamp - self._wall_offset
-                frames.append((msg.arbitration_id, bytes(msg.data), t))
-                newest = t if newest is None or t > newest else newest
+                take(msg)
         except (can.CanError, OSError) as exc:
             self._bus_failed(f"receive failed: {exc}")
         self.received_frames += len(frames)
@@ -225,15 +240,23 @@ class Service:
         try:
             while not self._stop.is_set():
                 deadline = t0 + k * self.period
-                now = time.monotonic()
-                if deadline > now:
-                    time.sleep(deadline - now)
+                triggered = self.on_feedback and self._await_feedback(deadline)
+                if triggered:
+                    # lock the grid onto the rig's frames: this cycle's deadline is its frame's arrival
                     now = time.monotonic()
+                    t0 += now - deadline
+                    deadline = now
+                else:
+                    now = time.monotonic()
+                    if deadline > now:
+                        time.sleep(deadline - now)
+                        now = time.monotonic()
                 if duration is not None and now - t0 >= duration:
                     break
                 out, compute = self._cycle(now, deadline)
                 timing = self.timing
                 timing.cycles += 1
+                timing.triggered += triggered
                 timing.jitter_us.append((now - deadline) * 1e6)
                 if prev_start is not None:
                     timing.periods_us.append((now - prev_start) * 1e6)
@@ -251,6 +274,29 @@ class Service:
         finally:
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
+
+    def _await_feedback(self, deadline: float) -> bool:
+        """Wait for a displacement frame from half a period before ``deadline`` to half a period after it; True
+        when one came (the cycle starts now), False at the timeout (a cycle without fresh feedback: predict only)."""
+        half = 0.5 * self.period
+        opens = deadline - half
+        now = time.monotonic()
+        if opens > now:
+            time.sleep(opens - now)
+        if any(m.arbitration_id == self._feedback_id for m in self._pending):
+            return True
+        closes = deadline + half
+        try:
+            while (remaining := closes - time.monotonic()) > 0 and not self._stop.is_set():
+                msg = self.bus.recv(timeout=remaining)
+                if msg is None:
+                    break
+                self._pending.append(msg)
+                if msg.arbitration_id == self._feedback_id and not msg.is_error_frame:
+                    return True
+        except (can.CanError, OSError) as exc:
+            self._bus_failed(f"receive failed: {exc}")
+        return False
 
     def _output_status(self) -> None:
         """Tell the controller how the logger and the publisher fare (its /health says so)."""

@@ -1,0 +1,103 @@
+"""The service and the rig in real time: `hil demo` (the README's main job) and the cycle started by feedback.
+
+In ``hil demo`` the rig runs in a thread beside the service, so its ground truth is recorded by one thread while the
+service's thread reads it. That raced (a torn buffer: a crash in 2 of 3 demo runs) until the recorder took a lock.
+Bounds are loose (real time on a shared 2-core machine); lockstep tests hold the precise ones.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from firmware_sim.firmware import FirmwareConfig
+from firmware_sim.truth import TruthRecorder
+from hil.leg.params import LEG
+from hil.service.closed_loop import run_realtime
+from hil.service.config import Config
+from hil.service.mcap_log import is_finished
+
+LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=False)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json",
+                           "--log-dir", str(tmp_path / "logs"), "--port", str(free_port())],
+                          capture_output=True, text=True, timeout=180, cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    for key in ("rate_hz", "achieved_hz", "cycles", "deadline_misses", "peak_error_pct", "energy_J", "mcap"):
+        assert key in result, key
+    assert result["state"] == "active" and result["fault"] is None
+    assert result["achieved_hz"] >= 0.9 * result["rate_hz"]
+    assert result["tracked_cycles"] > 0
+    # measured: 0.31-0.40 % x, 0.40-0.56 % y
+    assert max(result["peak_error_pct"].values()) <= 3.0, result["peak_error_pct"]
+    energy = result["energy_J"]
+    # measured: -4.2 % (9.87-9.99 J against 10.37 J) over the tracked window
+    assert abs(energy["accounted_model_P"] - energy["ground_truth"]) <= 0.10 * energy["ground_truth"], energy
+    assert is_finished(Path(result["mcap"]))
+
+
+def test_a_cycle_started_by_the_feedback_frame() -> None:
+    base = Config()
+    config = replace(base, control=replace(base.control, rate_hz=200.0, trigger="feedback"), trajectory=LINE,
+                     estimator=replace(base.estimator, max_age_s=0.05))  # fmt: skip
+    result, _, _ = run_realtime(config, 3.0, firmware=FirmwareConfig(command_timeout=0.05))
+    assert result.state == "active", result.fault
+    # nearly every cycle was started by a displacement frame (the rig sends one every 1 ms): the others timed out
+    # half a period after their deadline and predicted only
+    assert result.timing["triggered"] >= 0.8 * result.cycles, (result.timing["triggered"], result.cycles)
+    assert result.achieved_hz >= 0.9 * 200.0
+    assert max(result.peak_error_pct.values()) <= 3.0, result.peak_error_pct
+
+
+def test_ground_truth_read_while_recorded_from_another_thread() -> None:
+    rng = np.random.default_rng(3)
+    n = 20_000
+    v = rng.normal(0.0, 0.05, (n, 3))
+    states = [SimpleNamespace(t=k * 1e-3, v=v[k], F_f=np.full(3, 20.0), theta=np.array([-0.3, -1.0, 1.2]),
+                              E_drawn=np.zeros(3), x=np.full(3, 0.035), p1=np.zeros(3), p2=np.zeros(3))
+              for k in range(n)]  # fmt: skip
+    alone, shared = TruthRecorder(LEG), TruthRecorder(LEG)
+    for s in states:
+        alone.record(s, np.zeros(3))  # type: ignore[arg-type]
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def read() -> None:
+        try:
+            while not done.is_set():
+                shared.E_P  # noqa: B018  (the read flushes: the racing part)
+        except BaseException as exc:  # the test reports it below
+            errors.append(exc)
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)  # the threads take turns often, so an unguarded buffer would tear
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        for s in states:
+            shared.record(s, np.zeros(3))  # type: ignore[arg-type]
+    finally:
+        done.set()
+        reader.join()
+        sys.setswitchinterval(switch)
+    assert not errors, errors[0]
+    # the same samples integrated once each, whatever the interleaving
+    np.testing.assert_allclose(shared.E_P, alone.E_P, rtol=1e-12)
+    np.testing.assert_allclose(shared.E_S, alone.E_S, rtol=1e-12)
