@@ -51,11 +51,18 @@ def closing_note(result: dict[str, Any]) -> str:
     failed = [k for k, ok in v["checks"].items() if not ok]
     if v["reached"]:
         return f"The aim is reached at 1 kHz on this machine. Per stage (p50): {where}."
+    feedback = [e for e in result.get("loop_feedback", []) if "error" not in e]
+    clock = {e["rate_hz"]: e for e in result["loop"] if "error" not in e}
+    gains = ", ".join(f"{clock[e['rate_hz']]['latency_us']['p50'] / e['latency_us']['p50']:.1f}x at {e['rate_hz']:g} Hz"
+                      for e in feedback if e["rate_hz"] in clock and e["latency_us"]["p50"] > 0)  # fmt: skip
+    trigger = (f"`control.trigger = \"feedback\"` does that (frame-in → command-out p50 lower by {gains} above), "
+               "but it leaves the compute time, which is what misses 1 kHz" if gains else "")
     return (f"The aim is not reached at 1 kHz on this machine ({', '.join(failed)} outside it). Per stage (p50): "
             f"{where}; the rest of the compute figure is the drain, the send and the /timing record. What would "
             "reach it: (1) start each cycle on the displacement frame's arrival (the bus receive with the deadline "
             "as timeout) instead of on a free-running clock, so frame-in → command-out no longer includes up to a "
-            "period of phase between the rig's and the service's schedules; (2) one compiled kernel per cycle for "
+            f"period of phase between the rig's and the service's schedules{'; ' + trigger if trigger else ''}; "
+            "(2) one compiled kernel per cycle for "
             "the per-HDU arithmetic (filter algebra on the 3 HDUs at once, servo law, energy accounting), leaving "
             "Python only the frame handling and the records; (3) a CPU the loop has to itself (isolcpus or a "
             "cgroup with the rig elsewhere), SCHED_FIFO for the cycle thread and a short "
