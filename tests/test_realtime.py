@@ -62,7 +62,8 @@ def test_a_cycle_started_by_the_feedback_frame() -> None:
     # nearly every cycle was started by a displacement frame (the rig sends one every 1 ms): the others timed out
     # half a period after their deadline and predicted only
     assert result.timing["triggered"] >= 0.8 * result.cycles, (result.timing["triggered"], result.cycles)
-    assert result.achieved_hz >= 0.9 * 200.0
+    # the rig sends 5 frames a period: the cycle keeps its rate rather than starting on every early frame
+    assert 0.9 * 200.0 <= result.achieved_hz <= 1.05 * 200.0, result.achieved_hz
     assert max(result.peak_error_pct.values()) <= 3.0, result.peak_error_pct
 
 

@@ -240,12 +240,17 @@ class Service:
         try:
             while not self._stop.is_set():
                 deadline = t0 + k * self.period
-                triggered = self.on_feedback and self._await_feedback(deadline)
-                if triggered:
-                    # lock the grid onto the rig's frames: this cycle's deadline is its frame's arrival
+                # a rig sending faster than the cycle (several frames a period) is waited for from the deadline on,
+                # on the fixed grid; one sending at the cycle's rate is caught half a period early or late and the
+                # grid locks onto its frames (this cycle's deadline becomes its frame's arrival)
+                oversampled = self._sender_period() < 0.75 * self.period
+                triggered = self.on_feedback and self._await_feedback(deadline, early=not oversampled)
+                if triggered and not oversampled:
                     now = time.monotonic()
                     t0 += now - deadline
                     deadline = now
+                elif triggered:
+                    now = time.monotonic()
                 else:
                     now = time.monotonic()
                     if deadline > now:
@@ -275,11 +280,17 @@ class Service:
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
 
-    def _await_feedback(self, deadline: float) -> bool:
-        """Wait for a displacement frame from half a period before ``deadline`` to half a period after it; True
-        when one came (the cycle starts now), False at the timeout (a cycle without fresh feedback: predict only)."""
+    def _sender_period(self) -> float:
+        """The rig's displacement frame period as the filter has learnt it (s; inf before two frames)."""
+        period = self.controller.estimator.jitter.period
+        return period if period is not None else float("inf")
+
+    def _await_feedback(self, deadline: float, early: bool = True) -> bool:
+        """Wait for a displacement frame from half a period before ``deadline`` (``early``; else from the deadline)
+        to half a period after it; True when one came (the cycle starts now), False at the timeout (a cycle without
+        fresh feedback: predict only)."""
         half = 0.5 * self.period
-        opens = deadline - half
+        opens = deadline - half if early else deadline
         now = time.monotonic()
         if opens > now:
             time.sleep(opens - now)
