@@ -113,7 +113,7 @@ class Service:
         self.final_state: State | None = None
         self.on_feedback = controller.config.control.trigger == "feedback"
         self._feedback_id = CODEC.layout(HduDisplacement).frame_id
-        self._pending: list[can.Message] = []  # received while waiting for the feedback frame, drained next
+        self._pending: list[can.Message] = []  # received while waiting for the feedback frame; the cycle drains it
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -240,17 +240,18 @@ class Service:
         try:
             while not self._stop.is_set():
                 deadline = t0 + k * self.period
-                # a rig sending faster than the cycle (several frames a period) is waited for from the deadline on,
-                # on the fixed grid; one sending at the cycle's rate is caught half a period early or late and the
-                # grid locks onto its frames (this cycle's deadline becomes its frame's arrival)
-                oversampled = self._sender_period() < 0.75 * self.period
-                triggered = self.on_feedback and self._await_feedback(deadline, early=not oversampled)
-                if triggered and not oversampled:
+                triggered = locked = False
+                if self.on_feedback:
+                    # a rig sending faster than the cycle (several frames a period) is waited for from the deadline
+                    # on, on the fixed grid; one sending at the cycle's rate is caught half a period early or late
+                    # and the grid locks onto its frames (this cycle's deadline becomes its frame's arrival)
+                    locked = self._sender_period() >= 0.75 * self.period
+                    triggered = self._await_feedback(deadline, early=locked)
+                if triggered:
                     now = time.monotonic()
-                    t0 += now - deadline
-                    deadline = now
-                elif triggered:
-                    now = time.monotonic()
+                    if locked:
+                        t0 += now - deadline
+                        deadline = now
                 else:
                     now = time.monotonic()
                     if deadline > now:
@@ -294,8 +295,6 @@ class Service:
         now = time.monotonic()
         if opens > now:
             time.sleep(opens - now)
-        if any(m.arbitration_id == self._feedback_id for m in self._pending):
-            return True
         closes = deadline + half
         try:
             while (remaining := closes - time.monotonic()) > 0 and not self._stop.is_set():
