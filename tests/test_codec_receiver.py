@@ -139,6 +139,22 @@ def test_resync_after_silence() -> None:
     assert isinstance(rx.receive(*displacement(7), 0.1), HduDisplacement)
     assert isinstance(rx.receive(*displacement(8), 0.1 + DT), HduDisplacement)
     assert rx.counters.resyncs == 1 and rx.counters.counter_skips == 0 and rx.counters.rejected == 0
+    # the counter's step is still known across the resync (the filter divides the interval by it)
+    assert rx.last_step(HduDisplacement) == 1
+
+
+def test_last_step_is_the_counter_step_and_unknown_after_a_restart() -> None:
+    rx = FrameReceiver(CODEC, CONTROLLER)
+    rx.receive(*CODEC.encode(STATUS), 0.0)
+    rx.receive(*displacement(14), 0.0)
+    assert rx.last_step(HduDisplacement) is None  # the first frame: no step
+    rx.receive(*displacement(15), DT)
+    assert rx.last_step(HduDisplacement) == 1
+    rx.receive(*displacement(2), 4 * DT)  # wraps at 16, two frames lost
+    assert rx.last_step(HduDisplacement) == 3
+    rx.receive(*CODEC.encode(replace(STATUS, booting=True, state=FirmwareState.IDLE, counter=0)), 5 * DT)
+    rx.receive(*displacement(0), 5 * DT)
+    assert rx.last_step(HduDisplacement) is None  # the sender restarted: the counter says nothing about the gap
 
 
 def test_firmware_restart_detected_by_booting_flag() -> None:

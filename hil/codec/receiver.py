@@ -79,6 +79,7 @@ class FrameReceiver:
             for sender in codec.layouts[fid].senders
         }
         self._last_accepted: dict[type, float] = {}
+        self._last_step: dict[type, int | None] = {}
 
     def receive(
         self,
@@ -114,11 +115,11 @@ class FrameReceiver:
 
         counter = int(values["Counter"])
         last = stream.counter
-        if last is not None and stream.time is not None:
+        step = None if last is None else (counter - last) % layout.counter_modulus
+        if step is not None and stream.time is not None:
             if time - stream.time > layout.counter_modulus * layout.cycle_time:
                 self.counters.resyncs += 1
             else:
-                step = (counter - last) % layout.counter_modulus
                 if step == 0:
                     return self._reject(
                         RejectKind.REPEATED_COUNTER, arbitration_id, f"{layout.name}: counter {counter} repeated"
@@ -141,11 +142,17 @@ class FrameReceiver:
             stream.booting = booting
         self.counters.accepted += 1
         self._last_accepted[type(frame)] = time
+        self._last_step[type(frame)] = step
         return frame
 
     def last_accepted(self, frame_type: type[Frame]) -> float | None:
         """Receive time of the last accepted frame of this type, None before the first."""
         return self._last_accepted.get(frame_type)
+
+    def last_step(self, frame_type: type[Frame]) -> int | None:
+        """Counter step from the previous accepted frame of this type to the last one (modulo the counter, also
+        across a resync); None for the first frame and after a sender restart."""
+        return self._last_step.get(frame_type)
 
     def _reject(self, kind: RejectKind, arbitration_id: int, detail: str) -> Rejection:
         setattr(self.counters, kind.value, getattr(self.counters, kind.value) + 1)

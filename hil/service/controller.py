@@ -77,9 +77,9 @@ class Feedback:
     dx: Array | None = None  # (3,) m piston displacements
     dx_time: float | None = None
     # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one; with
-    # the sender's periods since the frame before (the counter's step), for the filter's arrival-jitter estimate
+    # the sender's periods since the frame before (the counter's step, 0 when unknown), for the filter's
+    # arrival-jitter estimate
     dx_frames: list[tuple[float, Array, NDArray[np.bool_], int]] = field(default_factory=list)
-    dx_counter: int | None = None
     sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
     p1: Array = field(default_factory=lambda: np.full(3, np.nan))
     p2: Array = field(default_factory=lambda: np.full(3, np.nan))
@@ -143,7 +143,6 @@ class Controller:
         self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
         self.feedback = Feedback()
         self._quantum = quantum
-        self._dx_modulus = CODEC.layout(HduDisplacement).counter_modulus
         self._v_cmd = np.zeros(3)  # m/s of motion the servo asked for (0 when the valves are at null)
         self._unchanged_motion = np.zeros(3)  # m the pistons should have moved since each reading last changed
         self._unchanged_frames = np.zeros(3, dtype=int)  # frames since each reading last changed
@@ -289,8 +288,7 @@ class Controller:
                 fb.dx, fb.dx_time = np.asarray(frame.dx, dtype=float), t
                 self._check_frozen(fb.dx, t)
                 fb.sensor_fault = np.asarray(frame.sensor_fault, dtype=bool)
-                periods = 1 if fb.dx_counter is None else (frame.counter - fb.dx_counter) % self._dx_modulus
-                fb.dx_counter = frame.counter
+                periods = self.receiver.last_step(HduDisplacement) or 0
                 fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault, periods))
             elif isinstance(frame, CapPressures):
                 fb.p1, fb.p_time = np.asarray(frame.p1, dtype=float), t

@@ -96,7 +96,7 @@ class ArrivalJitter:
     _last: float | None = None
 
     def add(self, t: float, periods: int = 1) -> None:
-        """A frame arrived at t, ``periods`` sender periods after the previous one."""
+        """A frame arrived at t, ``periods`` sender periods after the previous one (0: unknown, not an interval)."""
         if self._last is not None and t > self._last and 1 <= periods <= self.max_periods:
             interval = (t - self._last) / periods
             if self.period is None:
@@ -316,7 +316,7 @@ class LegEstimator:
         """One cycle: fold in the displacement frame (taken at ``t_meas``; None when no frame came this cycle),
         skipping HDUs whose ``valid`` entry is False (sensor fault flag), predict the rest, and return the
         estimate extrapolated to ``t_now``. ``periods``: the sender's periods since its previous frame (the frame
-        counter's step; 1 when unknown), for the arrival-jitter estimate."""
+        counter's step; 0 when unknown), for the arrival-jitter estimate."""
         measuring = [t_meas is not None and displacements is not None and (valid is None or bool(valid[i]))
                      for i in range(3)]  # fmt: skip
         z = [float(displacements[i]) if measuring[i] else 0.0 for i in range(3)]  # type: ignore[index]
