@@ -20,7 +20,7 @@ from typing import Any
 from hil.bench.anchors import can_budget
 from hil.bench.components import measure_components
 from hil.bench.loop import NamespaceError, max_rate, measure_rates
-from hil.bench.report import AIM, machine, markdown, verdict
+from hil.bench.report import AIM, feedback_pairs, machine, markdown, verdict
 from hil.cli import UsageError
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
@@ -51,10 +51,8 @@ def closing_note(result: dict[str, Any]) -> str:
     failed = [k for k, ok in v["checks"].items() if not ok]
     if v["reached"]:
         return f"The aim is reached at 1 kHz on this machine. Per stage (p50): {where}."
-    feedback = [e for e in result.get("loop_feedback", []) if "error" not in e]
-    clock = {e["rate_hz"]: e for e in result["loop"] if "error" not in e}
-    gains = ", ".join(f"{clock[e['rate_hz']]['latency_us']['p50'] / e['latency_us']['p50']:.1f}x at {e['rate_hz']:g} Hz"
-                      for e in feedback if e["rate_hz"] in clock and e["latency_us"]["p50"] > 0)  # fmt: skip
+    gains = ", ".join(f"{gain:.1f}x at {f['rate_hz']:g} Hz"
+                      for _, f, gain in feedback_pairs(result) if gain is not None)  # fmt: skip
     trigger = (f"`control.trigger = \"feedback\"` does that (frame-in → command-out p50 lower by {gains} above), "
                "but it leaves the compute time, which is what misses 1 kHz" if gains else "")
     return (f"The aim is not reached at 1 kHz on this machine ({', '.join(failed)} outside it). Per stage (p50): "

@@ -54,25 +54,36 @@ def verdict(result: dict[str, Any]) -> dict[str, Any]:
     return {"measured": True, "reached": all(checks.values()), "checks": checks}
 
 
+def feedback_pairs(result: dict[str, Any]) -> list[tuple[dict[str, Any] | None, dict[str, Any], float | None]]:
+    """Per rate measured with the feedback trigger: (the clock entry of the same rate or None, the feedback entry,
+    frame-in → command-out p50 of the clock over the feedback's, None without both)."""
+    clock = {e["rate_hz"]: e for e in result["loop"] if "error" not in e}
+    pairs = []
+    for f in result.get("loop_feedback", []):
+        if "error" in f:
+            continue
+        c = clock.get(f["rate_hz"])
+        gain = c["latency_us"]["p50"] / f["latency_us"]["p50"] if c is not None and f["latency_us"]["p50"] > 0 else None
+        pairs.append((c, f, gain))
+    return pairs
+
+
 def _feedback_section(result: dict[str, Any]) -> list[str]:
     """The same loop with each cycle started by the feedback frame, beside the clock-paced rows of this run."""
-    feedback = [e for e in result.get("loop_feedback", []) if "error" not in e]
-    clock = {e["rate_hz"]: e for e in result["loop"] if "error" not in e}
-    if not feedback:
+    pairs = feedback_pairs(result)
+    if not pairs:
         return []
     lines = ["### Cycle started by the feedback frame (`control.trigger = \"feedback\"`), beside the clock", "",
              "Same run, same settings; the cycle waits for the displacement frame (at most half a period past its "
              "deadline) instead of sleeping to the deadline.", "",
              "| rate Hz | trigger | achieved Hz | misses % | latency p50 / p99 µs | compute p50 µs | cycles started by "
              "a frame % | state | latency p50 clock / feedback |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for f in feedback:
-        c = clock.get(f["rate_hz"])
+    for c, f, gain in pairs:
         for e, name in ((c, "clock"), (f, "feedback")):
             if e is None:
                 continue
             lat = e["latency_us"]
-            ratio = (f"{c['latency_us']['p50'] / f['latency_us']['p50']:.2f}×" if name == "feedback" and c is not None
-                     and f["latency_us"]["p50"] > 0 else "")  # fmt: skip
+            ratio = f"{gain:.2f}×" if name == "feedback" and gain is not None else ""
             lines.append(f"| {e['rate_hz']:g} | {name} | {_f(e['achieved_hz'])} | {_f(e['deadline_miss_pct'], 3)} | "
                          f"{_f(lat['p50'])} / {_f(lat['p99'])} | {_f(e['compute_us']['p50'])} | "
                          f"{_f(e.get('triggered_pct', 0.0))} | {e['state']}"
