@@ -29,6 +29,14 @@ TRACKING_BOUND_PCT = 10.0
 # below it, to at most twice the bound (20 % at f <= 1/3): a slower VM may lag more, never without limit.
 FULL_SPEED_FACTOR = 0.5
 
+MIN_RATE_HZ = 5.0  # the paper's rate: the achieved control rate must not fall below it
+MIN_TRACKED_S = 10.0  # at least this much of the trajectory followed before the link goes down
+SAFE_STATE_WITHIN_S = 2.0  # link down → fault (can_error) in the log, at most
+RECOVERY_WITHIN_S = 5.0  # link up → inactive, at most
+SERVICE_DOWN_LINE = "valves held at null until the interface is back"
+SERVICE_BACK_LINE = "returning to inactive"
+BROKEN_RUN_REASON = "no such CAN device"
+
 
 def tracking_bound_pct(realtime_factor: float | None) -> float:
     """The stated bound at the measured real-time factor of the rig (module constants)."""
@@ -37,13 +45,7 @@ def tracking_bound_pct(realtime_factor: float | None) -> float:
     lag = (1.0 - realtime_factor) / realtime_factor
     reference = (1.0 - FULL_SPEED_FACTOR) / FULL_SPEED_FACTOR
     return TRACKING_BOUND_PCT * min(2.0, max(1.0, lag / reference))
-MIN_RATE_HZ = 5.0  # the paper's rate: the achieved control rate must not fall below it
-MIN_TRACKED_S = 10.0  # at least this much of the trajectory followed before the link goes down
-SAFE_STATE_WITHIN_S = 2.0  # link down → fault (can_error) in the log, at most
-RECOVERY_WITHIN_S = 5.0  # link up → inactive, at most
-SERVICE_DOWN_LINE = "valves held at null until the interface is back"
-SERVICE_BACK_LINE = "returning to inactive"
-BROKEN_RUN_REASON = "no such CAN device"
+
 
 Log = dict[str, list[tuple[int, dict[str, Any]]]]
 
@@ -142,11 +144,11 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
         fig["rms_error_mm"] = round(float(np.sqrt(np.nanmean(np.sum(error**2, axis=1)))) * 1e3, 2)
         if not fig["tracked_s"] >= MIN_TRACKED_S:
             problems.append(f"tracked only {fig['tracked_s']:.1f} s of the trajectory (at least {MIN_TRACKED_S:g} s)")
-        fig["tracking_bound_pct"] = round(tracking_bound_pct(ev.truth.get("loop", {}).get("realtime_factor")), 2)
+        realtime_factor = ev.truth.get("loop", {}).get("realtime_factor")
+        fig["tracking_bound_pct"] = round(tracking_bound_pct(realtime_factor), 2)
         if not all(p <= fig["tracking_bound_pct"] for p in fig["peak_error_pct"]):
             problems.append(f"peak tracking error {fig['peak_error_pct']} % of travel exceeds "
-                            f"{fig['tracking_bound_pct']:g} % (the bound at real-time factor "
-                            f"{ev.truth.get('loop', {}).get('realtime_factor')})")
+                            f"{fig['tracking_bound_pct']:g} % (the bound at real-time factor {realtime_factor})")
         if np.isnan(actual).any():
             problems.append("the measured foot position is missing in some tracked cycles")
     else:
