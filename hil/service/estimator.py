@@ -93,12 +93,14 @@ class ArrivalJitter:
     max_periods: int = 8  # a longer gap (a silence, a counter restart) says nothing about the jitter
     period: float | None = None  # s, the sender's period as seen here
     deviation_sq: float = 0.0  # s², running mean of (interval − period)²
+    intervals: int = 0  # intervals taken in so far (the period is settled after about 1/alpha of them)
     _last: float | None = None
 
     def add(self, t: float, periods: int = 1) -> None:
         """A frame arrived at t, ``periods`` sender periods after the previous one (0: unknown, not an interval)."""
         if self._last is not None and t > self._last and 1 <= periods <= self.max_periods:
             interval = (t - self._last) / periods
+            self.intervals += 1
             if self.period is None:
                 self.period = interval
             else:

@@ -282,9 +282,12 @@ class Service:
         return self.final_state or self.controller.lifecycle.state
 
     def _sender_period(self) -> float:
-        """The rig's displacement frame period as the filter has learnt it (s; inf before two frames)."""
-        period = self.controller.estimator.jitter.period
-        return period if period is not None else float("inf")
+        """The rig's displacement frame period as the filter has learnt it (s). Until it has settled, 0: the
+        sender counts as faster than the cycle, so the grid stays fixed: a first interval stretched by a pause
+        must not lock the grid onto the frames of a faster rig, which runs the cycle faster than configured."""
+        jitter = self.controller.estimator.jitter
+        settled = jitter.period is not None and jitter.intervals * jitter.alpha >= 1.0
+        return jitter.period if settled and jitter.period is not None else 0.0
 
     def _await_feedback(self, deadline: float, early: bool = True) -> bool:
         """Wait for a displacement frame from half a period before ``deadline`` (``early``; else from the deadline)
