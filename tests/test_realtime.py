@@ -1,8 +1,9 @@
-"""The service and the rig in real time: `hil demo` (the README's main job) and the cycle started by feedback.
+"""`hil demo` (the README's main job) end to end, the ground-truth recorder read from another thread, and the
+cycle started by the feedback frame in real time.
 
-In ``hil demo`` the rig runs in a thread beside the service, so its ground truth is recorded by one thread while the
-service's thread reads it. That raced (a torn buffer: a crash in 2 of 3 demo runs) until the recorder took a lock.
-Bounds are loose (real time on a shared 2-core machine); lockstep tests hold the precise ones.
+In ``hil demo`` (real time) the rig runs in a thread beside the service, so its ground truth is recorded by one
+thread while the service's thread reads it. That raced (a torn buffer: a crash in 2 of 3 demo runs) until the
+recorder took a lock. Real-time bounds are loose (a shared 2-core machine); lockstep tests hold the precise ones.
 """
 
 from __future__ import annotations
@@ -35,7 +36,10 @@ def free_port() -> int:
 
 
 def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json",
+    """The command end to end (configuration, MCAP, Zenoh, the JSON figures), on its simulated clock: in real time
+    the rig and the service share one interpreter, and a pause of either under the suite's load moved the peak
+    error past the bound in about 1 run in 10 (the recorder's race is covered on its own below)."""
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json", "--lockstep",
                            "--log-dir", str(tmp_path / "logs"), "--port", str(free_port())],
                           capture_output=True, text=True, timeout=180, cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -45,10 +49,10 @@ def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
     assert result["state"] == "active" and result["fault"] is None
     assert result["achieved_hz"] >= 0.9 * result["rate_hz"]
     assert result["tracked_cycles"] > 0
-    # measured: 0.31-0.40 % x, 0.40-0.56 % y
+    # measured in real time: 0.31-0.40 % x, 0.40-0.56 % y
     assert max(result["peak_error_pct"].values()) <= 3.0, result["peak_error_pct"]
     energy = result["energy_J"]
-    # measured: -4.2 % (9.87-9.99 J against 10.37 J) over the tracked window
+    # measured: +0.11 % in lockstep, -2.5 to -4.2 % in real time, over the tracked window
     assert abs(energy["accounted_model_P"] - energy["ground_truth"]) <= 0.10 * energy["ground_truth"], energy
     assert is_finished(Path(result["mcap"]))
 
