@@ -31,6 +31,7 @@ from firmware_sim.plant import PlantConfig
 from hil.bus import BusOpenError, open_bus
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
+from hil.warmup import warm_up_rig
 
 TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
 HOME = np.full(3, LEG.limits.L0 + 0.035)  # mid-stroke pin lengths: the rig's pose at power-up
@@ -171,6 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
     stats: dict[str, float] = {}
     rig = Rig(joint_angle(HOME), config, plant, faults=faults)
+    warm_up_rig(plant)  # the plant's kernels compiled or loaded before "running on", not in the first frames
     try:
         where = f"{args.interface}:{args.channel}"
         print(f"firmware-sim: running on {where} at {config.rate:g} Hz", file=sys.stderr, flush=True)

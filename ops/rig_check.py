@@ -1,7 +1,6 @@
 """The verdict of ops/rig-scenario: reads what the scenario left in its folder, checks it, prints the figures.
 
     python ops/rig_check.py check OUT    # in the VM, after the run: exit 0 when every check passed
-    python ops/rig_check.py warm         # on the host: compile the numba kernels into NUMBA_CACHE_DIR
 
 The evidence: the service's --summary-json and stderr log, the MCAP file (read back: that is the validity check),
 the telemetry lines the subscriber printed, firmware-sim's truth file and log, and the scenario's own times
@@ -289,26 +288,9 @@ def gather(out: Path) -> Evidence:
     return ev
 
 
-def warm() -> int:
-    """Run the scenario's loop briefly in lockstep, so every numba kernel of both processes lands in the cache."""
-    from dataclasses import replace
-
-    from firmware_sim.firmware import FirmwareConfig
-    from hil.service.closed_loop import run_lockstep
-    from hil.service.config import Config
-
-    base = Config()
-    config = replace(base, control=replace(base.control, rate_hz=10.0),
-                     estimator=replace(base.estimator, max_age_s=0.35))  # fmt: skip
-    run_lockstep(config, 2.0, firmware=FirmwareConfig(rate=30.0, command_timeout=0.5))
-    return 0
-
-
 def main(argv: list[str]) -> int:
-    if argv[:1] == ["warm"] and len(argv) == 1:
-        return warm()
     if argv[:1] != ["check"] or len(argv) != 2:
-        print("usage: rig_check.py check OUT | rig_check.py warm", file=sys.stderr)
+        print("usage: rig_check.py check OUT", file=sys.stderr)
         return 2
     out = Path(argv[1])
     fig, problems = assess(gather(out))

@@ -17,6 +17,7 @@ from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
+from hil.warmup import CompileWatch, warm_up
 
 # The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
 # holds with few deadline misses where 1 kHz does not (the service alone, across processes: BENCHMARKS.md).
@@ -72,22 +73,30 @@ def main(args: argparse.Namespace) -> int:
     # the rig's own command timeout: a few control periods, and never below 50 ms here: rig and service share one
     # interpreter in the demo, so a long pause of one (a collection, the machine's load) must not trip the other
     firmware = FirmwareConfig(command_timeout=max(0.05, 5.0 / config.control.rate_hz))
+    # the rig's and the service's kernels compiled (first run after setup) or loaded before the leg is armed
+    warm = warm_up(config)
     logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
     try:
         gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds
         sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
-        if args.lockstep:
-            result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
-        else:
-            result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+        with CompileWatch() as compiles:
+            if args.lockstep:
+                result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger,
+                                            telemetry=telemetry)  # fmt: skip
+            else:
+                result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger,
+                                            telemetry=telemetry)  # fmt: skip
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1
+    kernels = {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)}
     if args.json:
-        print(json.dumps(result.as_dict(), default=str))
+        print(json.dumps({**result.as_dict(), "kernels": kernels}, default=str))
     else:
         print(format_result(result))
+        print(f"  numba kernels: {kernels['compiled']} compiled before arming ({warm.seconds:.1f} s), "
+              f"{kernels['compiled_while_running']} while running")
     return 0 if result.fault is None else 1
 
 

@@ -20,6 +20,7 @@ from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 from hil.trajectory import TrajectoryError
+from hil.warmup import CompileWatch, warm_up
 
 log = logging.getLogger("hil.service")
 
@@ -72,6 +73,11 @@ def main(args: argparse.Namespace) -> int:
     except (ModelFileError, TrajectoryError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     check_reachable(controller)
+    # every kernel compiled or loaded now, before READY and before any arm: a compile in the loop stalls it for
+    # seconds (a stale-feedback fault on the first run after setup)
+    warm = warm_up(config)
+    log.info("numba kernels ready in %.1f s (%d compiled, the rest from %s)", warm.seconds, len(warm.compiled),
+             warm.cache)  # fmt: skip
     try:
         b = config.bus
         bus = open_bus(b.interface, b.channel, bitrate=b.bitrate, receive_own_messages=b.receive_own_messages)
@@ -88,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     # the logger and publisher threads hand the interpreter back to the cycle within 0.5 ms, not the default 5 ms
     sys.setswitchinterval(0.0005)
     try:
-        with service.signals():
+        with service.signals(), CompileWatch() as compiles:
             service.run(duration=args.seconds)
     except (LogSetupError, TelemetrySetupError) as exc:
         log.error("%s", exc)
@@ -101,6 +107,7 @@ def main(args: argparse.Namespace) -> int:
                "frames": {"sent": service.sent_frames, "received": service.received_frames},
                "bus_errors": service.bus_errors, "rejected": controller.receiver.counters.as_dict(),
                "timing": service.timing.summary(), "energy_model_P_J": controller.accounting.totals.model_p,
+               "kernels": {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)},
                "mcap": [str(p) for p in logger.stats().files]}  # fmt: skip
     log.info("stopped (%s) after %d cycles; log %s", service.stop_reason, service.timing.cycles,
              ", ".join(summary["mcap"]) or "disabled")  # fmt: skip

@@ -1,0 +1,116 @@
+"""Nothing compiles while the leg moves: every numba kernel is compiled (or loaded from the cache) before a command
+reports ready or arms, and a compile that still happens afterwards is counted and logged.
+
+A first compile costs seconds (the plant's RK4 alone about 10 s of CPU on the build machine): in the loop that is a
+stale-feedback or following-error fault. :func:`warm_up` runs the service and the simulated rig together for a few
+simulated seconds in lockstep (a virtual bus, no clock, no files): the same code paths as a real run, so the same
+kernels with the same argument types, whatever a module adds later. With the cache filled (``ops/setup.sh`` runs
+``python -m hil.warmup``) it takes a fraction of a second; the cache is :mod:`hil.numba_cache`'s.
+
+:class:`CompileWatch` listens to numba's compile events from then on: ``hil run`` and ``hil demo`` report how many
+kernels compiled after the warm-up (zero is the expected figure, and a test holds it).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+from numba.core import event
+
+from hil.numba_cache import configure as cache_dir
+
+log = logging.getLogger("hil.warmup")
+
+WARM_RATE_HZ = 25.0  # control rate of the warm-up run: few cycles, the same kernels as at 1 kHz
+WARM_SECONDS = 2.0  # simulated: the approach move and its settle, every stage of the cycle
+WARM_FEEDBACK_HZ = 100.0  # the rig's frame rate in it: each frame is a Python step of the lockstep rig
+
+
+class CompileWatch(event.Listener):
+    """Counts the kernels numba compiles while installed (cache loads are not compiles); ``warn``: log each one
+    (a compile in the running loop is a defect; in the warm-up it is the point)."""
+
+    def __init__(self, warn: bool = True) -> None:
+        self._lock = threading.Lock()
+        self.warn = warn
+        self.compiled: list[str] = []
+
+    def on_start(self, ev: event.Event) -> None:
+        dispatcher = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
+        name = getattr(getattr(dispatcher, "py_func", None), "__qualname__", repr(dispatcher))
+        with self._lock:
+            self.compiled.append(name)
+        if self.warn:
+            log.warning("compiling the numba kernel %s while running: the warm-up missed it (a stall of seconds)", name)
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+    def __enter__(self) -> CompileWatch:
+        event.register("numba:compile", self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        event.unregister("numba:compile", self)
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    seconds: float
+    compiled: tuple[str, ...]  # kernels compiled now (not found in the cache)
+    cache: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"seconds": self.seconds, "compiled": len(self.compiled), "cache": self.cache}
+
+
+def warm_up(config: Any = None) -> WarmUp:
+    """Compile or load every kernel of the control cycle and the simulated rig; ``config`` (a
+    :class:`hil.service.config.Config`, default the shipped one) gives the model and EIKNN mode to exercise."""
+    from firmware_sim.firmware import FirmwareConfig
+    from hil.service.closed_loop import run_lockstep
+    from hil.service.config import Config
+
+    base = config if config is not None else Config()
+    control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock")
+    estimator = replace(base.estimator, max_age_s=max(base.estimator.max_age_s, 3.5 / WARM_RATE_HZ))
+    warm_config = replace(base, control=control, estimator=estimator)
+    t0 = time.perf_counter()
+    with CompileWatch(warn=False) as watch:
+        run_lockstep(warm_config, WARM_SECONDS, firmware=FirmwareConfig(rate=WARM_FEEDBACK_HZ, command_timeout=0.5))
+    return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))
+
+
+def warm_up_rig(plant: Any = None) -> WarmUp:
+    """The simulated rig's kernels alone, for ``firmware-sim`` (a process without the service): its plant
+    integrated for a few frame periods and its frames built."""
+    import numpy as np
+
+    from firmware_sim.firmware import FirmwareConfig, Rig
+    from firmware_sim.plant import DEFAULT_PLANT
+    from hil.leg.drive import joint_angle
+    from hil.leg.params import LEG
+
+    t0 = time.perf_counter()
+    with CompileWatch(warn=False) as watch:
+        rig = Rig(joint_angle(np.full(3, 0.035) + LEG.limits.L0), FirmwareConfig(), plant or DEFAULT_PLANT)
+        rig.step_until(0.005)
+        list(rig.frames_due(0.005))
+    return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))
+
+
+def main() -> int:
+    """``python -m hil.warmup``: fill the cache (``ops/setup.sh`` runs it once)."""
+    report = warm_up()
+    print(f"numba kernels: {len(report.compiled)} compiled, the rest loaded from {report.cache} "
+          f"({report.seconds:.1f} s)", file=sys.stderr)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

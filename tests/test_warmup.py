@@ -1,0 +1,54 @@
+"""Nothing compiles while the leg moves: the first `hil demo` after setup, with no numba cache at all, compiles
+every kernel before it arms and ends active (it ended in a stale-feedback or following-error fault while the rig's
+plant compiled under an armed leg); one cache location for every command."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from hil import numba_cache
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_first_demo_with_an_empty_cache_compiles_before_arming_and_ends_active(tmp_path: Path) -> None:
+    """In real time, as a new user runs it: the warm-up is what makes this pass (without it the plant compiled in
+    the rig's thread while the service, armed, waited for feedback: `fault: stale_feedback`, 2 runs of 2)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json",
+                           "--log-dir", str(tmp_path / "logs"), "--port", str(free_port())],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout)
+    kernels = result["kernels"]
+    assert kernels["cache"] == str(tmp_path / "empty-cache")
+    assert kernels["compiled"] >= 10, kernels  # the cache really was empty: the warm-up compiled them all
+    assert kernels["compiled_while_running"] == 0, kernels
+    assert result["state"] == "active" and result["fault"] is None, result
+    assert result["tracked_cycles"] > 0
+
+
+def test_every_command_finds_the_one_cache_for_the_generic_cpu() -> None:
+    """The checkout's .cache/numba unless NUMBA_CACHE_DIR says otherwise, compiled for the generic CPU (the VM
+    guest's emulated CPU differs from the host's: one cache serves both only so)."""
+    show = "print(numba.config.CACHE_DIR); print(numba.config.CPU_NAME, repr(numba.config.CPU_FEATURES))"
+    code = "import hil, numba; " + show
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True,
+                         cwd="/").stdout.split("\n")  # fmt: skip
+    assert out[0] == str(numba_cache.DEFAULT_CACHE_DIR)
+    assert out[1] == "generic ''"
+    # numba imported first, hil after: the same settings
+    code_first = "import numba, hil; " + show
+    out = subprocess.run([sys.executable, "-c", code_first], capture_output=True, text=True, env=env, check=True,
+                         cwd="/").stdout.split("\n")  # fmt: skip
+    assert out[0] == str(numba_cache.DEFAULT_CACHE_DIR) and out[1] == "generic ''"
