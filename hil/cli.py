@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("hil.service.run", "run the controller service on a CAN bus"),
     "demo": ("hil.service.demo", "run the simulated rig and the service together on a virtual bus"),
     "monitor": ("hil.service.monitor", "show live telemetry from Zenoh"),
+    "ctl": ("hil.service.ctl", "operate the running service: status, arm, disarm, rearm, load, stream, target"),
     "report": ("hil.service.report", "summarise an MCAP log and plot it"),
     "bench": ("hil.bench", "measure the headline performance figures"),
 }

@@ -242,7 +242,8 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
     rig_thread.start()
     t0 = time.monotonic()
     try:
-        service.run(duration=seconds, on_cycle=on_cycle)
+        with service.signals():  # SIGTERM/SIGINT end the run as at its end (main thread only)
+            service.run(duration=seconds, on_cycle=on_cycle)
     finally:
         elapsed = time.monotonic() - t0
         stop_rig.set()

@@ -74,7 +74,7 @@ class TrajectorySettings:
     loop: bool = True
     start: tuple[float, float] = (0.0, -0.6)  # m, foot position (table8)
     end: tuple[float, float] = (0.4, -0.7)  # m
-    duration: float = 2.0  # s, one pass (table8, gait, random segment)
+    duration: float | None = None  # s, one pass (table8: 2 s, gait: its own 4 s period); None: the kind's default
     seed: int = 0  # random
     path: Path | None = None  # file
 
@@ -244,7 +244,7 @@ _LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True
 _TELEMETRY = {"enabled": _bool, "rate_hz": _number(0.1, 1000), "key_prefix": _text,
               "mode": _choice("peer", "client", "router"),
               "listen": _endpoint_list, "connect": _endpoint_list, "config_file": _Path,
-              "queue": _positive(integer=True)}
+              "queue": _positive(integer=True), "control": _bool}
 _SECTIONS = ("bus", "control", "servo", "estimator", "trajectory", "model", "logging", "telemetry")
 
 

@@ -172,6 +172,7 @@ class Controller:
         self.phase = "hold"
         self.unsettled = ""  # why the settle timed out (a following-error fault), empty while it has not
         self.state_before_stop: State | None = None
+        self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:
@@ -182,6 +183,23 @@ class Controller:
 
     def rearm(self) -> None:
         self.lifecycle.rearm()
+
+    def start_motion(self, trajectory: TrajectorySource) -> None:
+        """Follow ``trajectory`` from now: while commanding, the leg approaches its start and then follows it (the
+        shell decides when that is allowed: hil.service.control)."""
+        self.trajectory = trajectory
+        self._approach = self._motion_t0 = self._x_ref_prev = None
+        self.solver.reset()
+
+    @property
+    def holding(self) -> bool:
+        """Commanding and holding at the end of a non-looping path (its last sample reached)."""
+        return (self.lifecycle.commands_allowed and self.phase == "track" and not self.trajectory.loop
+                and self._k_ref >= len(self.trajectory.samples))  # fmt: skip
+
+    def note(self, record: dict[str, Any]) -> None:
+        """An /events record from the shell (a command and its outcome), logged and published with the next cycle."""
+        self._notes.append(record)
 
     def stop(self, reason: str) -> CycleOutput:
         """Enter stopping and return the last frames: a null valve command and a heartbeat saying so."""
@@ -421,6 +439,8 @@ class Controller:
             else:
                 detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("t", "event"))
                 out.append({"cycle": self.cycle, "t": e["t"], "kind": "info", "text": f"{kind}: {detail}"})
+        notes, self._notes = self._notes, []
+        out += [{"cycle": self.cycle, **note} for note in notes]  # a note carries its own t
         return out
 
     def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,

@@ -35,6 +35,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     parser.add_argument("--lockstep", action="store_true", help="simulated time instead of real time (deterministic)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text summary")
+    parser.add_argument("--wait-arm", action="store_true",
+                        help="start inactive and wait for `hil ctl arm` (the lab workflow; README tutorial)")
 
 
 def demo_config(args: argparse.Namespace) -> Config:
@@ -46,7 +48,9 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError(f"--seconds {args.seconds}: must be positive")
     if not 5 <= args.rate <= 5000:
         raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
-    control = replace(config.control, arm=True, rate_hz=args.rate)
+    if args.wait_arm and (args.no_telemetry or args.lockstep):
+        raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry or --lockstep")
+    control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate)
     # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
     # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
     # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
@@ -80,7 +84,8 @@ def main(args: argparse.Namespace) -> int:
         if args.lockstep:
             result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
         else:
-            result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+            result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry,
+                                        arm=config.control.arm)  # fmt: skip
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1

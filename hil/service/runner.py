@@ -25,6 +25,7 @@ import can
 import numpy as np
 
 from hil.codec import CODEC, EncodedFrame, HduDisplacement
+from hil.service.control.server import ControlServer
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
@@ -114,6 +115,9 @@ class Service:
         self.on_feedback = controller.config.control.trigger == "feedback"
         self._feedback_id = CODEC.layout(HduDisplacement).frame_id
         self._pending: list[can.Message] = []  # received while waiting for the feedback frame; the cycle drains it
+        # commands over Zenoh (hil ctl) on the telemetry's session, applied between cycles
+        on = telemetry is not None and telemetry.settings.enabled and telemetry.settings.control
+        self.control = ControlServer(controller, telemetry.settings.key_prefix) if on else None  # type: ignore
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -233,6 +237,8 @@ class Service:
             self.logger.start()
         if self.telemetry is not None:
             self.telemetry.start()
+            if self.control is not None and self.telemetry.session is not None:
+                self.control.start(self.telemetry.session)
         self.notifier.notify("READY=1")
         t0 = time.monotonic()
         k = 0
@@ -323,6 +329,8 @@ class Service:
         c0 = time.perf_counter()
         self._output_status()
         frames, newest = self._drain()
+        if self.control is not None:
+            self.control.boundary(now)
         out = self.controller.step(now, frames, deadline)
         if self._send(out.frames):
             self._bus_ok()
@@ -351,6 +359,8 @@ class Service:
         self.final_state = State.STOPPING
         self._send(out.frames)  # the null command is the last thing on the bus
         self._publish(out, time.monotonic())
+        if self.control is not None:
+            self.control.stop()
         if self.telemetry is not None:
             self.telemetry.stop()
         if self.logger is not None:

@@ -102,11 +102,17 @@ CHANNELS: dict[str, dict[str, Any]] = {
                                                              "[m] while commanding (0 otherwise); a fault above "
                                                              "control.following_error"},
     }, ["state", "fault", "rejected"]),
-    "/events": _object("eiknn.Event", "lifecycle transitions, faults and notes, when they happen", {
-        "kind": {"type": "string", "enum": ["transition", "fault", "info"]},
+    "/events": _object("eiknn.Event", "lifecycle transitions, faults, control commands and notes, when they happen", {
+        "kind": {"type": "string", "enum": ["transition", "fault", "info", "command"]},
         "text": {"type": "string", "description": "what happened, for a person"},
         "from_state": {"type": "string"},
         "to_state": {"type": "string"},
+        "command": {"type": "string", "description": "kind command: status, arm, disarm, rearm, load, stream "
+                                                     "(docs/control.md)"},
+        "client": {"type": "string", "description": "kind command: who sent it (its words; Zenoh's session id "
+                                                    "where Zenoh carries one)"},
+        "ok": {"type": "boolean", "description": "kind command: accepted"},
+        "reason": {"type": "string", "description": "kind command: why it was refused; empty when accepted"},
     }, ["kind", "text"]),
 }
 

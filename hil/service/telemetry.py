@@ -43,6 +43,7 @@ class TelemetrySettings:
     connect: tuple[str, ...] = ()
     config_file: Path | None = None  # JSON5 Zenoh configuration (TLS, access control); defines mode and endpoints
     queue_size: int = 1024  # /events waiting for the publisher thread
+    control: bool = True  # answer control commands on this session (hil.service.control; docs/control.md)
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -157,6 +158,11 @@ class TelemetryPublisher:
         return all(channel in self._publishers and
                    _wait_matched(self._publishers[channel], max(0.0, deadline - time.monotonic()))
                    for channel in channels)  # fmt: skip
+
+    @property
+    def session(self) -> zenoh.Session | None:
+        """The open session (None before start() and after stop()): the control interface shares it."""
+        return self._session
 
     def stats(self) -> TelemetryStats:
         return TelemetryStats(self.settings.enabled, self._published, self._superseded, self._dropped,

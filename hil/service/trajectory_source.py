@@ -15,15 +15,17 @@ from hil.service.config import TrajectorySettings
 from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
 
 Array = NDArray[np.float64]
+TABLE8_DURATION = 2.0  # s per pass of a Table-8 line when the configuration gives none
 
 
 def build_trajectory(settings: TrajectorySettings) -> FootTrajectory:
     """The foot trajectory the configuration names (raises TrajectoryError / ValueError with the reason)."""
     kind = settings.kind
     if kind == "table8":
-        return quintic_line(settings.start, settings.end, settings.duration, name="table8", source="table8")
-    if kind == "gait":
-        return swing_gait(period=settings.duration)
+        duration = TABLE8_DURATION if settings.duration is None else settings.duration
+        return quintic_line(settings.start, settings.end, duration, name="table8", source="table8")
+    if kind == "gait":  # its default period is the one within the HDU limits (a 2 s gait is not)
+        return swing_gait() if settings.duration is None else swing_gait(period=settings.duration)
     if kind == "random":
         return random_piecewise(np.random.default_rng(settings.seed), name=f"random-{settings.seed}")
     if kind == "file":

@@ -81,6 +81,14 @@ def read_trajectory_csv(path: str | os.PathLike[str], name: str | None = None, l
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise _fail(path, None, f"cannot read the file ({exc}); give a readable UTF-8 CSV file") from None
+    return parse_trajectory_csv(text, path.stem if name is None else name, path, leg)
+
+
+def parse_trajectory_csv(text: str, name: str, where: str | os.PathLike[str] = "trajectory",
+                         leg: Leg = LEG) -> FootTrajectory:
+    """The same checks on a file's content (a path sent over the control interface); ``where`` names it in the
+    messages. Raises :class:`TrajectoryError`."""
+    path = Path(where)
     data, numbers = _parse(path, text)
     X = data[:, 1:]
     lo, _ = kinematics.hip_band(X, leg=leg)
@@ -93,7 +101,7 @@ def read_trajectory_csv(path: str | os.PathLike[str], name: str | None = None, l
             f"(x, y) = ({X[k, 0]:.4f}, {X[k, 1]:.4f}) m is outside the leg's reachable workspace "
             f"({int(outside.sum())} of {len(X)} points are); x is forward and y up from the hip, in metres",
         )
-    foot = FootTrajectory(name=path.stem if name is None else name, source="file", t=data[:, 0] - data[0, 0], X=X)
+    foot = FootTrajectory(name=name, source="file", t=data[:, 0] - data[0, 0], X=X)
     for text_ in limit_warnings(foot, numbers, path, leg):
         warnings.warn(text_, TrajectoryLimitWarning, stacklevel=2)
     return foot
