@@ -15,7 +15,7 @@ from firmware_sim.firmware import FirmwareConfig
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import load_config, parse_config
 from hil.service.control import schemas
-from hil.service.control.core import Command, ControlCore
+from hil.service.control.core import Command, ControlCore, Target
 from hil.service.control.paths import check_commanded, loaded_source
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import TrajectoryError
@@ -35,9 +35,12 @@ def _config(**trajectory: Any) -> Any:
 class Script:
     """Commands at given cycles, applied at the boundary after that cycle; the outcomes and the records kept."""
 
-    def __init__(self, controller: Any, at: dict[int, list[Command]]) -> None:
+    def __init__(self, controller: Any, at: dict[int, list[Command]],
+                 targets: dict[int, list[tuple[float, ...]]] | None = None) -> None:  # fmt: skip
         self.core = ControlCore(controller)
-        self.at = at
+        self.at, self.targets = at, targets or {}
+        self.feet: list[tuple[list[float], list[float]]] = []
+        self.v_ref: list[list[float]] = []
         self.outcomes: dict[str, list[Any]] = {}
         self.events: list[dict[str, Any]] = []
         self.enabled: list[bool] = []
@@ -49,8 +52,11 @@ class Script:
         self.enabled.append(out.records["/command"]["enabled"])
         self.states.append(out.state.value)
         self.phases.append(self.core.controller.phase)
+        self.feet.append((out.records["/foot"]["desired"], out.records["/foot"]["actual"]))
+        self.v_ref.append(out.records["/setpoint"]["v_ref"])
         commands = [(c, f"{c.name}@{k}") for c in self.at.get(k, [])]
-        for token, outcome in self.core.boundary(t, commands):
+        targets = [Target(t, *xy) for xy in self.targets.get(k, [])]
+        for token, outcome in self.core.boundary(t, commands, targets):
             self.outcomes.setdefault(token, []).append(outcome)
 
     def outcome(self, token: str) -> Any:
@@ -58,9 +64,10 @@ class Script:
         return outcome
 
 
-def _run(config: Any, seconds: float, at: dict[int, list[Command]], faults: FaultSchedule | None = None) -> Script:
+def _run(config: Any, seconds: float, at: dict[int, list[Command]], faults: FaultSchedule | None = None,
+         targets: dict[int, list[tuple[float, ...]]] | None = None) -> Script:
     controller = build_controller(config)
-    script = Script(controller, at)
+    script = Script(controller, at, targets)
     firmware = FirmwareConfig(command_timeout=5.0 / RATE)  # as hil demo sets it for its rate
     run_lockstep(config, seconds, firmware=firmware, arm=False, controller=controller, on_cycle=script, faults=faults)
     return script
@@ -180,3 +187,34 @@ def test_docs_carry_the_control_tables() -> None:
     assert schemas.problems(schemas.REQUESTS["load"], schemas.EXAMPLES["request load"]) == []
     assert schemas.problems(schemas.TARGET_SCHEMA, schemas.EXAMPLES["target"]) == []
     assert schemas.problems(schemas.REQUESTS["arm"], {"client": "x", "force": True})  # unknown field named
+
+
+def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_held_when_silent() -> None:
+    config = _config()
+    config = replace(config, control=replace(config.control, stream_timeout=0.3))
+    at = {5: [Command("stream", "joystick")], 6: [Command("arm", "joystick")]}
+    # after the approach (the stream starts where the foot is: a short settle), targets every 50 ms for 1.5 s along
+    # a 40 mm line, one far outside the workspace; then silence
+    line = {100 + 10 * i: [(0.10 + 0.04 * i / 30, -0.66)] for i in range(31)}
+    line[155] = [(1.5, -0.66)]
+    s = _run(config, 3.5, at, targets=line)
+    assert s.outcome("stream@5").ok and s.outcome("stream@5").status["mode"] == "stream"
+    assert s.outcome("arm@6").ok and all(s.enabled[8:])
+    counts = s.core.target_counts()
+    assert counts["received"] == 32 and counts["rejected"] == 1 and "workspace" in counts["last_rejection"]
+    desired = np.array([d for d, _ in s.feet])
+    actual = np.array([a for _, a in s.feet])
+    # the foot goes to the last target (0.14, -0.66) and holds there after the silence
+    np.testing.assert_allclose(desired[-1], [0.14, -0.66], atol=1e-4)
+    assert counts["silences"] == 1 and counts["silent"]
+    assert np.abs(desired[-50:] - desired[-1]).max() < 1e-9  # holding: not a micron of motion
+    # within the HDU speed and acceleration limits while following (measured: 0.050 m/s, 0.49 m/s²), and followed:
+    # the foot error stays small (measured 1.5 mm)
+    track = int(np.argmax([p == "track" for p in s.phases]))
+    v_ref = np.array(s.v_ref)[track + 1:]
+    limits = build_controller(config).leg.limits
+    assert np.abs(v_ref).max() <= limits.v_max
+    assert np.abs(np.diff(v_ref, axis=0)).max() / (1 / RATE) <= limits.a_max
+    assert np.nanmax(np.linalg.norm(desired[track:] - actual[track:], axis=1)) < 3e-3
+    texts = [e["text"] for e in s.events if e["kind"] == "info"]
+    assert any("rejected" in t for t in texts) and any("stream silent" in t for t in texts)

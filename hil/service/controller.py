@@ -193,9 +193,8 @@ class Controller:
 
     @property
     def holding(self) -> bool:
-        """Commanding and holding at the end of a non-looping path (its last sample reached)."""
-        return (self.lifecycle.commands_allowed and self.phase == "track" and not self.trajectory.loop
-                and self._k_ref >= len(self.trajectory.samples))  # fmt: skip
+        """Commanding and holding at the end of a non-looping path (its last sample reached; a silent stream)."""
+        return self.lifecycle.commands_allowed and self.phase == "track" and self.trajectory.holds(self._k_ref)
 
     def note(self, record: dict[str, Any]) -> None:
         """An /events record from the shell (a command and its outcome), logged and published with the next cycle."""

@@ -60,6 +60,10 @@ class TrajectorySource:
         """Peak-to-peak foot travel (m): the denominator of the % tracking error."""
         return self.trajectory.travel
 
+    def holds(self, k: int) -> bool:
+        """Sample k is past the end of a non-looping path: the leg holds its last point."""
+        return not self.loop and k >= len(self.samples)
+
     def at(self, k: int) -> Array:
         n = len(self.samples)
         if self.loop:

@@ -28,8 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from hil.eiknn import EiknnSolver
 from hil.leg.drive import joint_angle
 from hil.leg.kinematics import foot_position
+from hil.service.control.stream import StreamCounters, StreamSource
 from hil.service.controller import Controller
 from hil.service.lifecycle import State
 from hil.service.trajectory_source import TrajectorySource
@@ -69,6 +71,20 @@ class _Pending:
     note: str = ""
 
 
+@dataclass(frozen=True)
+class Target:
+    """A streamed foot target as the cycle receives it (decoded and checked by the shell, or why not)."""
+
+    arrival: float  # s, monotonic, when Zenoh handed it over
+    x: float = float("nan")
+    y: float = float("nan")
+    t: float | None = None
+    invalid: str = ""
+
+
+REJECTION_NOTE_EVERY = 1.0  # s: a stream of bad targets is one /events record per second, not one per target
+
+
 @dataclass
 class ControlCore:
     """The interface's state beside the controller: who armed it, a staged path, the streamed-target counters."""
@@ -77,11 +93,23 @@ class ControlCore:
     armed_by: str | None = None
     staged: TrajectorySource | None = None
     pending: list[_Pending] = field(default_factory=list)
+    counters: StreamCounters = field(default_factory=StreamCounters)
+    applied_target: float | None = None  # arrival time of the latest target the stream took (for the benchmark)
+    _rejection_noted: float = -float("inf")
+    _rejected_since_note: int = 0
+    _stream_solver: EiknnSolver | None = None
+
+    @property
+    def stream(self) -> StreamSource | None:
+        source = self.staged or self.controller.trajectory
+        return source if isinstance(source, StreamSource) else None
 
     # ---- the cycle boundary ---------------------------------------------------------------------------------
-    def boundary(self, now: float, commands: Sequence[tuple[Command, Any]]) -> list[tuple[Any, Outcome]]:
-        """Settle the commands applied at the previous boundary (the cycle in between has run), then apply these.
-        Returns (token, outcome) for every command answered now."""
+    def boundary(self, now: float, commands: Sequence[tuple[Command, Any]],
+                 targets: Sequence[Target] = ()) -> list[tuple[Any, Outcome]]:  # fmt: skip
+        """Settle the commands applied at the previous boundary (the cycle in between has run), then apply these;
+        hand the targets to the stream. Returns (token, outcome) for every command answered now."""
+        self._targets(now, targets)
         answered = [(p.token, self._settle(p, now)) for p in self.pending]
         self.pending = []
         lc = self.controller.lifecycle
@@ -145,6 +173,9 @@ class ControlCore:
             last = "never" if not np.isfinite(age) else f"{age * 1e3:.0f} ms ago"
             return (f"no fresh feedback (last displacement frame {last}, fresh within {self._max_age() * 1e3:.0f} "
                     "ms); check the rig and the CAN bus")  # fmt: skip
+        stream = self.stream
+        if stream is not None:  # the stream starts where the foot is now, not where it was at `stream`
+            stream.restart(self.foot_now())
         c.arm()
         self.armed_by = command.client
         return ""
@@ -152,6 +183,8 @@ class ControlCore:
     def _load(self, command: Command, now: float) -> str:
         c, lc = self.controller, self.controller.lifecycle
         source = command.source if command.name == "load" else self._stream_source()
+        if source is None:
+            return "no feedback from the rig yet: the stream starts where the foot is"
         if lc.state is State.ACTIVE:
             if not c.holding:
                 return (f"the leg is moving ({c.phase} of {self._name(c.trajectory)!r}): disarm first, or load while "
@@ -165,8 +198,50 @@ class ControlCore:
         self.staged = None
         return ""
 
-    def _stream_source(self) -> TrajectorySource:
-        raise NotImplementedError("stream mode")
+    def _stream_source(self) -> StreamSource | None:
+        foot = self.foot_now()
+        if not np.all(np.isfinite(foot)):
+            return None
+        c = self.controller
+        if self._stream_solver is None:  # stateless solves (no period: no rate limit), apart from the cycle's
+            self._stream_solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg)
+        control = c.config.control
+        return StreamSource(foot, c.period, self._stream_solver, control.stream_timeout, control.stream_speed,
+                            c.leg, self.counters)  # fmt: skip
+
+    # ---- streamed targets -----------------------------------------------------------------------------------
+    def _targets(self, now: float, targets: Sequence[Target]) -> None:
+        stream = self.stream
+        for target in targets:
+            if target.invalid:
+                why = target.invalid
+                self.counters.received += 1
+                self.counters.rejected += 1
+                self.counters.last_rejection = why
+            elif stream is None:
+                self.counters.received += 1
+                self.counters.rejected += 1
+                why = self.counters.last_rejection = "not in stream mode (hil ctl stream first)"
+            else:
+                resumed = stream.silent
+                why = stream.offer(target.x, target.y, target.t, target.arrival)
+                if not why:
+                    self.applied_target = target.arrival
+                    if resumed:
+                        self._note(now, "info", f"stream resumed: target ({target.x:.4f}, {target.y:.4f}) m")
+            if why:
+                self._rejected_since_note += 1
+                if now - self._rejection_noted >= REJECTION_NOTE_EVERY:
+                    self._note(now, "info", f"streamed target rejected ({self._rejected_since_note} since the last "
+                                            f"note, {self.counters.rejected} in all): {why}")  # fmt: skip
+                    self._rejection_noted, self._rejected_since_note = now, 0
+        if stream is not None and stream.tick(now):
+            self._note(now, "info", f"stream silent for more than {stream.timeout:g} s: decelerating to hold at "
+                                    f"({stream.pos[0]:.4f}, {stream.pos[1]:.4f}) m")  # fmt: skip
+
+    def _note(self, now: float, kind: str, text: str) -> None:
+        c = self.controller
+        c.note({"t": now - (c.t0 if c.t0 is not None else now), "kind": kind, "text": text})
 
     def _settle(self, pending: _Pending, now: float) -> Outcome:
         lc, name = self.controller.lifecycle, pending.command.name
@@ -203,13 +278,20 @@ class ControlCore:
         shown = self.staged or c.trajectory
         return {"state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
                 "fault_detail": lc.fault_detail, "trajectory": self._name(shown), "staged": self.staged is not None,
-                "mode": "stream" if getattr(shown, "streamed", False) else "trajectory", "phase": c.phase,
+                "mode": "stream" if isinstance(shown, StreamSource) else "trajectory", "phase": c.phase,
                 "holding": c.holding, "loop": bool(shown.loop),
                 "armed_by": (self.armed_by or "startup (control.arm or --arm)") if armed else None,
                 "cycle": c.cycle, "targets": self.target_counts()}  # fmt: skip
 
     def target_counts(self) -> dict[str, Any]:
-        return {"received": 0, "rejected": 0, "last_rejection": ""}
+        k = self.counters
+        out: dict[str, Any] = {"received": k.received, "rejected": k.rejected, "last_rejection": k.last_rejection,
+                               "silences": k.silences}  # fmt: skip
+        stream = self.stream
+        if stream is not None:
+            out.update(silent=stream.silent, foot=stream.pos.tolist(),
+                       target=None if stream.target is None else stream.target.tolist())
+        return out
 
     @staticmethod
     def _name(source: Any) -> str:

@@ -16,6 +16,7 @@ A client's identity is what its request says (``client``) and, where Zenoh carri
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -25,7 +26,7 @@ import zenoh
 
 from hil.eiknn import EiknnSolver
 from hil.service.control import schemas
-from hil.service.control.core import Command, ControlCore, Outcome
+from hil.service.control.core import Command, ControlCore, Outcome, Target
 from hil.service.control.paths import loaded_source
 from hil.service.controller import Controller
 from hil.service.schemas import encode
@@ -60,18 +61,21 @@ class ControlServer:
         self.prefix = key_prefix
         self._queries: queue.SimpleQueue[zenoh.Query | None] = queue.SimpleQueue()
         self._inbox: queue.SimpleQueue[tuple[Command, _Waiter]] = queue.SimpleQueue()
+        self._targets: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
         solver = controller.solver  # a separate solver for validating paths: the cycle's keeps its own state
         self._solver = EiknnSolver(solver.net, solver.mode, controller.leg, period=controller.period)
         self._config = controller.config
         self._leg = controller.leg
         self._thread: threading.Thread | None = None
         self._queryable: Any = None
+        self._subscriber: Any = None
         self._stopping = threading.Event()
         self._cycling = True  # False once the loop has ended: the worker answers without the cycle
 
     # ---- session side -------------------------------------------------------------------------------------------
     def start(self, session: zenoh.Session) -> None:
         self._queryable = session.declare_queryable(self.prefix + schemas.CONTROL + "/*", self._queries.put)
+        self._subscriber = session.declare_subscriber(self.prefix + schemas.TARGET, self._on_target)
         self._thread = threading.Thread(target=self._serve, name="hil-control", daemon=True)
         self._thread.start()
 
@@ -82,15 +86,19 @@ class ControlServer:
         self._queries.put(None)
         if self._thread is not None:
             self._thread.join(timeout)
-        if self._queryable is not None:
-            self._queryable.undeclare()
-            self._queryable = None
+        for entity in (self._queryable, self._subscriber):
+            if entity is not None:
+                entity.undeclare()
+        self._queryable = self._subscriber = None
         while True:  # commands the cycle never took
             try:
                 _, waiter = self._inbox.get_nowait()
             except queue.Empty:
                 break
             waiter.set(Outcome("status", False, "the service stopped", {"state": "stopping"}))
+
+    def _on_target(self, sample: zenoh.Sample) -> None:
+        self._targets.put((time.monotonic(), sample.payload.to_bytes()))  # stamped on arrival; decoded by the cycle
 
     # ---- cycle side --------------------------------------------------------------------------------------------
     def boundary(self, now: float) -> None:
@@ -101,9 +109,22 @@ class ControlServer:
                 commands.append(self._inbox.get_nowait())
             except queue.Empty:
                 break
-        if not commands and not self.core.pending:
+        targets = []
+        while True:
+            try:
+                targets.append(_target(*self._targets.get_nowait()))
+            except queue.Empty:
+                break
+        if not commands and not targets and not self.core.pending and self.core.stream is None:
             return
-        for waiter, outcome in self.core.boundary(now, commands):
+        try:
+            answered = self.core.boundary(now, commands, targets)
+        except Exception as exc:  # a defect in a rule must not stop the cycle: refuse, log, carry on
+            log.exception("control boundary failed")
+            status = {"state": self.core.controller.lifecycle.state.value, "fault": None, "trajectory": "",
+                      "mode": "trajectory", "armed_by": None}  # fmt: skip
+            answered = [(w, Outcome(c.name, False, f"internal error: {exc}", status)) for c, w in commands]
+        for waiter, outcome in answered:
             waiter.set(outcome)
 
     # ---- worker ------------------------------------------------------------------------------------------------
@@ -157,6 +178,17 @@ class ControlServer:
         except TrajectoryError as exc:
             return Command(name, client, invalid=str(exc))
         return Command(name, client, source=source)
+
+
+def _target(arrival: float, payload: bytes) -> Target:
+    try:
+        value = schemas.decode(payload, schemas.TARGET_SCHEMA, "target")
+    except ValueError as exc:
+        return Target(arrival, invalid=str(exc))
+    x, y, t = float(value["x"]), float(value["y"]), value.get("t")
+    if not all(math.isfinite(v) for v in (x, y, 0.0 if t is None else float(t))):
+        return Target(arrival, invalid=f"target ({x}, {y}, t={t}): not finite numbers")
+    return Target(arrival, x, y, None if t is None else float(t))
 
 
 def _client(request: dict[str, Any], query: zenoh.Query) -> str:
