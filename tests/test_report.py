@@ -79,3 +79,20 @@ def test_bad_input_is_a_usage_error(tmp_path: Path, capsys) -> None:
     (tmp_path / "text.mcap").write_text("hello")
     assert cli.main(["report", str(tmp_path / "text.mcap")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_the_approach_and_holding_are_not_tracking_error(tmp_path: Path, capsys) -> None:
+    """A demo log starts with the leg away from the path's start (hold), then moves there (approach): neither is
+    tracking error (a 320 mm "peak" at t = 0 before)."""
+    logger = McapLogger(LogSettings(dir=tmp_path, fsync=False), run_id="phases")
+    logger.start()
+    for i, (phase, error) in enumerate([("hold", 0.32)] * 5 + [("approach", 0.003)] * 20 + [("track", 0.001)] * 50):
+        logger.submit("/foot", (1 + i) * MS, {"cycle": i, "desired": [0.1, -0.6], "actual": [0.1 + error, -0.6],
+                                              "tracking": phase == "track", "phase": phase})  # fmt: skip
+    assert logger.stop()
+    summary = summarise(load(list(logger.stats().files)))
+    assert summary["tracking_mm"]["peak"] == pytest.approx(1.0) and summary["tracking_mm"]["cycles"] == 50
+    assert summary["approach_mm"]["peak"] == pytest.approx(3.0) and summary["approach_mm"]["cycles"] == 20
+    assert cli.main(["report", *map(str, logger.stats().files), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "foot tracking error (50 cycles): peak 1.000 mm" in out and "approach to the path's start (20 cycles)" in out

@@ -1,8 +1,9 @@
 """`hil report LOG.mcap [...] [--out DIR]`: summarise a service log and plot it.
 
-Prints duration, cycles, messages per channel, energy per HDU, peak foot tracking error, timing percentiles and
-the faults/events; writes tracking.png, energy.png and timing.png. Works on unfinished (crashed) files: it reads
-every complete chunk. Several files (a rotated run) are read as one log.
+Prints duration, cycles, messages per channel, energy per HDU, peak foot tracking error (and, apart from it, the
+foot error of the approach to the path's start), timing percentiles and the faults/events; writes tracking.png,
+energy.png and timing.png. Works on unfinished (crashed) files: it reads every complete chunk. Several files (a
+rotated run) are read as one log.
 """
 
 from __future__ import annotations
@@ -53,6 +54,15 @@ def _times(records: list[tuple[int, dict[str, Any]]], t0: int) -> np.ndarray:
     return (np.array([t for t, _ in records], dtype=np.int64) - t0) / 1e9
 
 
+def _foot_error(foot: list[tuple[int, dict[str, Any]]], t0: int) -> dict[str, Any]:
+    error = np.linalg.norm(_column(foot, "desired") - _column(foot, "actual"), axis=1)
+    finite = np.isfinite(error).any()
+    worst = int(np.nanargmax(error)) if finite else 0
+    return {"peak": float(np.nanmax(error)) * 1e3 if finite else float("nan"),
+            "rms": float(np.sqrt(np.nanmean(error**2))) * 1e3 if finite else float("nan"),
+            "peak_at_s": (foot[worst][0] - t0) / 1e9, "cycles": len(foot)}
+
+
 def summarise(log: Log) -> dict[str, Any]:
     """The figures of a log: pure, values in and values out."""
     times = [t for records in log.values() for t, _ in records]
@@ -71,11 +81,14 @@ def summarise(log: Log) -> dict[str, Any]:
                                      "friction": loss["e_fric"][i], "loss": sum(v[i] for v in loss.values()),
                                      "hydraulic_measured": gained("e_hyd_meas")[i]} for i, hdu in enumerate(HDUS)}
     if foot := log.get("/foot"):
-        error = np.linalg.norm(_column(foot, "desired") - _column(foot, "actual"), axis=1)
-        worst = int(np.nanargmax(error)) if np.isfinite(error).any() else 0
-        summary["tracking_mm"] = {"peak": float(np.nanmax(error)) * 1e3 if np.isfinite(error).any() else float("nan"),
-                                  "rms": float(np.sqrt(np.nanmean(error**2))) * 1e3,
-                                  "peak_at_s": (foot[worst][0] - min(times)) / 1e9}
+        # the move to the path's start (commanded, not yet tracking) is not tracking error; nor is the distance from
+        # the path's start while nothing is commanded (that was a 320 mm "peak" at t = 0 of a demo log). Logs
+        # without the tracking flag count every record as tracking.
+        tracking = [rec for rec in foot if rec[1].get("tracking", True)]
+        approach = [rec for rec in foot if rec[1].get("phase") in ("approach", "settle")]
+        for key, records in (("tracking_mm", tracking), ("approach_mm", approach)):
+            if records:
+                summary[key] = _foot_error(records, min(times))
     if timing := log.get("/timing"):
         summary["timing_us"] = {
             field: {"p50": float(np.nanpercentile(_column(timing, field), 50)),
@@ -101,10 +114,11 @@ def format_summary(summary: dict[str, Any], unfinished: list[Path]) -> str:
                          f" {e['hydraulic_measured']:21.3f}")
         total = sum(e["loss"] for e in summary["energy_J"].values())
         lines.append(f"  total loss {total:.3f} J")
-    if "tracking_mm" in summary:
-        tr = summary["tracking_mm"]
-        lines.append(f"foot tracking error: peak {tr['peak']:.3f} mm at {tr['peak_at_s']:.3f} s, "
-                     f"rms {tr['rms']:.3f} mm")
+    for key, what in (("tracking_mm", "foot tracking error"), ("approach_mm", "approach to the path's start")):
+        if key in summary:
+            tr = summary[key]
+            lines.append(f"{what} ({tr['cycles']} cycles): peak {tr['peak']:.3f} mm at {tr['peak_at_s']:.3f} s, "
+                         f"rms {tr['rms']:.3f} mm")
     if "timing_us" in summary:
         for field, q in summary["timing_us"].items():
             lines.append(f"{field.removesuffix('_us'):<8} p50 {q['p50']:9.1f} us  p99 {q['p99']:9.1f} us  "

@@ -62,6 +62,10 @@ CHANNELS: dict[str, dict[str, Any]] = {
     "/foot": _object("eiknn.Foot", "foot tracking: desired and actual (forward kinematics of the filtered state)", {
         "desired": _xy("desired foot position"),
         "actual": _xy("actual foot position"),
+        "tracking": {"type": "boolean", "description": "following the path (not holding or moving to its start)"},
+        "phase": {"type": "string", "enum": ["hold", "approach", "settle", "track"],
+                  "description": "hold: the setpoint computed without commanding (desired is the path's start); "
+                                 "approach/settle: the move to the path's start; track: following it"},
     }, ["desired", "actual"]),
     "/energy": _object("eiknn.Energy", "energy accounting per HDU (MODEL.md §2.6: model P and measured power)", {
         "p_valve": _per_hdu("model-P loss power in the valve metering edges", "W"),
@@ -122,7 +126,8 @@ EXAMPLES: dict[str, dict[str, Any]] = {
     "/setpoint": {"cycle": 1200, "t": 1.2, "theta": [0.35, -1.1, 0.8], "s_ref": [0.0212, 0.0348, 0.0302],
                   "v_ref": [0.012, -0.020, 0.004], "foot_desired": [0.15, -0.62]},
     "/command": {"cycle": 1200, "t": 1.2, "u": [0.8, -1.2, 0.1], "enabled": True},
-    "/foot": {"cycle": 1200, "t": 1.2, "desired": [0.15, -0.62], "actual": [0.1502, -0.6198]},
+    "/foot": {"cycle": 1200, "t": 1.2, "desired": [0.15, -0.62], "actual": [0.1502, -0.6198], "tracking": True,
+              "phase": "track"},
     "/energy": {"cycle": 1200, "t": 1.2, "p_valve": [0.28, 0.31, 0.02], "p_pipe": [0.97, 1.1, 0.05],
                 "p_fric": [1.6, 1.9, 0.3], "p_hyd_meas": [115.0, 98.0, 60.0], "e_valve": [0.3, 0.35, 0.02],
                 "e_pipe": [1.1, 1.2, 0.06], "e_fric": [1.9, 2.1, 0.4], "e_hyd_meas": [130.0, 110.0, 70.0]},
