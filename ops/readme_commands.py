@@ -8,8 +8,9 @@ Every fenced block of README.md is preceded by a tag line, ``<!-- commands: KIND
 - ``ci``: shell blocks too slow for the test suite (the VM rig); ``.ci/run`` runs each.
 - ``suite``: shell blocks quick enough for the test suite (tests/test_readme.py runs them).
 - ``parsed``: ``hil`` pipelines too slow even for CI (the offline pipeline: many minutes of DP and training on two
-  cores); tests/test_readme.py parses every command with the program's own parser and checks that each file it
-  reads is the checkout's or made by an earlier command of the block.
+  cores) and interactive walk-throughs (two terminals, a service that runs until stopped): tests/test_readme.py
+  parses every ``hil`` command with the program's own parser and checks that each file it reads is the
+  checkout's or made by an earlier command of the README's parsed blocks.
 - ``python``: a Python program the test suite runs against a live service (tests/test_readme.py).
 - ``output``: what a command prints; not run.
 

@@ -53,7 +53,13 @@ def test_an_untagged_block_is_refused_with_the_fix() -> None:
 
 
 def _options(parser: argparse.ArgumentParser) -> set[str]:
-    return {opt for action in parser._actions for opt in action.option_strings}
+    """Every option of the parser and of its subcommands' parsers (`hil ctl load --kind`)."""
+    found = {opt for action in parser._actions for opt in action.option_strings}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _options(sub)
+    return found
 
 
 def test_the_command_tables_options_exist() -> None:
@@ -69,31 +75,36 @@ def test_the_command_tables_options_exist() -> None:
             assert option in _options(parser), f"README: `hil {name}` has no option {option}"
 
 
-def test_the_offline_pipeline_parses_and_each_input_is_made_before_it_is_read() -> None:
-    """The README's offline pipeline takes many minutes of DP and training on two cores, too long for CI: here each
-    command parses with the program's own parser, and every file it reads exists or an earlier command wrote it."""
-    (block,) = [b for b in readme_commands.blocks(README) if b.kind == "parsed"]
+def test_the_parsed_blocks_parse_and_each_input_is_made_before_it_is_read() -> None:
+    """The offline pipeline (many minutes of DP and training on two cores, too long for CI) and the two-terminal
+    lab tutorial: each `hil` command parses with the program's own parser, and every file it reads exists or an
+    earlier command wrote it."""
+    blocks = [b for b in readme_commands.blocks(README) if b.kind == "parsed"]
+    assert len(blocks) >= 2
     made: set[str] = set()
-    commands = [c for c in block.commands if not c.startswith((". ", "source "))]
-    assert commands, block.text
-    for command in commands:
+    parsed = 0
+    for command in (part for b in blocks for c in b.commands for part in c.split("&&")):
         words = shlex.split(command, comments=True)
         if ">" in words:  # a redirect of the output: the shell's, not the program's
             made.add(words[words.index(">") + 1])
             words = words[: words.index(">")]
-        assert words[0] == "hil" and words[1] in SUBCOMMANDS, command
+        if words[0] != "hil":
+            continue  # a shell command (activating the virtualenv, writing a file)
+        assert words[1] in SUBCOMMANDS, command
         parser = argparse.ArgumentParser(prog=f"hil {words[1]}", exit_on_error=False)
         importlib.import_module(SUBCOMMANDS[words[1]][0]).configure(parser)
         try:
             args = parser.parse_args(words[2:])
         except (argparse.ArgumentError, SystemExit) as exc:
             raise AssertionError(f"README: `{command}` does not parse: {exc}") from None
+        parsed += 1
         out = getattr(args, "out", None)
         for word in words[2:]:
             if word.endswith((".npz", ".csv")) and word != str(out):
                 assert word in made or (ROOT / word).exists(), f"README: `{command}` reads {word}, never made"
         if out is not None:
             made.add(str(out))
+    assert parsed >= 10
 
 
 def test_the_readmes_subscriber_prints_the_services_telemetry(tmp_path: Path) -> None:
