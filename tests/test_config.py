@@ -28,6 +28,7 @@ def test_shipped_default_is_safe() -> None:
     assert isinstance(c.telemetry, TelemetrySettings) and isinstance(c.logging, LogSettings)
     assert c.servo == ServoGains()  # the file restates the documented defaults, it does not fork them
     assert c.estimator == EstimatorSettings()
+    assert c.control.energy_comparison is True  # the service publishes the saving live (hil.service.path_energy)
 
 
 def test_every_field_of_the_default_file_is_documented() -> None:
@@ -92,6 +93,7 @@ connect = ["tcp/127.0.0.1:7448"]
         ('[control]\nstale_periods = 2.5', ["control.stale_periods", "2.5", "an integer"]),
         ('[control]\nstale_periods = true', ["control.stale_periods", "True", "an integer"]),
         ('[control]\nmode = "ik"', ["control.mode", "'ik'", '"exact", "network"']),
+        ('[control]\nenergy_comparison = 1', ["control.energy_comparison", "1", "true or false"]),
         ('[control]\ninvalid_burst = { count = 0, window_s = 0.1 }', ["control.invalid_burst.count", "0"]),
         ('[control]\ninvalid_burst = { count = 3, window = 0.1 }', ["control.invalid_burst.window", "window_s"]),
         ('[bus]\ninterface = "socketcann"', ["bus.interface", "'socketcann'", "socketcan", "virtual"]),

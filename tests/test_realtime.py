@@ -18,13 +18,19 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.truth import TruthRecorder
+from hil.eiknn import load_model
 from hil.leg.params import LEG
+from hil.offline.evaluate import EvaluateSettings, evaluate
+from hil.service import schemas
 from hil.service.closed_loop import run_realtime
-from hil.service.config import Config
-from hil.service.mcap_log import is_finished
+from hil.service.config import DEFAULT_CONFIG, Config, load_config
+from hil.service.mcap_log import is_finished, read_log
+from hil.service.path_energy import PATH_METHODS
+from hil.service.trajectory_source import build_trajectory
 
 LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=False)
 
@@ -55,6 +61,31 @@ def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
     # measured: +0.11 % in lockstep, -2.5 to -4.2 % in real time, over the tracked window
     assert abs(energy["accounted_model_P"] - energy["ground_truth"]) <= 0.10 * energy["ground_truth"], energy
     assert is_finished(Path(result["mcap"]))
+    check_path_energy(energy, Path(result["mcap"]))
+
+
+def check_path_energy(energy: dict, mcap: Path) -> None:
+    """The saving, live: each method's model-P energy on the demo's foot path over the tracking window is what
+    `hil evaluate`'s functions give on that path, and the last /energy record in the log carries the same."""
+    path_J, window = energy["path_model_P"], energy["path_window_s"]
+    assert set(path_J) == set(PATH_METHODS) and 0.0 <= window[0] < 0.1 and 1.0 < window[1] < 2.0, energy
+    settings = load_config(DEFAULT_CONFIG).trajectory  # the demo's line, run once (not looped)
+    foot = build_trajectory(replace(settings, loop=False))
+    evaluation = evaluate(foot, load_model(), EvaluateSettings(methods=PATH_METHODS))
+    for method, run in evaluation.runs.items():
+        assert run.score.within_limits, method  # on this line every method stays within the limits (S1T1)
+        expected = float(np.diff(np.interp(window, foot.t, run.cumulative_energy_P))[0])  # over the window
+        assert path_J[method] == pytest.approx(expected, rel=1e-6), method
+    # what exact-closure EIKNN spends offline is what the service accounted on the rig (measured: -0.3 %)
+    assert path_J["eiknn_exact"] == pytest.approx(energy["accounted_model_P"], rel=0.05)
+    live = [rec for _, rec in read_log(mcap)["/energy"] if "path_model_P" in rec]
+    assert live and not schemas.problems("/energy", live[-1])
+    # the records count from the start of the motion, the window from its first tracked cycle
+    first, last = live[0], live[-1]
+    assert (first["path_t"], last["path_t"]) == pytest.approx(window)
+    assert {m: last["path_model_P"][m] - first["path_model_P"][m] for m in path_J} == pytest.approx(path_J)
+    # cumulative along the path while tracking
+    assert [rec["path_model_P"]["dp"] for rec in live] == sorted(rec["path_model_P"]["dp"] for rec in live)
 
 
 def test_a_cycle_started_by_the_feedback_frame() -> None:

@@ -28,12 +28,14 @@ from hil.leg.params import LEG, Leg
 from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
 from hil.service.mcap_log import McapLogger
+from hil.service.path_energy import PathEnergyJob
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
 # Where the simulated rig's pistons rest at power-up: mid-stroke, so the approach move is a real move
 HOME_DISPLACEMENT = np.array([0.035, 0.035, 0.035])
+PATH_WAIT_S = 300.0  # s the result waits at most for the methods' energy on the path (seconds on an idle machine)
 
 
 def build_controller(config: Config, leg: Leg = LEG) -> Controller:
@@ -41,7 +43,10 @@ def build_controller(config: Config, leg: Leg = LEG) -> Controller:
     net = load_model(config.model.path, leg)
     solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
     source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
-    return Controller(config, solver, source, leg)
+    controller = Controller(config, solver, source, leg)
+    if config.control.energy_comparison:
+        controller.path_energy = PathEnergyJob(source, net, leg)
+    return controller
 
 
 @dataclass
@@ -95,16 +100,37 @@ def _unique_channel() -> str:
     return f"eiknn-{uuid.uuid4().hex[:8]}"
 
 
-def _energy(controller: Controller, rig: Rig, window: tuple[float, float, float, float] | None) -> dict[str, float]:
+def _energy(controller: Controller, rig: Rig, window: tuple[float, float, float, float] | None,
+            path: tuple[dict[str, float | None], list[float]] | None = None) -> dict[str, float]:
     """Accounted vs ground-truth model-P energy, J, over the tracked window when there is one, else the whole run."""
     accounted_total = controller.accounting.totals.model_p
     truth_total = float(np.sum(rig.truth.E_P))
     if window is None:
         return {"accounted_model_P": accounted_total, "ground_truth": truth_total, "window": "run"}  # type: ignore
     a0, t0, a1, t1 = window
-    return {"accounted_model_P": a1 - a0, "ground_truth": t1 - t0, "window": "tracking",  # type: ignore[dict-item]
-            "accounted_model_P_run": accounted_total, "ground_truth_run": truth_total,
-            "ground_truth_drawn_run": float(np.sum(rig.truth.E_drawn))}  # fmt: skip
+    out = {"accounted_model_P": a1 - a0, "ground_truth": t1 - t0, "window": "tracking",
+           "accounted_model_P_run": accounted_total, "ground_truth_run": truth_total,
+           "ground_truth_drawn_run": float(np.sum(rig.truth.E_drawn))}  # fmt: skip
+    if path is not None:  # the methods on the same foot path over the window (hil.service.path_energy)
+        out["path_model_P"], out["path_window_s"] = path  # type: ignore[assignment]
+    return out  # type: ignore[return-value]
+
+
+def _path_figures(controller: Controller, window: _Window) -> tuple[dict[str, float | None], list[float]] | None:
+    """Each method's model-P energy on the foot path over the tracking window, and where the window starts and ends
+    along the path (s); waits for the comparison if it is still being computed. None: not computed, failed, or no
+    window."""
+    job = controller.path_energy
+    if job is None or window.samples is None:
+        return None
+    table = job.wait(PATH_WAIT_S)
+    job.close()
+    if table is None:
+        return None
+    k0, k1 = window.samples
+    start, end = table.at(k0), table.at(k1)
+    figures = {m: None if e is None or start[m] is None else e - start[m] for m, e in end.items()}  # type: ignore
+    return figures, [k0 * controller.period, k1 * controller.period]
 
 
 class _Window:
@@ -114,6 +140,7 @@ class _Window:
         self.controller, self.rig = controller, rig
         self.start: tuple[float, float] | None = None
         self.end: tuple[float, float] | None = None
+        self.samples: tuple[int, int] | None = None  # the trajectory samples of the first and the last tracked cycle
 
     def add(self, out: CycleOutput) -> None:
         foot = out.records.get("/foot")
@@ -123,6 +150,8 @@ class _Window:
         if self.start is None:
             self.start = snap
         self.end = snap
+        k = self.controller.tracked_sample
+        self.samples = (k, k) if self.samples is None else (self.samples[0], k)
 
     def value(self) -> tuple[float, float, float, float] | None:
         if self.start is None or self.end is None:
@@ -146,6 +175,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     controller = build_controller(config) if controller is None else controller
+    if controller.path_energy is not None:  # simulated time: waiting costs none, and every run then sees it alike
+        controller.path_energy.wait(PATH_WAIT_S)
     theta0 = joint_angle(HOME_DISPLACEMENT + LEG.limits.L0) if theta0 is None else theta0
     rig = Rig(theta0, firmware or FirmwareConfig(), faults=faults)
     stepper = LockstepRig(rig, bus_rig)
@@ -265,7 +296,7 @@ def _result(mode: str, config: Config, controller: Controller, rig: Rig, trackin
     return ClosedLoopResult(
         mode=mode, rate_hz=config.control.rate_hz, achieved_hz=achieved, cycles=cycles, deadline_misses=misses,
         peak_error_pct=tracking.peak_pct, peak_error_m={"x": float(tracking.peak[0]), "y": float(tracking.peak[1])},
-        energy_J=_energy(controller, rig, window.value()),
+        energy_J=_energy(controller, rig, window.value(), _path_figures(controller, window)),
         state=(controller.state_before_stop or state).value,
         fault=lc.fault.value if lc.fault else None, mcap=str(files[-1]) if files else None,
         tracked_cycles=tracking.samples, frames=frames, timing=timing,

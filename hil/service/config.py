@@ -62,6 +62,10 @@ class ControlSettings:
     # "clock": cycles on a free-running deadline grid; "feedback": each cycle starts when the displacement frame
     # arrives (the grid locked onto the frames; half a period late at most, then a predict-only cycle)
     trigger: str = "clock"
+    # Score exact-closure EIKNN, the geometric constraint, DLS and the DP on the known path with hil evaluate's
+    # functions, in a child process started at load, and publish their energies on /energy (hil.service.path_energy).
+    # Off here, so that a configuration built in code (tests, tools) starts no process; the shipped file turns it on.
+    energy_comparison: bool = False
 
     @property
     def period(self) -> float:
@@ -224,7 +228,8 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "invalid_burst": None, "following_error": _positive(), "approach_speed": _number(0.01, 1.0),
             "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
-            "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback")}
+            "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
+            "energy_comparison": _bool}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}

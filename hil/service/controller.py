@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +51,9 @@ from hil.service.estimator import LegEstimate, LegEstimator
 from hil.service.lifecycle import Lifecycle, Observations, State
 from hil.service.servo import LegServo, Setpoint
 from hil.service.trajectory_source import TrajectorySource
+
+if TYPE_CHECKING:
+    from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
 
@@ -172,6 +175,8 @@ class Controller:
         self.phase = "hold"
         self.unsettled = ""  # why the settle timed out (a following-error fault), empty while it has not
         self.state_before_stop: State | None = None
+        # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
+        self.path_energy: PathEnergyJob | None = None
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:
@@ -423,6 +428,22 @@ class Controller:
                 out.append({"cycle": self.cycle, "t": e["t"], "kind": "info", "text": f"{kind}: {detail}"})
         return out
 
+    @property
+    def tracked_sample(self) -> int:
+        """The trajectory sample the last tracking cycle took (counted from the start of the motion)."""
+        return self._k_ref - 1
+
+    def _path_energy(self) -> dict[str, Any]:
+        """While tracking: each method's model-P energy on the path so far (a lookup, once the job has its result)."""
+        job = self.path_energy
+        if job is None or self.phase != "track":
+            return {}
+        table = job.result if job.result is not None else job.get()
+        if table is None:
+            return {}
+        k = self.tracked_sample
+        return {"path_model_P": table.at(k), "path_t": k * self.period}
+
     def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,
                  u: tuple[float, float, float], active: bool, energy: dict[str, Any]) -> dict[str, dict[str, Any]]:
         t = now - self._t()
@@ -439,7 +460,7 @@ class Controller:
                           "v_ref": v_ref.tolist(), "foot_desired": X_des.tolist()},
             "/command": {**base, "u": list(u), "enabled": active},
             "/foot": {**base, "desired": X_des.tolist(), "actual": actual.tolist(), "tracking": self.phase == "track"},
-            "/energy": {**base, **energy},
+            "/energy": {**base, **energy, **self._path_energy()},
             "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
                         "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
                         "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),

@@ -16,6 +16,7 @@ from hil.cli import UsageError
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from hil.service.mcap_log import LogSetupError, McapLogger
+from hil.service.path_energy import energy_line
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 
 # The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
@@ -107,6 +108,10 @@ def format_result(r: ClosedLoopResult) -> str:
         f"  state at the end: {r.state}" + (f" (fault: {r.fault})" if r.fault else ""),
         f"  log: {r.mcap}",
     ]
+    if "path_model_P" in e:  # the IK methods on the same foot path over the same window (hil.service.path_energy)
+        t0, t1 = e["path_window_s"]
+        lines.insert(3, f"  path energy (model P, same foot path, t = {t0:.2f}..{t1:.2f} s of it): "
+                        f"{energy_line(e['path_model_P'])}")  # fmt: skip
     if r.timing:
         t = r.timing
         lines.insert(2, f"  compute p50 {t['compute_us']['p50']:.0f} us, p99 {t['compute_us']['p99']:.0f} us; "
