@@ -77,7 +77,8 @@ def warm_up(config: Any = None) -> WarmUp:
     from hil.service.config import Config
 
     base = config if config is not None else Config()
-    control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock")
+    # no energy-comparison job: it runs beside the service, and its kernels are not the cycle's
+    control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock", energy_comparison=False)
     estimator = replace(base.estimator, max_age_s=max(base.estimator.max_age_s, 3.5 / WARM_RATE_HZ))
     warm_config = replace(base, control=control, estimator=estimator)
     t0 = time.perf_counter()

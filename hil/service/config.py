@@ -64,6 +64,10 @@ class ControlSettings:
     trigger: str = "clock"
     stream_timeout: float = 0.5  # s without a streamed target before the foot decelerates and holds (stream mode)
     stream_speed: float = 0.5  # of the HDU speed and acceleration limits, for following streamed targets
+    # Score exact-closure EIKNN, the geometric constraint, DLS and the DP on the known path with hil evaluate's
+    # functions, in a child process started at load, and publish their energies on /energy (hil.service.path_energy).
+    # Off here, so that a configuration built in code (tests, tools) starts no process; the shipped file turns it on.
+    energy_comparison: bool = False
 
     @property
     def period(self) -> float:
@@ -227,7 +231,8 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
             "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
-            "stream_timeout": _positive(), "stream_speed": _number(0.01, 1.0)}
+            "stream_timeout": _positive(), "stream_speed": _number(0.01, 1.0),
+            "energy_comparison": _bool}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}
