@@ -136,12 +136,14 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
                  theta0: np.ndarray | None = None,
                  controller: Controller | None = None, late_wakes: Mapping[int, float] | None = None,
-                 overruns: Collection[int] = ()) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+                 overruns: Collection[int] = (),
+                 stop: threading.Event | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
     """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
     ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
     (re-arm it, say); None builds one here. ``late_wakes``: cycle index -> s that cycle wakes after its deadline (a
     loaded machine), the rig running on meanwhile; the cycle after it is on time again. ``overruns``: cycle indices
-    whose deadline passes without a cycle (the one before overran), as the real-time loop skips ahead."""
+    whose deadline passes without a cycle (the one before overran), as the real-time loop skips ahead. ``stop``: set
+    it to end the run early (after the cycle in progress)."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -163,6 +165,9 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     try:
         rig_t = 0.0
         for k in range(n):
+            if stop is not None and stop.is_set():
+                n = k
+                break
             deadline = k * T
             t = deadline + (late_wakes or {}).get(k, 0.0)
             # the rig runs at its own frame rate: advance it tick by tick up to the controller's time

@@ -8,9 +8,12 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import signal
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from hil.cli import UsageError
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
@@ -48,8 +51,8 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError(f"--seconds {args.seconds}: must be positive")
     if not 5 <= args.rate <= 5000:
         raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
-    if args.wait_arm and (args.no_telemetry or args.lockstep):
-        raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry or --lockstep")
+    if args.wait_arm and args.no_telemetry:
+        raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry")
     control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate)
     # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
     # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
@@ -81,7 +84,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds
         sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
-        if args.lockstep:
+        if args.lockstep and args.wait_arm:  # paced to the wall clock, commands from hil ctl (control.paced)
+            result = _paced(config, args.seconds, firmware, logger, telemetry)
+        elif args.lockstep:
             result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
         else:
             result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry,
@@ -94,6 +99,26 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(format_result(result))
     return 0 if result.fault is None else 1
+
+
+def _paced(config: Config, seconds: float, firmware: Any, logger: McapLogger,
+           telemetry: TelemetryPublisher | None) -> ClosedLoopResult:  # fmt: skip
+    from hil.service.closed_loop import build_controller
+    from hil.service.control.paced import PacedControl
+
+    assert telemetry is not None
+    controller = build_controller(config)
+    paced, stop = PacedControl(controller, telemetry), threading.Event()
+    handler = lambda *_: stop.set()  # noqa: E731 - SIGTERM/SIGINT end the run after the cycle in progress
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        result, _, _ = run_lockstep(config, seconds, firmware=firmware, logger=logger, telemetry=telemetry,
+                                    arm=False, on_cycle=paced, controller=controller, stop=stop)  # fmt: skip
+    finally:
+        paced.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return result
 
 
 def format_result(r: ClosedLoopResult) -> str:

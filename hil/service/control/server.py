@@ -15,11 +15,13 @@ A client's identity is what its request says (``client``) and, where Zenoh carri
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -56,9 +58,11 @@ class _Waiter:
 class ControlServer:
     """Queryables ``<prefix>/control/<command>`` on an open session; :meth:`boundary` from the cycle."""
 
-    def __init__(self, controller: Controller, key_prefix: str) -> None:
+    def __init__(self, controller: Controller, key_prefix: str,
+                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
         self.core = ControlCore(controller)
         self.prefix = key_prefix
+        self._clock = clock  # the cycle's clock, for a target's arrival (the simulated one in lockstep)
         self._queries: queue.SimpleQueue[zenoh.Query | None] = queue.SimpleQueue()
         self._inbox: queue.SimpleQueue[tuple[Command, _Waiter]] = queue.SimpleQueue()
         self._targets: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
@@ -88,7 +92,8 @@ class ControlServer:
             self._thread.join(timeout)
         for entity in (self._queryable, self._subscriber):
             if entity is not None:
-                entity.undeclare()
+                with contextlib.suppress(zenoh.ZError):  # the session closed first: its entities went with it
+                    entity.undeclare()
         self._queryable = self._subscriber = None
         while True:  # commands the cycle never took
             try:
@@ -98,7 +103,7 @@ class ControlServer:
             waiter.set(Outcome("status", False, "the service stopped", {"state": "stopping"}))
 
     def _on_target(self, sample: zenoh.Sample) -> None:
-        self._targets.put((time.monotonic(), sample.payload.to_bytes()))  # stamped on arrival; decoded by the cycle
+        self._targets.put((self._clock(), sample.payload.to_bytes()))  # stamped on arrival; decoded by the cycle
 
     # ---- cycle side --------------------------------------------------------------------------------------------
     def boundary(self, now: float) -> None:

@@ -1,0 +1,103 @@
+"""The lab workflow across processes: `hil demo --wait-arm` (rig and service) operated by `hil ctl` processes over
+Zenoh on loopback; the demo's MCAP read back. No sleeps: every wait polls with a deadline."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hil.service.mcap_log import read_log
+
+# 20 s of slow motion: still moving when the second load comes
+F_CSV = "t,x,y\n0,0.10,-0.65\n10,0.16,-0.65\n20,0.10,-0.65\n"
+G_CSV = "t,x,y\n0,0.16,-0.62\n4,0.10,-0.62\n"
+OUTSIDE_CSV = "t,x,y\n0,0.10,-0.65\n4,1.10,-0.65\n"  # 1.1 m forward: beyond the leg's reach
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ctl(endpoint: str, *args: str, wait: float = 3.0) -> tuple[int, dict[str, Any] | None, str]:
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "ctl", "--connect", endpoint, "--wait", str(wait),
+                           "--json", *args], capture_output=True, text=True, timeout=60)  # fmt: skip
+    reply = json.loads(proc.stdout) if proc.stdout.strip() else None
+    return proc.returncode, reply, proc.stderr
+
+
+def poll_status(endpoint: str, until: Any, timeout: float, demo: subprocess.Popen[str]) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    last: Any = None
+    while time.monotonic() < deadline:
+        assert demo.poll() is None, f"the demo ended early: {demo.communicate()}"
+        rc, reply, err = ctl(endpoint, "status", wait=1.0)
+        last = (rc, reply, err)
+        if rc == 0 and reply is not None and until(reply["status"]):
+            return reply["status"]
+    raise AssertionError(f"status never matched within {timeout} s; last: {last}")
+
+
+def test_lab_workflow_wait_arm_load_arm_refusals_disarm_and_the_log(tmp_path: Path) -> None:
+    for name, text in (("F", F_CSV), ("G", G_CSV), ("outside", OUTSIDE_CSV)):
+        (tmp_path / f"{name}.csv").write_text(text)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    # on the simulated clock, paced to the wall clock: the machine's load cannot starve the rig (the real-time loop
+    # with hil ctl: tests/test_control_access.py, and the VM rig scenario)
+    demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds", "45",
+                             "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        status = poll_status(endpoint, lambda s: s["state"] == "inactive", 60, demo)
+        assert status["armed_by"] is None and status["mode"] == "trajectory"
+
+        rc, reply, err = ctl(endpoint, "load", str(tmp_path / "F.csv"))
+        assert rc == 0 and reply["ok"] and reply["status"]["trajectory"] == "F", (rc, reply, err)
+        assert poll_status(endpoint, lambda s: True, 10, demo)["trajectory"] == "F"
+
+        rc, reply, err = ctl(endpoint, "arm")
+        assert rc == 0 and reply["state"] == "active", (rc, reply, err)
+        status = poll_status(endpoint, lambda s: s["state"] == "active", 5, demo)
+        assert "hil ctl" in status["armed_by"]
+
+        rc, reply, err = ctl(endpoint, "load", str(tmp_path / "G.csv"))  # while moving
+        assert rc == 1 and not reply["ok"] and "moving" in reply["reason"], (rc, reply, err)
+        assert len(err.strip().splitlines()) == 1 and "moving" in err
+
+        rc, reply, err = ctl(endpoint, "load", str(tmp_path / "outside.csv"))
+        assert rc != 0 and not reply["ok"] and "workspace" in reply["reason"], (rc, reply, err)
+        status = poll_status(endpoint, lambda s: True, 10, demo)
+        assert status["state"] == "active" and status["trajectory"] == "F"  # unchanged
+
+        rc, reply, err = ctl(endpoint, "disarm")
+        assert rc == 0 and reply["state"] == "inactive" and reply["status"]["armed_by"] is None, (rc, reply, err)
+        demo.send_signal(signal.SIGINT)  # ends the run as its --seconds would
+        out, err = demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.communicate()
+    assert demo.returncode == 0, (out, err)
+    (log,) = sorted((tmp_path / "logs").glob("*.mcap"))
+    commands = [r for _, r in read_log(log)["/events"] if r.get("kind") == "command"]
+    assert [(r["command"], r["ok"]) for r in commands] == [
+        ("load", True), ("arm", True), ("load", False), ("load", False), ("disarm", True)]
+    assert all("hil ctl" in r["client"] for r in commands)
+    assert "moving" in commands[2]["reason"] and "workspace" in commands[3]["reason"]
+
+
+def test_no_service_at_the_endpoint_is_exit_2_within_a_few_seconds() -> None:
+    start = time.monotonic()
+    rc, reply, err = ctl(f"tcp/127.0.0.1:{free_port()}", "status")
+    assert rc == 2 and reply is None and "no Zenoh peer" in err
+    assert time.monotonic() - start < 15  # --wait 3 s plus the interpreter's start
+    rc, _, err = ctl("nonsense", "arm")
+    assert rc == 2 and "endpoint" in err
