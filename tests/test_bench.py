@@ -104,3 +104,13 @@ def test_the_feedback_trigger_is_reported_beside_the_clock() -> None:
     assert "Cycle started by the feedback frame" in text
     assert "| 100 | clock | 100.0 |" in text
     assert "| 100 | feedback | 100.0 | 0.000 | 50.0 / 80.0 | 100.0 | 95.0 | active | 2.00× |" in text
+
+
+def test_hil_bench_keeps_the_sections_other_benchmarks_wrote(tmp_path) -> None:
+    from hil.bench.report import KEPT, kept_sections
+
+    page = tmp_path / "BENCHMARKS.md"
+    assert kept_sections(page) == ""  # no file yet
+    page.write_text(f"# Benchmarks\n\nold figures\n\n{KEPT}\n\n## Streamed targets\n\nfigures\n")
+    kept = kept_sections(page)
+    assert kept.startswith(f"\n{KEPT}") and "## Streamed targets" in kept and "old figures" not in kept

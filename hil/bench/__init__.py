@@ -20,7 +20,7 @@ from typing import Any
 from hil.bench.anchors import can_budget
 from hil.bench.components import measure_components
 from hil.bench.loop import NamespaceError, max_rate, measure_rates
-from hil.bench.report import AIM, feedback_pairs, machine, markdown, verdict
+from hil.bench.report import AIM, feedback_pairs, kept_sections, machine, markdown, verdict
 from hil.cli import UsageError
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
@@ -110,7 +110,7 @@ def main(args: argparse.Namespace) -> int:
     result = run(args.quick, tuple(args.rates), args.seconds, not args.no_loop)
     command = "hil bench" + (" --quick" if args.quick else "")
     if not args.no_write:
-        args.output.write_text(markdown(result, command, result["closing_note"]))
+        args.output.write_text(markdown(result, command, result["closing_note"]) + kept_sections(args.output))
         print(f"hil bench: wrote {args.output}", file=sys.stderr)
     if args.json:
         print(json.dumps(result, default=str))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,6 +90,19 @@ def _feedback_section(result: dict[str, Any]) -> list[str]:
                          f"{_f(e.get('triggered_pct', 0.0))} | {e['state']}"
                          f"{' (' + e['fault'] + ')' if e['fault'] else ''} | {ratio} |")  # fmt: skip
     return [*lines, ""]
+
+
+KEPT = "<!-- written by other benchmarks (each names its command); hil bench keeps what follows -->"
+
+
+def kept_sections(path: Path) -> str:
+    """What follows the KEPT marker in the current file (other benchmarks' sections), to write back after ours."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return ""
+    at = text.find(KEPT)
+    return "" if at < 0 else "\n" + text[at:]
 
 
 def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:

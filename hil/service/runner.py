@@ -334,6 +334,8 @@ class Service:
         out = self.controller.step(now, frames, deadline)
         if self._send(out.frames):
             self._bus_ok()
+        if self.control is not None:
+            self.control.sent(time.monotonic())  # streamed target in → command out
         self._track_fault(out.state)
         if newest is not None:
             self.timing.latency_us.append((time.monotonic() - newest) * 1e6)

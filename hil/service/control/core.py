@@ -22,6 +22,7 @@ lifecycle granted, ``fault`` with its reason when it did not).
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -95,6 +96,8 @@ class ControlCore:
     pending: list[_Pending] = field(default_factory=list)
     counters: StreamCounters = field(default_factory=StreamCounters)
     applied_target: float | None = None  # arrival time of the latest target the stream took (for the benchmark)
+    latencies_us: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=100_000))
+    _taken: list[float] = field(default_factory=list)  # arrivals of the targets taken at this boundary
     _rejection_noted: float = -float("inf")
     _rejected_since_note: int = 0
     _stream_solver: EiknnSolver | None = None
@@ -227,6 +230,7 @@ class ControlCore:
                 why = stream.offer(target.x, target.y, target.t, target.arrival)
                 if not why:
                     self.applied_target = target.arrival
+                    self._taken.append(target.arrival)
                     if resumed:
                         self._note(now, "info", f"stream resumed: target ({target.x:.4f}, {target.y:.4f}) m")
             if why:
@@ -238,6 +242,12 @@ class ControlCore:
         if stream is not None and stream.tick(now):
             self._note(now, "info", f"stream silent for more than {stream.timeout:g} s: decelerating to hold at "
                                     f"({stream.pos[0]:.4f}, {stream.pos[1]:.4f}) m")  # fmt: skip
+
+    def sent(self, t: float) -> None:
+        """The cycle's command is on the bus at ``t`` (same clock as the arrivals): the targets it took have their
+        target-in → command-out latency."""
+        self.latencies_us.extend((t - arrival) * 1e6 for arrival in self._taken)
+        self._taken.clear()
 
     def _note(self, now: float, kind: str, text: str) -> None:
         c = self.controller
@@ -291,6 +301,10 @@ class ControlCore:
         if stream is not None:
             out.update(silent=stream.silent, foot=stream.pos.tolist(),
                        target=None if stream.target is None else stream.target.tolist())
+        if self.latencies_us:
+            a = np.asarray(self.latencies_us)
+            out["latency_us"] = {"n": len(a), "p50": float(np.percentile(a, 50)),
+                                 "p99": float(np.percentile(a, 99)), "max": float(a.max())}  # fmt: skip
         return out
 
     @staticmethod

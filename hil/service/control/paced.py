@@ -36,6 +36,7 @@ class PacedControl:
         if ahead > 0:
             time.sleep(ahead)  # pacing to the wall clock, not a wait for an event
         self._now = t
+        self.server.sent(t)  # the cycle just run took the targets of the last boundary (simulated clock)
         self.server.boundary(t)
 
     def stop(self) -> None:

@@ -102,6 +102,10 @@ class ControlServer:
                 break
             waiter.set(Outcome("status", False, "the service stopped", {"state": "stopping"}))
 
+    def sent(self, t: float) -> None:
+        """The runner has put this cycle's command on the bus (for the target-in → command-out latency)."""
+        self.core.sent(t)
+
     def _on_target(self, sample: zenoh.Sample) -> None:
         self._targets.put((self._clock(), sample.payload.to_bytes()))  # stamped on arrival; decoded by the cycle
 
