@@ -61,6 +61,7 @@ def test_quick_without_loop_gives_the_json_and_the_markdown(tmp_path, capsys) ->
         assert part in result["components"]
     text = out.read_text()
     assert "hil bench --quick" in text and "ros2_control" in text and "8,696" in text and "Not measured" in text
+    assert result["components"]["dp"]["planner_gait_cyclic_s_per_s"] > 0.0 and "DP planner" in text
 
 
 def test_markdown_and_note_with_a_loop_that_misses_the_aim() -> None:

@@ -12,6 +12,7 @@ from hil.offline.evaluate import EvaluateSettings, run_method, score
 from hil.service import schemas
 from hil.service.path_energy import (
     PATH_METHODS,
+    PLANNER_METHOD,
     PathEnergy,
     PathEnergyJob,
     energy_line,
@@ -79,7 +80,7 @@ def test_the_job_reports_a_failure_instead_of_raising() -> None:
 
 def test_schema_lists_the_methods_and_the_line_reads_as_the_issue_asks() -> None:
     props = schemas.CHANNELS["/energy"]["properties"]["path_model_P"]["properties"]
-    assert tuple(props) == PATH_METHODS
+    assert tuple(props) == (*PATH_METHODS, PLANNER_METHOD)
     line = energy_line({"eiknn_exact": 7.9, "geometric": 10.0, "dls": 8.5, "dp": 7.8})
     assert line == "EIKNN 7.90 J; geometric 10.00 J (-21 %), DLS 8.50 J (-7 %), DP 7.80 J (+1 %)"
     assert "DLS outside the limits" in energy_line({"eiknn_exact": 7.9, "dls": None})

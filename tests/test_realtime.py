@@ -61,6 +61,7 @@ def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
     # measured: +0.11 % in lockstep, -2.5 to -4.2 % in real time, over the tracked window
     assert abs(energy["accounted_model_P"] - energy["ground_truth"]) <= 0.10 * energy["ground_truth"], energy
     assert is_finished(Path(result["mcap"]))
+    assert result["planner"]["kind"] == "network"  # the default; control.planner = "dp": tests/test_planner.py
     check_path_energy(energy, Path(result["mcap"]))
 
 

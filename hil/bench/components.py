@@ -29,9 +29,10 @@ def _inference() -> dict[str, Any]:
 
 
 def _dp(quick: bool) -> dict[str, Any]:
-    from hil.dp.bench import measure
+    from hil.dp.bench import measure, measure_planner
 
-    return measure(sizes=(256,) if quick else (256, 1024, 2048), repeats=1 if quick else 2)
+    planner = measure_planner(n_theta=256 if quick else 1024, repeats=1 if quick else 2)
+    return {**measure(sizes=(256,) if quick else (256, 1024, 2048), repeats=1 if quick else 2), **planner}
 
 
 def _plant(quick: bool) -> dict[str, Any]:

@@ -172,6 +172,10 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
         sizes = [k.split("_")[2] for k in dp if k.startswith("n_theta_") and k.endswith("_s") and "cpu" not in k]
         lines.append("| DP per 2 s trajectory (N = 125) | " + ", ".join(
             f"N_θ {n}: {_f(dp[f'n_theta_{n}_s'], 3)} s" for n in sizes) + f" ({dp['threads']:g} threads) | — |")
+        if "planner_line_s_per_s" in dp:
+            line, gait = _f(dp["planner_line_s_per_s"], 3), _f(dp["planner_gait_cyclic_s_per_s"], 3)
+            lines.append(f"| DP planner (`control.planner = \"dp\"`), planning time per second of path | S1T1 line "
+                         f"{line} s, gait (cyclic) {gait} s | — |")  # fmt: skip
     if "not_measured" not in plant:
         lines.append(f"| plant real-time factor | plant {_f(plant['plant_realtime_factor'])}×, whole rig "
                      f"{_f(plant['rig_realtime_factor'])}× ({plant['rig_us_per_1ms_period']:.0f} µs per 1 ms) | "

@@ -6,6 +6,8 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
 - ``eiknn_exact``: the network picks θ1, IK case 1 completes θ2, θ3 (foot exact; θ1 clamped into the band).
 - ``dp``: the lattice DP (MODEL.md §3.2) on nodes spaced :data:`DP_NODE_SPACING`, θ1 expanded between nodes by
   PCHIP (continuous θ̇1, no overshoot; linear interpolation would put a 1/dt acceleration spike at every node).
+- ``dp_planner``: what the service runs with ``control.planner = "dp"`` (:mod:`hil.dp.planner`): that DP's θ1
+  followed through exact closure (HDU speed projection, band clamp, IK case 1), as the network's output is.
 - ``geometric``, ``dls`` (open loop), ``dls_clik`` (K = 10 s⁻¹), ``gradient_projection`` (null-space GPM, the
   true method of that name; MODEL.md §2.5 (d)). The rate laws integrate RK4 at 1 ms and are read at the samples.
   They start from the geometric pose when it is within limits, else from the band-midpoint pose (random paths
@@ -31,6 +33,7 @@ from hil.baselines.dls import CLIK_GAIN, dls
 from hil.baselines.geometric import geometric, geometric_ik
 from hil.baselines.gradient import null_space_projection
 from hil.dp.lattice import LatticeSettings, interpolate_hip, solve_nodes
+from hil.dp.planner import PlanError, follow_plan
 from hil.eiknn import Eiknn, EiknnSolver
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
@@ -41,7 +44,8 @@ from hil.trajectory.reference import hip_band_midpoint
 
 Array = NDArray[np.float64]
 
-METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "dp", "geometric", "dls", "dls_clik", "gradient_projection")
+METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "dp", "dp_planner", "geometric", "dls", "dls_clik",
+                             "gradient_projection")
 DP_NODE_SPACING = 2.0 / 124  # s: MODEL.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (MODEL.md §2.5)
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
@@ -181,6 +185,13 @@ def run_method(
         return _eiknn(foot, net, "network" if method == "eiknn" else "exact", leg)
     if method == "dp":
         return _dp(foot, settings, leg)
+    if method == "dp_planner":  # the service's planner (control.planner = "dp"): the DP's θ1 through exact closure
+        try:
+            theta, plan, solution = follow_plan(foot, settings.n_theta, settings.node_spacing, leg)
+        except PlanError as exc:
+            return np.full((len(foot), 3), np.nan), str(exc), {}
+        return theta, "", {"plan_s": plan.seconds, "plan_s_per_s": plan.seconds_per_second,
+                           "clamped_samples": int(solution.clamped.sum())}  # fmt: skip
     if method == "geometric":
         return geometric(foot, leg).theta, "", {}
     if method == "dls":
@@ -281,7 +292,7 @@ def comparison(evaluation: Evaluation) -> dict[str, float | None]:
         return run.score.energy_J["model_P"]
 
     out: dict[str, float | None] = {}
-    for a in ("eiknn_exact", "dp"):
+    for a in ("eiknn_exact", "dp", "dp_planner"):
         for b in ("dp", "geometric", "dls", "dls_clik", "gradient_projection"):
             if a != b and a in evaluation.runs and b in evaluation.runs:
                 out[f"{a}_vs_{b}_pct"] = _saving(energy(a, False), energy(b))

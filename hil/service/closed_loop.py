@@ -22,13 +22,14 @@ from firmware_sim.faults import FaultSchedule
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import run as run_rig_realtime
+from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
 from hil.service.mcap_log import McapLogger
-from hil.service.path_energy import PathEnergyJob
+from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
@@ -41,11 +42,17 @@ PATH_WAIT_S = 300.0  # s the result waits at most for the methods' energy on the
 def build_controller(config: Config, leg: Leg = LEG) -> Controller:
     """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
     net = load_model(config.model.path, leg)
-    solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
     source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
-    controller = Controller(config, solver, source, leg)
+    if config.control.planner == "dp":  # the DP's θ1 over the whole path, planned now (PlanError: a ValueError)
+        plan = plan_hip(service_path(source.trajectory, source.loop), sample_times(source), cyclic=source.loop,
+                        leg=leg)  # fmt: skip
+        solver = PlannedSolver(plan, source.loop, leg, period=config.control.period)
+    else:
+        solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
+    controller = Controller(config, solver, source, leg)  # type: ignore[arg-type]
     if config.control.energy_comparison:
-        controller.path_energy = PathEnergyJob(source, net, leg)
+        planner = (PLANNER_METHOD,) if config.control.planner == "dp" else ()
+        controller.path_energy = PathEnergyJob(source, net, PATH_METHODS + planner, leg)
     return controller
 
 

@@ -66,6 +66,9 @@ class ControlSettings:
     # functions, in a child process started at load, and publish their energies on /energy (hil.service.path_energy).
     # Off here, so that a configuration built in code (tests, tools) starts no process; the shipped file turns it on.
     energy_comparison: bool = False
+    # Who picks the hip angle θ1: "network" (EIKNN, the default) or "dp": the lattice DP plans it over the whole
+    # known path at load and the cycle follows the plan through the same exact closure (hil.dp.planner)
+    planner: str = "network"
 
     @property
     def period(self) -> float:
@@ -229,7 +232,7 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
             "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
-            "energy_comparison": _bool}
+            "energy_comparison": _bool, "planner": _choice("network", "dp")}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}
@@ -242,6 +245,7 @@ _TRAJECTORY_KIND = {
     "random": {"seed": _number(0, None, integer=True), "duration": _positive()},
     "file": {"path": _Path},
 }
+KNOWN_PATHS = tuple(_TRAJECTORY_KIND)  # kinds whose whole path is known at load (the DP planner needs it)
 _MODEL = {"path": _Path}
 _LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True), "max_loss_s": _positive(),
             "rotate_bytes": _positive(integer=True), "rotate_seconds": _positive(),
@@ -352,6 +356,10 @@ def _check_together(c: Config) -> None:
         raise ConfigError(f"estimator.max_age_s = {c.estimator.max_age_s:g} is shorter than one control period "
                           f"({period:g} s at control.rate_hz = {c.control.rate_hz:g}): every estimate would be "
                           f"stale; use at least {2 * period:g}")
+    if c.control.planner == "dp" and c.trajectory.kind not in KNOWN_PATHS:
+        raise ConfigError(f'control.planner = "dp" with trajectory.kind = "{c.trajectory.kind}": the DP plans the '
+                          f"whole path at load, and this trajectory is not known in advance; use planner = "
+                          f'"network" (kinds with a known path: {", ".join(KNOWN_PATHS)})')
     if c.bus.interface == "udp_multicast" and not str(c.bus.channel).startswith("239."):
         raise ConfigError(f"bus.channel = {c.bus.channel!r}: with udp_multicast use an administratively scoped IPv4 "
                           f'group such as "239.74.163.2" and run inside a private network namespace')

@@ -170,6 +170,7 @@ class Controller:
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
+        self._cue = getattr(solver, "cue", None)  # a planner's (hil.dp.planner): the sample its next step is for
         # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
         # there), "track"
         self.phase = "hold"
@@ -389,6 +390,8 @@ class Controller:
         self.phase = "track"
         k = round((now - self._motion_t0) / T)
         X_k, X_next = traj.at(k), traj.at(k + 1)
+        if self._cue is not None:
+            self._cue(k + 1)
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1])
         self.clamped_cycles += clamped
         x_next = hdu_displacement(theta, self.leg)

@@ -11,10 +11,13 @@ import json
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from hil.cli import UsageError
+from hil.dp.planner import PlanError, PlannedSolver
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.path_energy import energy_line
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
@@ -36,6 +39,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     parser.add_argument("--lockstep", action="store_true", help="simulated time instead of real time (deterministic)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text summary")
+    parser.add_argument("--planner", choices=("network", "dp"), default=None,
+                        help="who picks the hip angle: the network (default) or the DP planned over the known path")
 
 
 def demo_config(args: argparse.Namespace) -> Config:
@@ -47,7 +52,7 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError(f"--seconds {args.seconds}: must be positive")
     if not 5 <= args.rate <= 5000:
         raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
-    control = replace(config.control, arm=True, rate_hz=args.rate)
+    control = replace(config.control, arm=True, rate_hz=args.rate, planner=args.planner or config.control.planner)
     # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
     # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
     # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
@@ -79,20 +84,34 @@ def main(args: argparse.Namespace) -> int:
         gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds
         sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
         if args.lockstep:
-            result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+            result, ctl, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
         else:
-            result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
+            result, ctl, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger, telemetry=telemetry)
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1
+    except PlanError as exc:
+        raise UsageError(str(exc)) from None
+    planner = planner_summary(ctl)
     if args.json:
-        print(json.dumps(result.as_dict(), default=str))
+        print(json.dumps({**result.as_dict(), "planner": planner}, default=str))
     else:
-        print(format_result(result))
+        print(format_result(result, planner))
     return 0 if result.fault is None else 1
 
 
-def format_result(r: ClosedLoopResult) -> str:
+def planner_summary(controller: Controller) -> dict[str, Any]:
+    """Who picked the hip angle, and for the DP planner what planning the path cost."""
+    solver = controller.solver
+    if not isinstance(solver, PlannedSolver):
+        return {"kind": "network", "mode": controller.config.control.mode}
+    plan = solver.plan
+    return {"kind": "dp", "plan_s": plan.seconds, "path_s": float(plan.t[-1] - plan.t[0]),
+            "plan_s_per_s": plan.seconds_per_second, "cyclic": plan.cyclic, "n_theta": plan.n_theta,
+            "n_nodes": plan.n_nodes, "node_cost_J": plan.cost_J}  # fmt: skip
+
+
+def format_result(r: ClosedLoopResult, planner: dict[str, Any] | None = None) -> str:
     e = r.energy_J
     acc, truth = e["accounted_model_P"], e["ground_truth"]
     diff = 100.0 * (acc - truth) / truth if truth else float("nan")
@@ -110,11 +129,16 @@ def format_result(r: ClosedLoopResult) -> str:
     ]
     if "path_model_P" in e:  # the IK methods on the same foot path over the same window (hil.service.path_energy)
         t0, t1 = e["path_window_s"]
+        ours = "dp_planner" if "dp_planner" in e["path_model_P"] else "eiknn_exact"
         lines.insert(3, f"  path energy (model P, same foot path, t = {t0:.2f}..{t1:.2f} s of it): "
-                        f"{energy_line(e['path_model_P'])}")  # fmt: skip
+                        f"{energy_line(e['path_model_P'], ours)}")  # fmt: skip
     if r.timing:
         t = r.timing
         lines.insert(2, f"  compute p50 {t['compute_us']['p50']:.0f} us, p99 {t['compute_us']['p99']:.0f} us; "
                         f"frame-in -> command-out p50 {t['latency_us']['p50']:.0f} us, "
                         f"p99 {t['latency_us']['p99']:.0f} us")  # fmt: skip
+    if planner is not None and planner["kind"] == "dp":
+        lines.insert(1, f"  planner: DP over the known path ({'cyclic, ' if planner['cyclic'] else ''}"
+                        f"{planner['path_s']:.2f} s of path planned in {planner['plan_s']:.2f} s), "
+                        "followed through exact closure")  # fmt: skip
     return "\n".join(lines)

@@ -32,8 +32,11 @@ from hil.trajectory.foot import FootTrajectory
 
 Array = NDArray[np.float64]
 
-# the methods compared on the service's path: the key in /energy and `hil demo --json` is the evaluate method name
+# the methods compared on the service's path: the key in /energy and `hil demo --json` is the evaluate method name;
+# with control.planner = "dp" the planner's own ("dp_planner") joins them
 PATH_METHODS: tuple[str, ...] = ("eiknn_exact", "geometric", "dls", "dp")
+PLANNER_METHOD = "dp_planner"
+_LABELS = {"eiknn_exact": "EIKNN", "dp_planner": "DP planner", "geometric": "geometric", "dls": "DLS", "dp": "DP"}
 
 
 def service_path(trajectory: FootTrajectory, loop: bool, dt: float = RATE_DT) -> FootTrajectory:
@@ -113,10 +116,10 @@ def path_energy(source: TrajectorySource, net: Eiknn, settings: EvaluateSettings
                       time.perf_counter() - started)
 
 
-def _work(send: Connection, source: TrajectorySource, net: Eiknn, leg: Leg) -> None:
+def _work(send: Connection, source: TrajectorySource, net: Eiknn, methods: tuple[str, ...], leg: Leg) -> None:
     os.nice(10)  # below the service: on a busy machine the cycle gets the cores first
     try:
-        send.send(("ok", path_energy(source, net, leg=leg)))
+        send.send(("ok", path_energy(source, net, EvaluateSettings(methods=methods), leg)))
     except Exception as exc:  # any failure goes to the parent, which carries on without the comparison
         send.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
@@ -127,11 +130,12 @@ class PathEnergyJob:
     """:func:`path_energy` in a child process (spawned: no threads of the parent are copied). :meth:`get` never
     blocks; :meth:`wait` does. A failure is kept in ``error`` (the service runs on without the comparison)."""
 
-    def __init__(self, source: TrajectorySource, net: Eiknn, leg: Leg = LEG) -> None:
+    def __init__(self, source: TrajectorySource, net: Eiknn, methods: tuple[str, ...] = PATH_METHODS,
+                 leg: Leg = LEG) -> None:  # fmt: skip
         context = multiprocessing.get_context("spawn")
         self._recv, send = context.Pipe(duplex=False)
-        self._process = context.Process(target=_work, args=(send, source, net, leg), name="hil-path-energy",
-                                        daemon=True)  # fmt: skip
+        self._process = context.Process(target=_work, args=(send, source, net, methods, leg),
+                                        name="hil-path-energy", daemon=True)  # fmt: skip
         self._process.start()
         send.close()
         self.result: PathEnergy | None = None
@@ -167,20 +171,20 @@ class PathEnergyJob:
         self._recv.close()
 
 
-def energy_line(path_J: dict[str, Any]) -> str:
-    """``EIKNN 7.9 J; geometric 10.0 J (-21 %), ...``: EIKNN's energy and how much less (−) it spends than each."""
-    names = {"geometric": "geometric", "dls": "DLS", "dp": "DP"}
-    ours = path_J.get("eiknn_exact")
-    head = "EIKNN " + ("outside the limits" if ours is None else f"{ours:.2f} J")
+def energy_line(path_J: dict[str, Any], ours: str = "eiknn_exact") -> str:
+    """``EIKNN 7.9 J; geometric 10.0 J (-21 %), ...``: what the service's method (``ours``) spends on the path, and
+    how much less (−) or more than each other method there."""
+    mine = path_J.get(ours)
+    head = f"{_LABELS[ours]} " + ("outside the limits" if mine is None else f"{mine:.2f} J")
     parts = []
-    for method, label in names.items():
-        if method not in path_J:
+    for method, label in _LABELS.items():
+        if method == ours or method not in path_J:
             continue
         value = path_J[method]
         if value is None:
             parts.append(f"{label} outside the limits")
-        elif ours is None or value == 0.0:
+        elif mine is None or value == 0.0:
             parts.append(f"{label} {value:.2f} J")
         else:
-            parts.append(f"{label} {value:.2f} J ({100.0 * (ours - value) / value:+.0f} %)")
+            parts.append(f"{label} {value:.2f} J ({100.0 * (mine - value) / value:+.0f} %)")
     return head + ("; " + ", ".join(parts) if parts else "")

@@ -74,11 +74,12 @@ CHANNELS: dict[str, dict[str, Any]] = {
         "e_hyd_meas": _per_hdu("cumulative hydraulic energy from measured pressures since start", "J"),
         "path_model_P": {"type": "object", "properties": {
             m: {"type": ["number", "null"], "description": f"{m} [J]; null where it leaves the limits"}
-            for m in ("eiknn_exact", "geometric", "dls", "dp")},
+            for m in ("eiknn_exact", "geometric", "dls", "dp", "dp_planner")},
             "description": "while tracking a known path: the model-P energy [J] that exact-closure EIKNN, the "
                            "geometric constraint, DLS and the lattice DP spend on the same foot path from the start "
                            "of the motion to this cycle's sample (computed at load with hil evaluate's functions; "
-                           "null where a method leaves the limits); absent otherwise"},
+                           "null where a method leaves the limits), and dp_planner's with control.planner = \"dp\"; "
+                           "absent otherwise"},
         "path_t": {"type": "number", "description": "time along the path of this cycle's sample [s], since the "
                                                     "motion started (with path_model_P)"},
     }, ["p_valve", "p_pipe", "p_fric", "p_hyd_meas", "e_valve", "e_pipe", "e_fric", "e_hyd_meas"]),
