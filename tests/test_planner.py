@@ -17,6 +17,7 @@ from hil.dp.planner import PlannedSolver, plan_hip
 from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config, ConfigError, parse_config
+from hil.service.config import _check_together as check_together
 from hil.service.path_energy import sample_times, service_path
 from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, swing_gait
@@ -65,6 +66,14 @@ def test_the_planner_setting_is_checked() -> None:
     with pytest.raises(ConfigError, match=r'control.planner.*"network", "dp"'):
         parse_config({"control": {"planner": "astar"}})
     assert parse_config({"control": {"planner": "dp"}}).control.planner == "dp"
+
+
+def test_a_trajectory_without_a_known_path_cannot_be_planned() -> None:
+    base = Config()
+    streamed = replace(base, control=replace(base.control, planner="dp"),
+                       trajectory=replace(base.trajectory, kind="stream"))  # a kind whose path arrives as it runs
+    with pytest.raises(ConfigError, match=r'planner = "dp".*not known in advance.*"network"'):
+        check_together(streamed)
 
 
 def test_a_path_the_dp_cannot_plan_is_refused_with_the_reason(tmp_path: Path) -> None:

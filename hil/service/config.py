@@ -245,7 +245,8 @@ _TRAJECTORY_KIND = {
     "random": {"seed": _number(0, None, integer=True), "duration": _positive()},
     "file": {"path": _Path},
 }
-KNOWN_PATHS = tuple(_TRAJECTORY_KIND)  # kinds whose whole path is known at load (the DP planner needs it)
+# kinds whose whole path is known at load (the DP planner needs it); a new kind is refused until it is listed here
+KNOWN_PATHS = ("table8", "gait", "random", "file")
 _MODEL = {"path": _Path}
 _LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True), "max_loss_s": _positive(),
             "rotate_bytes": _positive(integer=True), "rotate_seconds": _positive(),
