@@ -441,7 +441,7 @@ class Controller:
         job = self.path_energy
         if job is None or self.phase != "track":
             return {}
-        table = job.result if job.result is not None else job.get()
+        table = job.get()
         if table is None:
             return {}
         k = self.tracked_sample

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -67,14 +68,21 @@ class PathEnergy:
     seconds: float  # wall time of the computation at load
 
     def __post_init__(self) -> None:
-        # plain floats: a lookup in the cycle is then a few list indexings, no numpy scalars
-        lists = {m: None if c is None else c.tolist() for m, c in self.cumulative.items()}
-        object.__setattr__(self, "_lists", lists)
+        object.__setattr__(self, "_lists", None)
+
+    def prepare(self) -> PathEnergy:
+        """Turn the arrays into lists of floats once, off the cycle (the job's reader thread does it): a lookup is
+        then a few list indexings (about 3 µs for four methods against 6-13 µs on numpy arrays), and the table still
+        crosses from the child as compact arrays."""
+        if self._lists is None:  # type: ignore[has-type]
+            lists = {m: None if c is None else c.tolist() for m, c in self.cumulative.items()}
+            object.__setattr__(self, "_lists", lists)
+        return self
 
     def at(self, k: int) -> dict[str, float | None]:
         """Energy (J) each method spends from the start of the motion to control sample k."""
         passes, r = divmod(max(k, 0), self.n_pass) if self.looped else (0, min(max(k, 0), self.n_pass))
-        lists: dict[str, list[float] | None] = self._lists  # type: ignore[attr-defined]
+        lists: dict[str, list[float] | None] = self.prepare()._lists  # type: ignore[attr-defined]
         return {m: None if c is None else passes * c[-1] + c[r] for m, c in lists.items()}
 
 
@@ -127,8 +135,10 @@ def _work(send: Connection, source: TrajectorySource, net: Eiknn, methods: tuple
 
 
 class PathEnergyJob:
-    """:func:`path_energy` in a child process (spawned: no threads of the parent are copied). :meth:`get` never
-    blocks; :meth:`wait` does. A failure is kept in ``error`` (the service runs on without the comparison)."""
+    """:func:`path_energy` in a child process (spawned: no threads of the parent are copied), its result taken in by
+    a reader thread that waits on the pipe with the interpreter lock released. :meth:`get` is an attribute read (the
+    cycle calls it); :meth:`wait` blocks. A failure is kept in ``error`` (the service runs on without the
+    comparison)."""
 
     def __init__(self, source: TrajectorySource, net: Eiknn, methods: tuple[str, ...] = PATH_METHODS,
                  leg: Leg = LEG) -> None:  # fmt: skip
@@ -136,31 +146,34 @@ class PathEnergyJob:
         self._recv, send = context.Pipe(duplex=False)
         self._process = context.Process(target=_work, args=(send, source, net, methods, leg),
                                         name="hil-path-energy", daemon=True)  # fmt: skip
-        self._process.start()
-        send.close()
         self.result: PathEnergy | None = None
         self.error: str | None = None
+        self._done = threading.Event()
+        self._process.start()
+        send.close()
+        self._reader = threading.Thread(target=self._read, name="hil-path-energy-reader", daemon=True)
+        self._reader.start()
 
-    def _take(self) -> None:
+    def _read(self) -> None:
         try:
             kind, value = self._recv.recv()
         except (EOFError, OSError):
             kind, value = "error", "the path-energy process ended without a result"
+        finally:
+            self._recv.close()
         if kind == "ok":
-            self.result = value
+            self.result = value.prepare()
         else:
             self.error = value
-        self.close()
+        self._done.set()
+        self._process.join(5.0)
 
     def get(self) -> PathEnergy | None:
-        """The result if it has arrived (a poll of the pipe until it has), else None."""
-        if self.result is None and self.error is None and self._recv.poll():
-            self._take()
+        """The result if it has arrived, else None (never blocks)."""
         return self.result
 
     def wait(self, timeout: float | None = None) -> PathEnergy | None:
-        if self.result is None and self.error is None and self._recv.poll(timeout):
-            self._take()
+        self._done.wait(timeout)
         return self.result
 
     def close(self) -> None:
@@ -168,7 +181,7 @@ class PathEnergyJob:
         if self._process.is_alive():
             self._process.terminate()
         self._process.join(5.0)
-        self._recv.close()
+        self._reader.join(5.0)
 
 
 def energy_line(path_J: dict[str, Any], ours: str = "eiknn_exact") -> str:
