@@ -4,6 +4,7 @@ promises, and a path the DP cannot plan is refused with the reason."""
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 from dataclasses import replace
@@ -18,6 +19,7 @@ from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config, ConfigError, parse_config
 from hil.service.config import _check_together as check_together
+from hil.service.demo import configure, demo_config
 from hil.service.path_energy import sample_times, service_path
 from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, swing_gait
@@ -86,3 +88,12 @@ def test_a_path_the_dp_cannot_plan_is_refused_with_the_reason(tmp_path: Path) ->
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "DP planner" in proc.stderr and "no feasible hip angle" in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
+
+
+def test_the_demo_takes_the_planner_from_its_flag() -> None:
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    assert demo_config(parser.parse_args(["--planner", "dp"])).control.planner == "dp"
+    assert demo_config(parser.parse_args([])).control.planner == "network"  # the shipped file's
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--planner", "astar"])
