@@ -77,8 +77,10 @@ def warm_up(config: Any = None) -> WarmUp:
     from hil.service.config import Config
 
     base = config if config is not None else Config()
-    # no energy-comparison job: it runs beside the service, and its kernels are not the cycle's
-    control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock", energy_comparison=False)
+    # no energy-comparison job and no DP plan: both run once at load, beside the cycle, not in it; the planned
+    # hip angle is followed through the same exact-closure kernels as the network's
+    control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock", energy_comparison=False,
+                      planner="network")  # fmt: skip
     estimator = replace(base.estimator, max_age_s=max(base.estimator.max_age_s, 3.5 / WARM_RATE_HZ))
     warm_config = replace(base, control=control, estimator=estimator)
     t0 = time.perf_counter()

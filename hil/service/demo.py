@@ -16,8 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.cli import UsageError
+from hil.dp.planner import PlanError, PlannedSolver
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.path_energy import energy_line
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
@@ -42,6 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text summary")
     parser.add_argument("--wait-arm", action="store_true",
                         help="start inactive and wait for `hil ctl arm` (the lab workflow; README tutorial)")
+    parser.add_argument("--planner", choices=("network", "dp"), default=None,
+                        help="who picks the hip angle: the network (default) or the DP planned over the known path")
 
 
 def demo_config(args: argparse.Namespace) -> Config:
@@ -55,7 +59,8 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError(f"--rate {args.rate}: allowed 5..5000 Hz")
     if args.wait_arm and args.no_telemetry:
         raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry")
-    control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate)
+    control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate,
+                      planner=args.planner or config.control.planner)  # fmt: skip
     # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
     # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
     # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
@@ -90,28 +95,31 @@ def main(args: argparse.Namespace) -> int:
         sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
         with CompileWatch() as compiles:
             if args.lockstep and args.wait_arm:  # paced to the wall clock, commands from hil ctl (control.paced)
-                result = _paced(config, args.seconds, firmware, logger, telemetry)
+                result, ctl = _paced(config, args.seconds, firmware, logger, telemetry)
             elif args.lockstep:
-                result, _, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger,
-                                            telemetry=telemetry)  # fmt: skip
+                result, ctl, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger,
+                                              telemetry=telemetry)  # fmt: skip
             else:
-                result, _, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger,
-                                            telemetry=telemetry, arm=config.control.arm)  # fmt: skip
+                result, ctl, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger,
+                                              telemetry=telemetry, arm=config.control.arm)  # fmt: skip
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1
+    except PlanError as exc:
+        raise UsageError(str(exc)) from None
+    planner = planner_summary(ctl)
     kernels = {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)}
     if args.json:
-        print(json.dumps({**result.as_dict(), "kernels": kernels}, default=str))
+        print(json.dumps({**result.as_dict(), "planner": planner, "kernels": kernels}, default=str))
     else:
-        print(format_result(result))
+        print(format_result(result, planner))
         print(f"  numba kernels: {kernels['compiled']} compiled before arming ({warm.seconds:.1f} s), "
               f"{kernels['compiled_while_running']} while running")
     return 0 if result.fault is None else 1
 
 
 def _paced(config: Config, seconds: float, firmware: Any, logger: McapLogger,
-           telemetry: TelemetryPublisher | None) -> ClosedLoopResult:  # fmt: skip
+           telemetry: TelemetryPublisher | None) -> tuple[ClosedLoopResult, Controller]:  # fmt: skip
     from hil.service.closed_loop import build_controller
     from hil.service.control.paced import PacedControl
 
@@ -127,10 +135,21 @@ def _paced(config: Config, seconds: float, firmware: Any, logger: McapLogger,
         paced.stop()
         for s, h in old.items():
             signal.signal(s, h)
-    return result
+    return result, controller
 
 
-def format_result(r: ClosedLoopResult) -> str:
+def planner_summary(controller: Controller) -> dict[str, Any]:
+    """Who picked the hip angle, and for the DP planner what planning the path cost."""
+    solver = controller.solver
+    if not isinstance(solver, PlannedSolver):
+        return {"kind": "network", "mode": controller.config.control.mode}
+    plan = solver.plan
+    return {"kind": "dp", "plan_s": plan.seconds, "path_s": float(plan.t[-1] - plan.t[0]),
+            "plan_s_per_s": plan.seconds_per_second, "cyclic": plan.cyclic, "n_theta": plan.n_theta,
+            "n_nodes": plan.n_nodes, "node_cost_J": plan.cost_J}  # fmt: skip
+
+
+def format_result(r: ClosedLoopResult, planner: dict[str, Any] | None = None) -> str:
     e = r.energy_J
     acc, truth = e["accounted_model_P"], e["ground_truth"]
     diff = 100.0 * (acc - truth) / truth if truth else float("nan")
@@ -148,11 +167,16 @@ def format_result(r: ClosedLoopResult) -> str:
     ]
     if "path_model_P" in e:  # the IK methods on the same foot path over the same window (hil.service.path_energy)
         t0, t1 = e["path_window_s"]
+        ours = "dp_planner" if "dp_planner" in e["path_model_P"] else "eiknn_exact"
         lines.insert(3, f"  path energy (model P, same foot path, t = {t0:.2f}..{t1:.2f} s of it): "
-                        f"{energy_line(e['path_model_P'])}")  # fmt: skip
+                        f"{energy_line(e['path_model_P'], ours)}")  # fmt: skip
     if r.timing:
         t = r.timing
         lines.insert(2, f"  compute p50 {t['compute_us']['p50']:.0f} us, p99 {t['compute_us']['p99']:.0f} us; "
                         f"frame-in -> command-out p50 {t['latency_us']['p50']:.0f} us, "
                         f"p99 {t['latency_us']['p99']:.0f} us")  # fmt: skip
+    if planner is not None and planner["kind"] == "dp":
+        lines.insert(1, f"  planner: DP over the known path ({'cyclic, ' if planner['cyclic'] else ''}"
+                        f"{planner['path_s']:.2f} s of path planned in {planner['plan_s']:.2f} s), "
+                        "followed through exact closure")  # fmt: skip
     return "\n".join(lines)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -32,8 +33,11 @@ from hil.trajectory.foot import FootTrajectory
 
 Array = NDArray[np.float64]
 
-# the methods compared on the service's path: the key in /energy and `hil demo --json` is the evaluate method name
+# the methods compared on the service's path: the key in /energy and `hil demo --json` is the evaluate method name;
+# with control.planner = "dp" the planner's own ("dp_planner") joins them
 PATH_METHODS: tuple[str, ...] = ("eiknn_exact", "geometric", "dls", "dp")
+PLANNER_METHOD = "dp_planner"
+_LABELS = {"eiknn_exact": "EIKNN", "dp_planner": "DP planner", "geometric": "geometric", "dls": "DLS", "dp": "DP"}
 
 
 def service_path(trajectory: FootTrajectory, loop: bool, dt: float = RATE_DT) -> FootTrajectory:
@@ -64,14 +68,21 @@ class PathEnergy:
     seconds: float  # wall time of the computation at load
 
     def __post_init__(self) -> None:
-        # plain floats: a lookup in the cycle is then a few list indexings, no numpy scalars
-        lists = {m: None if c is None else c.tolist() for m, c in self.cumulative.items()}
-        object.__setattr__(self, "_lists", lists)
+        object.__setattr__(self, "_lists", None)
+
+    def prepare(self) -> PathEnergy:
+        """Turn the arrays into lists of floats once, off the cycle (the job's reader thread does it): a lookup is
+        then a few list indexings (about 3 µs for four methods against 6-13 µs on numpy arrays), and the table still
+        crosses from the child as compact arrays."""
+        if self._lists is None:  # type: ignore[has-type]
+            lists = {m: None if c is None else c.tolist() for m, c in self.cumulative.items()}
+            object.__setattr__(self, "_lists", lists)
+        return self
 
     def at(self, k: int) -> dict[str, float | None]:
         """Energy (J) each method spends from the start of the motion to control sample k."""
         passes, r = divmod(max(k, 0), self.n_pass) if self.looped else (0, min(max(k, 0), self.n_pass))
-        lists: dict[str, list[float] | None] = self._lists  # type: ignore[attr-defined]
+        lists: dict[str, list[float] | None] = self.prepare()._lists  # type: ignore[attr-defined]
         return {m: None if c is None else passes * c[-1] + c[r] for m, c in lists.items()}
 
 
@@ -113,10 +124,10 @@ def path_energy(source: TrajectorySource, net: Eiknn, settings: EvaluateSettings
                       time.perf_counter() - started)
 
 
-def _work(send: Connection, source: TrajectorySource, net: Eiknn, leg: Leg) -> None:
+def _work(send: Connection, source: TrajectorySource, net: Eiknn, methods: tuple[str, ...], leg: Leg) -> None:
     os.nice(10)  # below the service: on a busy machine the cycle gets the cores first
     try:
-        send.send(("ok", path_energy(source, net, leg=leg)))
+        send.send(("ok", path_energy(source, net, EvaluateSettings(methods=methods), leg)))
     except Exception as exc:  # any failure goes to the parent, which carries on without the comparison
         send.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
@@ -124,39 +135,45 @@ def _work(send: Connection, source: TrajectorySource, net: Eiknn, leg: Leg) -> N
 
 
 class PathEnergyJob:
-    """:func:`path_energy` in a child process (spawned: no threads of the parent are copied). :meth:`get` never
-    blocks; :meth:`wait` does. A failure is kept in ``error`` (the service runs on without the comparison)."""
+    """:func:`path_energy` in a child process (spawned: no threads of the parent are copied), its result taken in by
+    a reader thread that waits on the pipe with the interpreter lock released. :meth:`get` is an attribute read (the
+    cycle calls it); :meth:`wait` blocks. A failure is kept in ``error`` (the service runs on without the
+    comparison)."""
 
-    def __init__(self, source: TrajectorySource, net: Eiknn, leg: Leg = LEG) -> None:
+    def __init__(self, source: TrajectorySource, net: Eiknn, methods: tuple[str, ...] = PATH_METHODS,
+                 leg: Leg = LEG) -> None:  # fmt: skip
         context = multiprocessing.get_context("spawn")
         self._recv, send = context.Pipe(duplex=False)
-        self._process = context.Process(target=_work, args=(send, source, net, leg), name="hil-path-energy",
-                                        daemon=True)  # fmt: skip
-        self._process.start()
-        send.close()
+        self._process = context.Process(target=_work, args=(send, source, net, methods, leg),
+                                        name="hil-path-energy", daemon=True)  # fmt: skip
         self.result: PathEnergy | None = None
         self.error: str | None = None
+        self._done = threading.Event()
+        self._process.start()
+        send.close()
+        self._reader = threading.Thread(target=self._read, name="hil-path-energy-reader", daemon=True)
+        self._reader.start()
 
-    def _take(self) -> None:
+    def _read(self) -> None:
         try:
             kind, value = self._recv.recv()
         except (EOFError, OSError):
             kind, value = "error", "the path-energy process ended without a result"
+        finally:
+            self._recv.close()
         if kind == "ok":
-            self.result = value
+            self.result = value.prepare()
         else:
             self.error = value
-        self.close()
+        self._done.set()
+        self._process.join(5.0)
 
     def get(self) -> PathEnergy | None:
-        """The result if it has arrived (a poll of the pipe until it has), else None."""
-        if self.result is None and self.error is None and self._recv.poll():
-            self._take()
+        """The result if it has arrived, else None (never blocks)."""
         return self.result
 
     def wait(self, timeout: float | None = None) -> PathEnergy | None:
-        if self.result is None and self.error is None and self._recv.poll(timeout):
-            self._take()
+        self._done.wait(timeout)
         return self.result
 
     def close(self) -> None:
@@ -164,23 +181,23 @@ class PathEnergyJob:
         if self._process.is_alive():
             self._process.terminate()
         self._process.join(5.0)
-        self._recv.close()
+        self._reader.join(5.0)
 
 
-def energy_line(path_J: dict[str, Any]) -> str:
-    """``EIKNN 7.9 J; geometric 10.0 J (-21 %), ...``: EIKNN's energy and how much less (−) it spends than each."""
-    names = {"geometric": "geometric", "dls": "DLS", "dp": "DP"}
-    ours = path_J.get("eiknn_exact")
-    head = "EIKNN " + ("outside the limits" if ours is None else f"{ours:.2f} J")
+def energy_line(path_J: dict[str, Any], ours: str = "eiknn_exact") -> str:
+    """``EIKNN 7.9 J; geometric 10.0 J (-21 %), ...``: what the service's method (``ours``) spends on the path, and
+    how much less (−) or more than each other method there."""
+    mine = path_J.get(ours)
+    head = f"{_LABELS[ours]} " + ("outside the limits" if mine is None else f"{mine:.2f} J")
     parts = []
-    for method, label in names.items():
-        if method not in path_J:
+    for method, label in _LABELS.items():
+        if method == ours or method not in path_J:
             continue
         value = path_J[method]
         if value is None:
             parts.append(f"{label} outside the limits")
-        elif ours is None or value == 0.0:
+        elif mine is None or value == 0.0:
             parts.append(f"{label} {value:.2f} J")
         else:
-            parts.append(f"{label} {value:.2f} J ({100.0 * (ours - value) / value:+.0f} %)")
+            parts.append(f"{label} {value:.2f} J ({100.0 * (mine - value) / value:+.0f} %)")
     return head + ("; " + ", ".join(parts) if parts else "")
