@@ -6,6 +6,8 @@ params (defaults in brackets):
 
 - ``drop``: feedback frames lost on the bus, ``rate`` (probability per frame) [1.0]
 - ``delay``: feedback frames arrive late, ``delay_s`` [0.002], ``jitter_s`` (uniform extra) [0.0]
+- ``hold``: every ``every_s`` [1.5] (from ``at_s``) the frames of the last ``hold_s`` [0.04] are held and released
+  together at the end (a USB-CAN adapter's latency timer, a loaded PC), while the plant moves on
 - ``corrupt_checksum``: the CRC byte is wrong, ``rate`` [1.0]
 - ``bit_flip``: one random bit of data bytes 1..7 flips after the CRC was computed, ``rate`` [1.0]
 - ``stuck_sensor``: ``hdu`` (1..3), ``signal`` ("displacement", "p1", "p2") holds the value it had at ``at_s``
@@ -34,6 +36,7 @@ SIGNALS = ("displacement", "p1", "p2")
 KINDS: dict[str, dict[str, Any]] = {
     "drop": {"rate": 1.0},
     "delay": {"delay_s": 0.002, "jitter_s": 0.0},
+    "hold": {"hold_s": 0.04, "every_s": 1.5},
     "corrupt_checksum": {"rate": 1.0},
     "bit_flip": {"rate": 1.0},
     "stuck_sensor": {"hdu": None, "signal": "displacement"},
@@ -113,6 +116,11 @@ def _check_params(kind: str, params: dict[str, Any], where: str) -> None:
             params[name] = _number(params[name], f"{where}: {name}")
             if name != "magnitude" and params[name] < 0.0:
                 raise FaultFileError(f"{where}: {name} must be >= 0, got {params[name]}")
+    if kind == "hold":
+        hold, every = (_number(params[k], f"{where}: {k}") for k in ("hold_s", "every_s"))
+        if not 0.0 < hold < every:
+            raise FaultFileError(f"{where}: need 0 < hold_s < every_s, got hold_s={hold}, every_s={every}")
+        params["hold_s"], params["every_s"] = hold, every
     if "hdu" in params and params["hdu"] not in (1, 2, 3):
         raise FaultFileError(f"{where}: hdu must be 1 (hip), 2 (knee) or 3 (ankle), got {params['hdu']!r}")
     if "signal" in params and params["signal"] not in SIGNALS:

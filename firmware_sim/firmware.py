@@ -134,7 +134,9 @@ class Rig:
         self.fault_cmd_timeout = False
         self.fault_cmd_invalid = False
         self.timed_out_at: float | None = None  # rig time of the last command timeout
-        self._next_feedback = t
+        self._next_feedback = t  # the sensor timer's next sampling slot: boot time + slot index · frame period
+        self._slot = 0
+        self._sampled: tuple[PlantState, float] | None = None  # the newest sample not yet sent, with its slot
         self._next_status = t
         self._set_valves(t)
 
@@ -166,7 +168,11 @@ class Rig:
             for _ in self.faults.fire(self.t, "counter_restart"):
                 self.resets += 1
                 self._boot(self.t)
-            target = min(t, self.t + self.config.truth_period)
+            self._sample_due()
+            # pieces end at the next feedback slot too: the middle of its plant step, so that whole-step integration
+            # lands on that step whatever the rounding of the slot's time
+            slot = (self._slot_steps() + 0.5) * self.plant.config.step
+            target = min(t, self.t + self.config.truth_period, slot)
             deadline = self._timeout_deadline()
             if deadline is not None and self.t < deadline < target:
                 target = deadline
@@ -181,6 +187,25 @@ class Rig:
                 self.timed_out_at = self.t
                 self._set_valves(self.t)
             self.truth.record(self.plant.state(), self.applied)
+            self._sample_due()
+
+    def _sample_due(self) -> None:
+        """The sensor timer: sample the plant at each feedback slot it reaches (to within a plant step), whether or
+        not the loop sending the frames keeps up. A sample still unsent when the next one is taken is lost (its
+        counters advance: the receiver counts the lost frame), so the counter stays the index of the sampling slot,
+        as on a firmware whose timer samples on its own schedule."""
+        if self.plant.steps < self._slot_steps():
+            return
+        if self._sampled is not None:
+            for kind in (HduDisplacement, CapPressures, RodPressures):
+                self._counters[kind].next()
+        self._sampled = (self.plant.state(), self._next_feedback)
+        self._slot += 1
+        self._next_feedback = self.boot_time + self._slot * self.frame_period
+
+    def _slot_steps(self) -> int:
+        """The plant step the next feedback slot falls on (the nearest)."""
+        return round(self._next_feedback / self.plant.config.step)
 
     def _timeout_deadline(self) -> float | None:
         """When the valves go to null unless a valid command comes first: rounded up to the plant's step grid, so
@@ -222,11 +247,12 @@ class Rig:
 
     # -- frames out --------------------------------------------------------------------------------------------
     def frames_due(self, t: float) -> list[can.Message]:
-        """Feedback sampled at every frame period up to t (the plant must have been stepped to t) and status."""
-        if t >= self._next_feedback - 1e-12:
-            self._queue_feedback(self.plant.state(), self._next_feedback)
-            # after a stall, sample once and skip ahead instead of bursting old samples
-            self._next_feedback = _next_tick(self._next_feedback, t, self.frame_period)
+        """The newest feedback sample (taken at its slot by :meth:`step_until`) and the status due by t (the plant
+        must have been stepped to t). After a stall one frame goes out, the newest, not a burst of old samples."""
+        self._sample_due()  # a slot at the current time (the boot's first)
+        if self._sampled is not None:
+            self._queue_feedback(*self._sampled)
+            self._sampled = None
         if t >= self._next_status - 1e-12:
             self._queue(self._status_frame(t), t)
             self._next_status = _next_tick(self._next_status, t, self._status_period)
@@ -254,6 +280,10 @@ class Rig:
         release = t + self.config.latency
         for f in self.faults.active(t, "delay"):
             release += f["delay_s"] + f["jitter_s"] * float(self.rng.random())
+        for f in self.faults.active(t, "hold"):
+            phase = (t - f.at_s) % f["every_s"]
+            if phase >= f["every_s"] - f["hold_s"] - 1e-12:
+                release = max(release, t - phase + f["every_s"])
         self._out.push(release, can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
 
     def _measure(self, t: float, signal: str, true: np.ndarray, noise: float, resolution: float) -> np.ndarray:

@@ -142,6 +142,9 @@ def run(rig: Rig, bus: can.BusABC, duration: float | None, stop: threading.Event
     wall = time.monotonic() - begin
     return {"overruns": overruns, "frames_handled": handled, "periods": k, "frames_sent": link.sent,
             "bus_errors": link.errors, "wall_s": wall, "rig_s": rig.t,
+            # the monotonic time of the rig's t = 0 (with --when-late skip its clock stays on it): aligns the truth
+            # with another process's monotonic clock
+            "monotonic_origin_s": begin,
             "realtime_factor": rig.t / wall if wall > 0 else 0.0}
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 GROUP = "239.74.0.1"  # IPv4 multicast group inside the namespace (IPv6 over lo does not deliver here)
 MISS_LIMIT_PCT = 0.1  # the highest rate that "holds" has fewer deadline misses than this
+REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the service's cycle thread in the bench
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
 # Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
@@ -47,9 +48,10 @@ def _ip(*args: str) -> None:
 
 
 @contextmanager
-def private_network() -> Iterator[str]:
-    """A network namespace with only ``lo`` up and 239.0.0.0/8 routed to it; deleted afterwards."""
-    name = f"eiknn-bench-{os.getpid()}"
+def private_network(name: str | None = None) -> Iterator[str]:
+    """A network namespace (default name: per process) with only ``lo`` up and 239.0.0.0/8 routed to it; deleted
+    afterwards."""
+    name = name or f"eiknn-bench-{os.getpid()}"
     try:
         _ip("netns", "add", name)
     except FileNotFoundError:
@@ -63,9 +65,12 @@ def private_network() -> Iterator[str]:
 
 
 def service_config(rate_hz: float, log_dir: Path, zenoh_port: int, trigger: str = "clock") -> str:
-    """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on."""
+    """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on, and
+    the cycle thread on the last CPU under SCHED_FIFO (refused and reported where the machine does not allow it)."""
+    cpu = max(os.sched_getaffinity(0))
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n\n'
+            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n'
+            f"cpu_affinity = [{cpu}]\nrealtime_priority = {REALTIME_PRIORITY}\n\n"
             # the same allowance as the shipped 5 ms at 1 kHz: 5 periods of feedback before stale, at any rate
             f"[estimator]\nmax_age_s = {max(0.005, 5.0 / rate_hz):g}\n\n"
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
@@ -157,6 +162,7 @@ def loop_entry(rate_hz: float, seconds: float, summary: dict[str, Any]) -> dict[
         "own_frames_received": rejected.get("unknown_id"),  # udp_multicast delivers each bus its own frames
         "state": summary.get("state_before_stop"),
         "fault": summary.get("fault"),
+        "realtime": summary.get("realtime"),  # what the cycle thread got: CPUs, policy, refusals
     }
 
 

@@ -121,6 +121,13 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
                          f"({', '.join(_f(x, 2) for x in e['deadline_miss_pct_runs'])}) | "
                          f"{_f(lat['p50'])} / {_f(lat['p99'])} / {_f(lat['max'])} | {_f(cpu['p50'])} / "
                          f"{_f(cpu['p99'])} | {e['state']}{' (' + e['fault'] + ')' if e['fault'] else ''} |")
+        claims = [e["realtime"] for e in result["loop"] if e.get("realtime")]
+        if claims:
+            c = claims[0]
+            got = (f"CPU(s) {c['cpus']}, SCHED_FIFO priority {c['priority']}" if c["policy"] == "fifo"
+                   else f"CPU(s) {c['cpus']}, normal scheduling")  # fmt: skip
+            refused = "; ".join(sorted({r for c in claims for r in c["refused"]}))
+            lines += ["", f"Service cycle thread: {got}" + (f" (refused: {refused})" if refused else "") + "."]
         mr = result["max_rate"]
         lines += ["", f"Highest rate holding < {mr['miss_limit_pct']:g} % deadline misses (and ≥ 99 % of the cycles, "
                   f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"

@@ -18,6 +18,7 @@ from hil.energy.friction import lugre_step_kernel
 from hil.energy.hydraulics import chamber_flows, hydraulic_loss_power
 from hil.energy.losses import friction_loss_power
 from hil.leg.params import LEG, Leg
+from hil.service.cycle_kernels import energy_kernel
 
 Array = NDArray[np.float64]
 
@@ -44,12 +45,15 @@ _lugre_step = numba.njit(cache=True)(lugre_step_kernel)
 
 
 class EnergyAccountant:
-    """Integrates the loss and hydraulic powers with the cycle's own period (rectangle rule)."""
+    """Integrates the loss and hydraulic powers with the cycle's own period (rectangle rule). The step is one
+    compiled call (:func:`hil.service.cycle_kernels.energy_kernel`); beyond the tables, the model in numpy."""
 
     def __init__(self, leg: Leg = LEG) -> None:
         self.leg = leg
         self.z = np.zeros(3)  # LuGre bristle state per HDU
-        self.totals = EnergyTotals()
+        self._totals = np.zeros((5, 3))  # valve, pipe, friction, piston, supply: EnergyTotals views its rows
+        self.totals = EnergyTotals(*self._totals)
+        self._power = np.zeros((5, 3))
         self.pressures_valid = True  # False once a cycle had to skip the measured-pressure terms
         self._v = np.linspace(-_TABLE_SPAN, _TABLE_SPAN, _TABLE_POINTS)
         self._valve, self._pipe = hydraulic_loss_power(self._v, leg)
@@ -58,6 +62,9 @@ class EnergyAccountant:
         self._lugre = (f.v_s, f.F_c, f.F_s, f.sigma0, f.sigma1, f.sigma2)
         self._viscous = leg.hdu.B_p if f.sigma2 == 0.0 else 0.0
         self._F_f = np.zeros(3)
+        self._tables = np.stack([self._valve, self._pipe, self._supply])
+        self._lugre_k = np.array(self._lugre)
+        self._hdu_k = np.array([leg.hdu.A1, leg.hdu.A2, self._viscous])
 
     def _supply_power(self, v: Array) -> Array:
         q_in, q_out = chamber_flows(v, self.leg.hdu)
@@ -77,6 +84,15 @@ class EnergyAccountant:
     def update(self, v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool) -> dict[str, list[float]]:
         """Account one cycle of length ``dt`` at filtered velocity ``v`` (3,); returns the /energy record fields."""
         leg, tot = self.leg, self.totals
+        if not pressures_ok:
+            self.pressures_valid = False  # a failed pressure sensor: the piston term is unknown, not zero
+        power = self._power
+        if dt > 0.0 and energy_kernel(v, p1, p2, float(dt), pressures_ok, self._v, self._tables, self.z,
+                                      self._lugre_k, self._hdu_k, self._totals, power):  # fmt: skip
+            P, E = power.tolist(), self._totals.tolist()
+            return {"p_valve": P[0], "p_pipe": P[1], "p_fric": P[2], "p_hyd_meas": P[3], "p_supply": P[4],
+                    "e_valve": E[0], "e_pipe": E[1], "e_fric": E[2], "e_hyd_meas": E[3], "e_supply": E[4],
+                    "pressures_valid": self.pressures_valid}  # fmt: skip
         if dt <= 0.0:  # nothing elapsed (the first frame): report the totals, no power
             v = np.zeros(3)
             dt = 0.0

@@ -24,6 +24,7 @@ from hil.leg.params import LEG
 from hil.service.estimator import EstimatorSettings
 from hil.service.lifecycle import LifecycleSettings
 from hil.service.mcap_log import LogSettings
+from hil.service.realtime import RealtimeSettings
 from hil.service.servo import ServoGains
 from hil.service.telemetry import TelemetrySettings
 
@@ -62,10 +63,18 @@ class ControlSettings:
     # "clock": cycles on a free-running deadline grid; "feedback": each cycle starts when the displacement frame
     # arrives (the grid locked onto the frames; half a period late at most, then a predict-only cycle)
     trigger: str = "clock"
+    # The cycle thread's CPUs (empty: as the process has them) and SCHED_FIFO priority (0: normal scheduling);
+    # refused without the privilege, and then reported (hil.service.realtime)
+    cpu_affinity: tuple[int, ...] = ()
+    realtime_priority: int = 0
 
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
+
+    @property
+    def realtime(self) -> RealtimeSettings:
+        return RealtimeSettings(self.cpu_affinity, self.realtime_priority)
 
 
 @dataclass(frozen=True)
@@ -180,6 +189,12 @@ def _channel(v: Any) -> str | int:
     return v
 
 
+def _cpus(v: Any) -> tuple[int, ...]:
+    if not (isinstance(v, list) and all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in v)):
+        raise _NotAllowedError("a list of CPU numbers, e.g. [1] (empty: leave the affinity as it is)")
+    return tuple(sorted(set(v)))
+
+
 def _endpoint_list(v: Any) -> tuple[str, ...]:
     eps = _strings(v)
     for ep in eps:
@@ -224,13 +239,14 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "invalid_burst": None, "following_error": _positive(), "approach_speed": _number(0.01, 1.0),
             "settle_tolerance": _positive(), "settle_timeout": _positive(),
             "stuck_sensor_quanta": _number(0, None, integer=True),
-            "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback")}
+            "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
+            "cpu_affinity": _cpus, "realtime_priority": _number(0, 99, integer=True)}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}
 _ESTIMATOR = {"quantum": _positive(), "noise_sigma": _number(0, None), "accel_sigma": _positive(),
               "gate": _positive(), "reinit_after": _number(1, None, integer=True), "max_age_s": _positive(),
-              "v_sigma0": _positive()}
+              "v_sigma0": _positive(), "timing": _choice("counter", "arrival")}
 _TRAJECTORY_KIND = {
     "table8": {"start": _point, "end": _point, "duration": _positive()},
     "gait": {"duration": _positive()},

@@ -42,12 +42,13 @@ from hil.codec import (
     ValveCommand,
 )
 from hil.eiknn import EiknnSolver
-from hil.leg.drive import hdu_displacement, joint_angle
-from hil.leg.kinematics import foot_position
+from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import LEG, Leg
 from hil.service.accounting import EnergyAccountant
 from hil.service.config import Config
+from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
 from hil.service.estimator import LegEstimate, LegEstimator
+from hil.service.frame_clock import SenderClock
 from hil.service.lifecycle import Lifecycle, Observations, State
 from hil.service.servo import LegServo, Setpoint
 from hil.service.trajectory_source import TrajectorySource
@@ -76,10 +77,11 @@ class Feedback:
 
     dx: Array | None = None  # (3,) m piston displacements
     dx_time: float | None = None
-    # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one; with
-    # the sender's periods since the frame before (the counter's step, 0 when unknown), for the filter's
+    # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one at its
+    # sampling time; with the sender's periods since the frame before (the counter's step, 0 when unknown) and its
+    # arrival when the sampling time came from the counter (None: timed by its arrival), for the filter's
     # arrival-jitter estimate
-    dx_frames: list[tuple[float, Array, NDArray[np.bool_], int]] = field(default_factory=list)
+    dx_frames: list[tuple[float, Array, NDArray[np.bool_], int, float | None]] = field(default_factory=list)
     sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
     p1: Array = field(default_factory=lambda: np.full(3, np.nan))
     p2: Array = field(default_factory=lambda: np.full(3, np.nan))
@@ -129,6 +131,8 @@ class Controller:
         # the filter's quantisation is the CAN database's displacement resolution (one source)
         quantum = next(s.lsb for s in CODEC.layout(HduDisplacement).signals if s.name == "Displacement1")
         self.estimator = LegEstimator(replace(config.estimator, quantum=quantum))
+        # each displacement frame's sampling time, from its counter and the rig's learnt schedule
+        self.frame_clock = SenderClock() if config.estimator.timing == "counter" else None
         self.lifecycle = Lifecycle(config.lifecycle)
         # The inverted valve makes each HDU an integrator (command → velocity). Sampled with a zero-order hold and the
         # command applied within the period it was computed in, the PI loop e⁺ = (1 − kp·T)·e − T·∫ is deadbeat at
@@ -144,9 +148,9 @@ class Controller:
         self.feedback = Feedback()
         self._quantum = quantum
         self._v_cmd = np.zeros(3)  # m/s of motion the servo asked for (0 when the valves are at null)
-        self._unchanged_motion = np.zeros(3)  # m the pistons should have moved since each reading last changed
-        self._unchanged_frames = np.zeros(3, dtype=int)  # frames since each reading last changed
-        self._dx_last: Array | None = None
+        self._unchanged_motion = [0.0, 0.0, 0.0]  # m the pistons should have moved since each reading last changed
+        self._unchanged_frames = [0, 0, 0]  # frames since each reading last changed
+        self._dx_last: tuple[float, ...] | None = None
         self._dx_last_t = 0.0
         self.cycle = 0
         self.t0: float | None = None
@@ -167,6 +171,10 @@ class Controller:
         self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
+        warm_up()  # the cycle's own kernels (servo, energy, forward kinematics) likewise
+        self._drive = np.array(drive_constants(leg))
+        self._links = np.array(leg.geometry.links)
+        self._foot = np.zeros(2)
         # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
         # there), "track"
         self.phase = "hold"
@@ -286,10 +294,13 @@ class Controller:
                 invalid += kind in INTEGRITY_REJECTIONS
             elif isinstance(frame, HduDisplacement):
                 fb.dx, fb.dx_time = np.asarray(frame.dx, dtype=float), t
-                self._check_frozen(fb.dx, t)
+                self._check_frozen(frame.dx, t)
                 fb.sensor_fault = np.asarray(frame.sensor_fault, dtype=bool)
-                periods = self.receiver.last_step(HduDisplacement) or 0
-                fb.dx_frames.append((t, fb.dx, ~fb.sensor_fault, periods))
+                step = self.receiver.last_step(HduDisplacement)
+                clock = self.frame_clock
+                sampled = t if clock is None else clock.observe(t, step)
+                arrival = t if clock is not None and clock.timed else None
+                fb.dx_frames.append((sampled, fb.dx, ~fb.sensor_fault, step or 0, arrival))
             elif isinstance(frame, CapPressures):
                 fb.p1, fb.p_time = np.asarray(frame.p1, dtype=float), t
             elif isinstance(frame, RodPressures):
@@ -299,17 +310,18 @@ class Controller:
         return invalid
 
     def _estimate(self, now: float, pressures_ok: bool) -> LegEstimate:
-        """Fold in every displacement frame of the cycle and account the energy between consecutive frames.
+        """Fold in every displacement frame of the cycle at its sampling time and account the energy between
+        consecutive frames; the estimate is extrapolated to now (the filter stays at the newest sample).
 
         Accounting per feedback frame (not per cycle) keeps it independent of the control rate: at 5 Hz the rig
-        still reports at 1 kHz. With no frame this cycle the filter only predicts and nothing is accounted.
+        still reports at 1 kHz. With no frame this cycle the estimate is extrapolated and nothing is accounted.
         """
         fb = self.feedback
         if not fb.dx_frames:
             return self.estimator.step(now, None, None)
         est = None
-        for t, dx, valid, periods in fb.dx_frames:
-            est = self.estimator.step(t, t, dx, valid, periods)
+        for t, dx, valid, periods, arrival in fb.dx_frames:
+            est = self.estimator.step(now, t, dx, valid, periods, arrival)
             if self._accounted_to is not None and t > self._accounted_to:
                 t_energy = time.perf_counter_ns()  # timed apart from the filter: two stages in the /timing record
                 self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, t - self._accounted_to,
@@ -318,26 +330,31 @@ class Controller:
             self._accounted_to = t if self._accounted_to is None else max(t, self._accounted_to)
         fb.dx_frames.clear()
         assert est is not None
-        if now > t:  # the frame is older than the cycle: extrapolate to now (the filter state is left alone)
-            est = replace(est, positions=est.positions + est.velocities * (now - t))
         return est
 
-    def _check_frozen(self, dx: Array, t: float) -> None:
-        """Accumulate the motion the valves commanded since each HDU's reading last changed."""
-        if self._dx_last is not None:
-            moved = np.abs(self._v_cmd) * max(t - self._dx_last_t, 0.0)
-            same = dx == self._dx_last
-            self._unchanged_motion = np.where(same, self._unchanged_motion + moved, 0.0)
-            self._unchanged_frames = np.where(same, self._unchanged_frames + 1, 0)
-        self._dx_last, self._dx_last_t = dx, t
+    def _check_frozen(self, dx: tuple[float, ...] | Array, t: float) -> None:
+        """Accumulate the motion the valves commanded since each HDU's reading last changed (plain floats: three
+        numbers, where numpy's dispatch cost more than the arithmetic)."""
+        last = self._dx_last
+        if last is not None:
+            dt = max(t - self._dx_last_t, 0.0)
+            v, motion, frames = self._v_cmd.tolist(), self._unchanged_motion, self._unchanged_frames
+            for i in range(3):
+                if dx[i] == last[i]:
+                    motion[i] += abs(v[i]) * dt
+                    frames[i] += 1
+                else:
+                    motion[i], frames[i] = 0.0, 0
+        self._dx_last, self._dx_last_t = tuple(float(x) for x in dx), t
 
     @property
     def motion_mismatch(self) -> bool:
         quanta = self.config.control.stuck_sensor_quanta
         # A moving piston's reading can repeat in one frame (the valve's lag, a pressure transient as the command
         # changes; at 500 Hz one repeat already spans 20 quanta of commanded motion), never in several in a row.
-        frozen = (self._unchanged_motion > quanta * self._quantum) & (self._unchanged_frames >= STUCK_FRAMES)
-        return quanta > 0 and bool(np.any(frozen))
+        limit = quanta * self._quantum
+        return quanta > 0 and any(m > limit and n >= STUCK_FRAMES
+                                  for m, n in zip(self._unchanged_motion, self._unchanged_frames, strict=True))
 
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
@@ -366,7 +383,8 @@ class Controller:
                 self._approach_t0 = now
             t = now - self._approach_t0
             x_ref, v_ref = self._approach.at(t, T)
-            theta = joint_angle(x_ref + self.leg.limits.L0, self.leg)
+            theta = np.empty(3)
+            angle_kernel(x_ref, self.leg.limits.L0, self._drive, theta)
             self.phase = "approach" if t < self._approach.duration else "settle"
             if self.phase == "settle":
                 # the motion starts from the start pose, not from wherever a lagging leg is when the approach's
@@ -380,13 +398,15 @@ class Controller:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
                                       f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
-            return x_ref, v_ref, theta, foot_position(theta, self.leg), True
+            foot_kernel(x_ref, self.leg.limits.L0, self._drive, self._links, self._foot)
+            return x_ref, v_ref, theta, self._foot.copy(), True
         self.phase = "track"
         k = round((now - self._motion_t0) / T)
         X_k, X_next = traj.at(k), traj.at(k + 1)
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1])
         self.clamped_cycles += clamped
-        x_next = hdu_displacement(theta, self.leg)
+        x_next = np.empty(3)
+        displacement_kernel(theta, self.leg.limits.L0, self._drive, x_next)
         # track the previous target now, and feed forward the velocity that reaches the next one in one period
         x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
         behind = k - self._k_ref  # > 0 after skipped deadlines: the previous target is sample k - behind
@@ -430,7 +450,8 @@ class Controller:
         fb = self.feedback
         dx = fb.dx if fb.dx is not None else np.full(3, np.nan)
         # the actual foot from forward kinematics of the measured displacements (not the filter's estimate)
-        actual = foot_position(joint_angle(dx + self.leg.limits.L0, self.leg), self.leg)
+        foot_kernel(dx, self.leg.limits.L0, self._drive, self._links, self._foot)
+        actual = self._foot
         lc = self.lifecycle
         return {
             "/state": {**base, "s_meas": dx.tolist(), "s_filt": est.positions.tolist(),
@@ -445,6 +466,8 @@ class Controller:
                         "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),
                         "log_dropped": self.log_dropped, "telemetry_dropped": self.telemetry_dropped,
                         "spikes_rejected": [h.counters.rejected for h in self.estimator.hdus],
+                        "frame_timing": "counter" if self.frame_clock is not None and self.frame_clock.timed
+                                        else "arrival",
                         "following_error": self.following_error,
                         "clamped_cycles": self.clamped_cycles},
         }  # fmt: skip

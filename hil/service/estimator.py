@@ -13,13 +13,16 @@ Robustness, in the order the cycle meets it:
   counted; the filter keeps its prediction.
 - *re-initialisation*: after ``reinit_after`` consecutive rejections the filter restarts at the measurement: a
   genuine jump (a re-zeroed sensor, a slipped encoder) must not be rejected forever.
-- *predict-only*: with no frame the filter only predicts; its covariance grows, so the gate widens on its own.
+- *predict-only*: with no frame the estimate is extrapolated (read-only: the filter stays at its newest
+  measurement, so a frame sampled before now but after that is folded in at its own time); the covariance grows with
+  the time predicted over, so the gate widens on its own.
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
   the lifecycle decides what a stale estimate means (MODEL.md-free policy lives there, not here).
-- *arrival jitter*: a reading is timed by its arrival, and one that arrives δ after it was sampled while the piston
-  moves at v reads v·δ off. :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed
-  period, and the leg's filter adds σ_t²·v̂² to R (and so to the gate). With exact timestamps it adds nothing; in
-  the VM rig (~10 ms of scatter) the shipped 2 µm R alone let the velocity swing by ±20 mm/s (docs/rig.md).
+- *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.service.frame_clock`, which times
+  it by its counter) and arriving δ after it was sampled while the piston moves at v reads v·δ off.
+  :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed period, and the leg's filter
+  adds σ_t²·v̂² to R (and so to the gate) for such readings. With exact timestamps it adds nothing; in the VM rig
+  (~10 ms of scatter) the shipped 2 µm R alone let the velocity swing by ±20 mm/s (docs/rig.md).
 
 filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
 ``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
@@ -53,6 +56,10 @@ class EstimatorSettings:
     reinit_after: int = 5  # consecutive rejections that mean "a real jump"
     max_age_s: float = 0.005  # older accepted measurement -> stale
     v_sigma0: float = LEG.limits.v_max  # initial velocity uncertainty
+    # "counter": each displacement frame at its sampling time, from its counter and the sender's learnt schedule
+    # (hil.service.frame_clock; by arrival until that is learnt or when the sender keeps no schedule); "arrival":
+    # always by arrival
+    timing: str = "counter"
 
     @property
     def measurement_variance(self) -> float:
@@ -283,7 +290,15 @@ class LegEstimate:
     velocities: Array  # (3,) m/s
     stale: NDArray[np.bool_]  # (3,)
     rejected: NDArray[np.bool_]  # (3,) this cycle's measurement was gated out
-    hdus: tuple[HduEstimate, HduEstimate, HduEstimate] = field(repr=False)
+    position_sigmas: tuple[float, float, float] = field(repr=False)  # m
+    ages: tuple[float, float, float] = field(repr=False)  # s since each HDU's last accepted measurement
+
+    @property
+    def hdus(self) -> tuple[HduEstimate, HduEstimate, HduEstimate]:
+        """Each HDU's estimate (built on demand: the cycle reads the arrays)."""
+        return tuple(HduEstimate(float(self.positions[i]), float(self.velocities[i]), self.position_sigmas[i],
+                                 math.isfinite(self.ages[i]), bool(self.stale[i]), self.ages[i])
+                     for i in range(3))  # type: ignore[return-value]  # fmt: skip
 
     @property
     def healthy(self) -> bool:
@@ -310,28 +325,37 @@ class LegEstimator:
         self._R = np.eye(3) * self._R0
         self._z = np.zeros((3, 1))
         self.jitter = ArrivalJitter()
+        self._accel_sigma, self._max_age = settings.accel_sigma, settings.max_age_s
 
     def step(
         self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None,
-        periods: int = 1,
+        periods: int = 1, arrival: float | None = None,
     ) -> LegEstimate:
         """One cycle: fold in the displacement frame (taken at ``t_meas``; None when no frame came this cycle),
-        skipping HDUs whose ``valid`` entry is False (sensor fault flag), predict the rest, and return the
-        estimate extrapolated to ``t_now``. ``periods``: the sender's periods since its previous frame (the frame
-        counter's step; 0 when unknown), for the arrival-jitter estimate."""
-        measuring = [t_meas is not None and displacements is not None and (valid is None or bool(valid[i]))
-                     for i in range(3)]  # fmt: skip
-        z = [float(displacements[i]) if measuring[i] else 0.0 for i in range(3)]  # type: ignore[index]
-        for i in range(3):
-            if measuring[i] and not math.isfinite(z[i]):
-                raise ValueError(f"displacement {z[i]!r} is not finite; the codec must reject such a frame")
-        # one predict: each HDU to the measurement time (or to now when it has no measurement)
+        skipping HDUs whose ``valid`` entry is False (sensor fault flag), and return the estimate extrapolated to
+        ``t_now``. The filter itself stays at the newest measurement time (a frame that arrives late is still newer
+        than the last one, and is folded in at its own time). ``periods``: the sender's periods since its previous
+        frame (the frame counter's step; 0 when unknown), for the arrival-jitter estimate. ``arrival``: when the
+        frame arrived, given when ``t_meas`` is its sampling time from the sender's schedule
+        (:mod:`hil.service.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
+        ``t_meas`` is the arrival and R grows by the scatter."""
+        if t_meas is None or displacements is None:
+            measuring, z = [False, False, False], [0.0, 0.0, 0.0]
+        else:
+            measuring = [True, True, True] if valid is None else [bool(m) for m in valid]
+            z = [float(d) for d in displacements]
+            for i in range(3):
+                if measuring[i] and not math.isfinite(z[i]):
+                    raise ValueError(f"displacement {z[i]!r} is not finite; the codec must reject such a frame")
+        # one predict, of every HDU to the measurement time (none without a measurement: the estimate is
+        # extrapolated to now below, read-only, so a later frame sampled before now is still in the filter's future)
         F, Q = self._F, self._Q
         stepped = False
-        for i, hdu in enumerate(self.hdus):
-            dt = hdu.advance(t_meas if measuring[i] else t_now)  # type: ignore[arg-type]
-            hdu.fill_transition(F, Q, dt)
-            stepped |= dt > 0.0
+        if any(measuring):
+            for hdu in self.hdus:
+                dt = hdu.advance(t_meas)  # type: ignore[arg-type]
+                hdu.fill_transition(F, Q, dt)
+                stepped |= dt > 0.0
         if stepped:
             self._kf.predict(F=F, Q=Q)
         # gate each measurement against its own prediction, then one update with the accepted ones; R grows by the
@@ -339,8 +363,8 @@ class LegEstimator:
         rejected = np.zeros(3, dtype=bool)
         rows = []
         if t_meas is not None and any(measuring):
-            self.jitter.add(t_meas, periods)
-        jitter_var = self.jitter.variance
+            self.jitter.add(t_meas if arrival is None else arrival, periods)
+        jitter_var = self.jitter.variance if arrival is None else 0.0
         for i, hdu in enumerate(self.hdus):
             if measuring[i]:
                 v = hdu.predicted_velocity
@@ -360,14 +384,35 @@ class LegEstimator:
             self._kf.update(zc, R=R, H=H)
             for i in rows:
                 self.hdus[i].accepted(t_meas)  # type: ignore[arg-type]
-        est = tuple(hdu.estimate(t_now) for hdu in self.hdus)
-        return LegEstimate(
-            positions=np.array([e.position for e in est]),
-            velocities=np.array([e.velocity for e in est]),
-            stale=np.array([e.stale for e in est]),
-            rejected=rejected,
-            hdus=est,  # type: ignore[arg-type]
-        )
+        return self._extrapolated(t_now, rejected)
+
+    def _extrapolated(self, t: float, rejected: NDArray[np.bool_]) -> LegEstimate:
+        """Every HDU's state extrapolated to t, read-only (as :meth:`HduEstimator.estimate`, in plain floats: three
+        dataclasses and a dozen numpy scalars per cycle cost more than the arithmetic)."""
+        x = self._kf.x[:, 0].tolist()
+        P = self._kf.P.tolist()
+        g = 0.5 * self._accel_sigma
+        max_age = self._max_age
+        pos, vel, sig, age, stale = [], [], [], [], []
+        for i, hdu in enumerate(self.hdus):
+            a = t - hdu._t_accepted
+            if hdu._t is None:
+                pos.append(math.nan)
+                vel.append(math.nan)
+                sig.append(math.inf)
+                age.append(math.inf)
+                stale.append(True)
+                continue
+            j = 2 * i
+            h = max(t - hdu._t, 0.0)
+            gh = g * h * h
+            pos.append(x[j] + h * x[j + 1])
+            vel.append(x[j + 1])
+            sig.append(math.sqrt(P[j][j] + 2.0 * h * P[j][j + 1] + h * h * P[j + 1][j + 1] + gh * gh))
+            age.append(a)
+            stale.append(a > max_age)
+        return LegEstimate(positions=np.array(pos), velocities=np.array(vel), stale=np.array(stale),
+                           rejected=rejected, position_sigmas=tuple(sig), ages=tuple(age))  # type: ignore[arg-type]
 
     @property
     def counters(self) -> tuple[EstimatorCounters, EstimatorCounters, EstimatorCounters]:

@@ -101,7 +101,8 @@ def main(args: argparse.Namespace) -> int:
                "frames": {"sent": service.sent_frames, "received": service.received_frames},
                "bus_errors": service.bus_errors, "rejected": controller.receiver.counters.as_dict(),
                "timing": service.timing.summary(), "energy_model_P_J": controller.accounting.totals.model_p,
-               "mcap": [str(p) for p in logger.stats().files]}  # fmt: skip
+               "mcap": [str(p) for p in logger.stats().files],
+               "realtime": service.realtime.as_dict() if service.realtime is not None else None}  # fmt: skip
     log.info("stopped (%s) after %d cycles; log %s", service.stop_reason, service.timing.cycles,
              ", ".join(summary["mcap"]) or "disabled")  # fmt: skip
     if args.summary_json is not None:

@@ -28,6 +28,7 @@ from hil.codec import CODEC, EncodedFrame, HduDisplacement
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
+from hil.service.realtime import RealtimeClaim, claim, release
 from hil.service.telemetry import TelemetryPublisher
 
 log = logging.getLogger("hil.service")
@@ -114,6 +115,7 @@ class Service:
         self.on_feedback = controller.config.control.trigger == "feedback"
         self._feedback_id = CODEC.layout(HduDisplacement).frame_id
         self._pending: list[can.Message] = []  # received while waiting for the feedback frame; the cycle drains it
+        self.realtime: RealtimeClaim | None = None  # what the cycle thread got from the OS (None before run)
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -233,6 +235,10 @@ class Service:
             self.logger.start()
         if self.telemetry is not None:
             self.telemetry.start()
+        # after the logger and publisher threads started: they must not inherit the cycle's CPU and priority
+        self.realtime = claim(self.controller.config.control.realtime)
+        for refusal in self.realtime.refused:
+            log.warning("real-time scheduling: %s; the loop runs without it", refusal)
         self.notifier.notify("READY=1")
         t0 = time.monotonic()
         k = 0
@@ -278,6 +284,7 @@ class Service:
                     timing.overruns += 1
                     k = int((end - t0) / self.period) + 1
         finally:
+            release()
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
 

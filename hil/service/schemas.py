@@ -98,6 +98,10 @@ CHANNELS: dict[str, dict[str, Any]] = {
                             "maxItems": 3, "description": "displacement readings the Kalman gate rejected since "
                                                           "start, per HDU (hip, knee, ankle)"},
         "clamped_cycles": _counter("cycles whose EIKNN output was clamped to the joint limits, since start"),
+        "frame_timing": {"type": "string", "enum": ["counter", "arrival"],
+                         "description": "what times the displacement frames for the filter: counter (the "
+                                        "sampling time from the frame counter and the rig's learnt schedule) or "
+                                        "arrival (while learning it, or when the rig keeps no fixed schedule)"},
         "following_error": {"type": "number", "description": "largest |s_ref − s_filt| over the HDUs this cycle "
                                                              "[m] while commanding (0 otherwise); a fault above "
                                                              "control.following_error"},
@@ -126,7 +130,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
     "/health": {"cycle": 1200, "t": 1.2, "state": "active", "fault": None,
                 "rejected": {"stale": 0, "repeated": 0, "checksum": 1, "length": 0, "range": 0},
                 "log_dropped": 0, "telemetry_dropped": 0, "fault_detail": "", "degraded": False,
-                "degraded_causes": [], "spikes_rejected": [0, 2, 0], "clamped_cycles": 0,
+                "degraded_causes": [], "spikes_rejected": [0, 2, 0], "clamped_cycles": 0, "frame_timing": "counter",
                 "following_error": 0.0001},
     "/events": {"cycle": 1200, "t": 1.2, "kind": "transition", "text": "activated by operator",
                 "from_state": "inactive", "to_state": "active"},

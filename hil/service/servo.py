@@ -37,7 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.leg.params import LEG, Hdu, Leg, Limits, Oil
-from hil.leg.valve import valve_command_for_flow
+from hil.leg.valve import flow_gain, valve_command_for_flow
+from hil.service.cycle_kernels import servo_kernel
 
 Array = NDArray[np.float64]
 
@@ -148,12 +149,20 @@ def servo_law(
 
 
 class LegServo:
-    """The servo law with its integrator state, for the three HDUs of a leg."""
+    """The servo law with its integrator state, for the three HDUs of a leg: :func:`limit_setpoint` and
+    :func:`servo_law` in one compiled call (:func:`hil.service.cycle_kernels.servo_kernel`, held to them by the
+    tests)."""
 
     def __init__(self, gains: ServoGains = ServoGains(), leg: Leg = LEG) -> None:
         self.gains = gains
         self.leg = leg
         self.integral = np.zeros(3)
+        g, h, lim = gains, leg.hdu, leg.limits
+        (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(h)
+        self._gains = np.array([g.kp, g.kv, g.ki, g.ff, g.dp_floor, g.i_max, g.position_margin])
+        self._hdu = np.array([lim.stroke, lim.v_max, h.A1, h.A2, h.p_s, flow_gain(h, leg.oil), h.K_xv, h.u_max,
+                              p1_ext, p2_ext, p1_ret, p2_ret])  # fmt: skip
+        self._out = np.zeros((4, 3))
 
     def reset(self) -> None:
         """Forget the integrator (call whenever commands stop: inactive, fault)."""
@@ -170,11 +179,12 @@ class LegServo:
         dt: float,
     ) -> ServoOutput:
         """Limit the setpoint to the HDU limits, run the law, keep the integrator."""
-        sp = limit_setpoint(sp, self.leg.limits, self.gains.position_margin)
-        out = servo_law(self.gains, sp, x_hat, v_hat, p1, p2, pressures_ok, self.integral, dt, self.leg.hdu,
-                        self.leg.oil)
-        self.integral = out.integral
-        return out
+        out = self._out
+        finite = servo_kernel(sp.position, sp.velocity, x_hat, v_hat, p1, p2, pressures_ok, self.integral, float(dt),
+                              self._gains, self._hdu, out)  # fmt: skip
+        self.integral = out[2].copy()
+        return ServoOutput(u=out[0].copy(), v_star=out[1].copy(), integral=self.integral, saturated=out[3] > 0.0,
+                           finite=finite)  # fmt: skip
 
 
 def measure(cycles: int = 20000) -> dict[str, float]:

@@ -1,0 +1,185 @@
+"""The per-HDU arithmetic of a control cycle, compiled: servo law with valve inversion, energy accounting, forward
+kinematics of the measured foot.
+
+Each is one ``numba.njit(cache=True)`` call per cycle on the three HDUs at once, written as plain scalar loops.
+The readable numpy forms stay the definitions (:func:`hil.service.servo.servo_law`,
+:func:`hil.leg.valve.valve_command_for_flow`, :mod:`hil.energy`, :func:`hil.leg.kinematics.foot_position` of
+:func:`hil.leg.drive.joint_angle`); tests/test_cycle_kernels.py holds each kernel to its definition, NaN handling
+included. Why: in numpy each is a dozen ufunc calls on 3-element arrays, tens of µs of dispatch for nanoseconds of
+arithmetic; the cycle's budget at 1 kHz is 300 µs, of which filterpy's filter takes about 40.
+
+Arrays are float64; outputs are written into caller-owned arrays (no allocation on the cycle thread). NaN follows
+numpy's rules: a NaN input gives NaN where numpy's clip/min/max would (comparisons against NaN are False).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Array, p2: Array,
+                 pressures_ok: NDArray[np.bool_], integral: Array, dt: float, gains: Array, hdu: Array,
+                 out: Array) -> bool:  # fmt: skip
+    """Limit the setpoint, run the servo law, invert the valve, update the integrator; ``out`` (4, 3): u,
+    v_star, integral, saturated (0/1). Returns False when some command was not finite (then set to 0).
+
+    gains: kp, kv, ki, ff, dp_floor, i_max, position_margin; hdu: stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max,
+    p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors).
+    """
+    kp, kv, ki, ff, dp_floor, i_max, margin = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
+    stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max = hdu[0], hdu[1], hdu[2], hdu[3], hdu[4], hdu[5], hdu[6], hdu[7]
+    lo, hi = margin, stroke - margin
+    all_finite = True
+    for i in range(3):
+        # limit_setpoint: clip (NaN stays NaN), no motion pushing into a clipped end
+        x = x_ref[i]
+        if x < lo:
+            x = lo
+        if x > hi:
+            x = hi
+        v = v_ref[i]
+        if v < -v_max:
+            v = -v_max
+        if v > v_max:
+            v = v_max
+        if (x >= hi and v > 0.0) or (x <= lo and v < 0.0):
+            v = 0.0
+        e = x - x_hat[i]
+        v_star = ff * v + kp * e + kv * (v - v_hat[i]) + integral[i]
+        ext = v_star >= 0.0
+        if pressures_ok[i]:
+            q1, q2 = p1[i], p2[i]
+        elif ext:
+            q1, q2 = hdu[8], hdu[9]
+        else:
+            q1, q2 = hdu[10], hdu[11]
+        # valve_command_for_flow
+        area = A1 if ext else A2
+        drop = p_s - q1 if ext else p_s - q2
+        if drop < dp_floor:  # np.maximum: NaN stays NaN
+            drop = dp_floor
+        u = area * v_star / (K_q * math.sqrt(drop)) / K_xv
+        if u < -u_max:
+            u = -u_max
+        if u > u_max:
+            u = u_max
+        if not math.isfinite(u):
+            u = 0.0
+            all_finite = False
+        saturated = abs(u) >= u_max
+        z = integral[i]
+        if ki != 0.0:
+            winding = saturated and np.sign(e) == np.sign(u)
+            step = 0.0 if winding or not math.isfinite(e) else ki * e * dt
+            z = z + step
+            if z < -i_max:
+                z = -i_max
+            if z > i_max:
+                z = i_max
+        out[0, i] = u
+        out[1, i] = v_star
+        out[2, i] = z
+        out[3, i] = 1.0 if saturated else 0.0
+    return all_finite
+
+
+@numba.njit(cache=True)
+def energy_kernel(v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool, grid: Array, tables: Array,
+                  z: Array, lugre: Array, hdu: Array, totals: Array, out: Array) -> bool:  # fmt: skip
+    """One accounting step of length dt > 0 at velocity v: the tabulated flow losses (linear interpolation on the
+    uniform ``grid``, as ``np.interp``), the LuGre step (``z`` in place), friction and measured piston power; adds
+    power·dt to ``totals`` (5, 3: valve, pipe, friction, piston, supply) and writes the powers to ``out`` (same
+    rows). Returns False, touching nothing, when some |v| is beyond the table (the caller evaluates the model).
+
+    tables (3, n): valve, pipe, supply loss power on the grid; lugre: v_s, F_c, F_s, σ0, σ1, σ2; hdu: A1, A2, the
+    viscous coefficient counted with friction (B_p when σ2 = 0, else 0).
+    """
+    n = grid.shape[0]
+    v0, dv = grid[0], (grid[n - 1] - grid[0]) / (n - 1)
+    for i in range(3):
+        if not abs(v[i]) <= grid[n - 1]:
+            return False
+    v_s, F_c, F_s, sigma0, sigma1, sigma2 = lugre[0], lugre[1], lugre[2], lugre[3], lugre[4], lugre[5]
+    A1, A2, viscous = hdu[0], hdu[1], hdu[2]
+    for i in range(3):
+        vi = v[i]
+        k = int((vi - v0) / dv)
+        if k > n - 2:
+            k = n - 2
+        if k < 0:
+            k = 0
+        f = (vi - grid[k]) / (grid[k + 1] - grid[k])
+        for row in range(2):
+            out[row, i] = tables[row, k] + f * (tables[row, k + 1] - tables[row, k])
+        out[4, i] = tables[2, k] + f * (tables[2, k + 1] - tables[2, k])
+        # lugre_step_kernel, inline
+        r = vi / v_s
+        g = (F_c + (F_s - F_c) * math.exp(-r * r)) / sigma0
+        z_ss = g * np.sign(vi)
+        z_next = z_ss + (z[i] - z_ss) * math.exp(-abs(vi) * dt / g)
+        F_f = sigma0 * z_next + sigma1 * (z_next - z[i]) / dt + sigma2 * vi
+        z[i] = z_next
+        out[2, i] = F_f * vi + viscous * vi * vi
+        out[3, i] = (p1[i] * A1 - p2[i] * A2) * vi if pressures_ok else np.nan
+        for row in range(5):
+            if row != 3 or pressures_ok:
+                totals[row, i] += out[row, i] * dt
+    return True
+
+
+@numba.njit(cache=True)
+def displacement_kernel(theta: Array, L0: float, drive: Array, out: Array) -> None:
+    """Piston displacements into ``out`` from the joint angles: :func:`hil.leg.drive.hdu_displacement`."""
+    for i in range(3):
+        a, b, kappa, sigma = drive[0, i], drive[1, i], drive[2, i], drive[3, i]
+        out[i] = math.sqrt(a * a + b * b - 2.0 * a * b * math.cos(kappa + sigma * theta[i])) - L0
+
+
+@numba.njit(cache=True)
+def angle_kernel(dx: Array, L0: float, drive: Array, out: Array) -> None:
+    """Joint angles into ``out`` from the piston displacements: :func:`hil.leg.drive.joint_angle` of dx + L0 (NaN
+    outside the drive triangles)."""
+    for i in range(3):
+        a, b, kappa, sigma = drive[0, i], drive[1, i], drive[2, i], drive[3, i]
+        s = dx[i] + L0
+        c = (a * a + b * b - s * s) / (2.0 * a * b)
+        out[i] = (math.acos(c) - kappa) / sigma if abs(c) <= 1.0 else np.nan
+
+
+@numba.njit(cache=True)
+def foot_kernel(dx: Array, L0: float, drive: Array, links: Array, out: Array) -> None:
+    """The foot (x, y) into ``out`` from the piston displacements: :func:`hil.leg.drive.joint_angle` of dx + L0,
+    then :func:`hil.leg.kinematics.foot_position`; NaN outside the drive triangles. drive (4, 3): a, b, κ, σ."""
+    t = 0.0
+    x = 0.0
+    y = 0.0
+    for i in range(3):
+        a, b, kappa, sigma = drive[0, i], drive[1, i], drive[2, i], drive[3, i]
+        s = dx[i] + L0
+        c = (a * a + b * b - s * s) / (2.0 * a * b)
+        theta = (math.acos(c) - kappa) / sigma if abs(c) <= 1.0 else np.nan
+        t += theta
+        x += links[i] * math.cos(t)
+        y += links[i] * math.sin(t)
+    out[0] = x
+    out[1] = y
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the cycle passes, before any cycle."""
+    v3, ok3, out = np.zeros(3), np.ones(3, dtype=np.bool_), np.zeros((5, 3))
+    hdu = np.ones(12)
+    servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), 1e-3, np.ones(7), hdu, np.zeros((4, 3)))
+    grid = np.linspace(-1.0, 1.0, 3)
+    energy_kernel(v3, v3, v3, 1e-3, True, grid, np.zeros((3, 3)), np.zeros(3), np.ones(6), np.ones(3),
+                  np.zeros((5, 3)), out)  # fmt: skip
+    foot_kernel(v3, 0.2, np.ones((4, 3)), np.ones(3), np.zeros(2))
+    displacement_kernel(v3, 0.2, np.ones((4, 3)), np.zeros(3))
+    angle_kernel(v3, 0.2, np.ones((4, 3)), np.zeros(3))
