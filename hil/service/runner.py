@@ -29,6 +29,7 @@ from hil.service.control.server import ControlServer
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
+from hil.service.realtime import RealtimeClaim, claim, release
 from hil.service.telemetry import TelemetryPublisher
 
 log = logging.getLogger("hil.service")
@@ -118,6 +119,7 @@ class Service:
         # commands over Zenoh (hil ctl) on the telemetry's session, applied between cycles
         on = telemetry is not None and telemetry.settings.enabled and telemetry.settings.control
         self.control = ControlServer(controller, telemetry.settings.key_prefix) if on else None  # type: ignore
+        self.realtime: RealtimeClaim | None = None  # what the cycle thread got from the OS (None before run)
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -239,6 +241,10 @@ class Service:
             self.telemetry.start()
             if self.control is not None and self.telemetry.session is not None:
                 self.control.start(self.telemetry.session)
+        # after the logger and publisher threads started: they must not inherit the cycle's CPU and priority
+        self.realtime = claim(self.controller.config.control.realtime)
+        for refusal in self.realtime.refused:
+            log.warning("real-time scheduling: %s; the loop runs without it", refusal)
         self.notifier.notify("READY=1")
         t0 = time.monotonic()
         k = 0
@@ -284,6 +290,7 @@ class Service:
                     timing.overruns += 1
                     k = int((end - t0) / self.period) + 1
         finally:
+            release()
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
 
