@@ -23,7 +23,7 @@ from typing import Any
 from hil.cli import UsageError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-REPLY_TIMEOUT = 10.0  # s for the reply once the service is found (a load is validated before it answers)
+REPLY_TIMEOUT = 30.0  # s for the reply once the service is found (a load is validated before it answers: slow CPUs)
 POLL = 0.02  # s between looks at the session while waiting for the service (bounded by --wait)
 
 
