@@ -35,6 +35,17 @@ def _operate(endpoint: str, seconds: float, rate_hz: float, out: dict[str, Any])
     from hil.service.telemetry import TelemetrySettings, open_session
 
     args = SimpleNamespace(prefix="eiknn/leg", wait=30.0, connect=endpoint)
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    deadline = time.monotonic() + 120
+    while True:  # connect once the service listens: a session opened before retries its link only slowly
+        try:
+            socket.create_connection((host, int(port)), timeout=1.0).close()
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                out["error"] = f"the service never listened on {endpoint}"
+                return
+            time.sleep(0.1)
     session = open_session(TelemetrySettings(listen=(), connect=(endpoint,)))
     try:
         deadline = time.monotonic() + 60
