@@ -95,7 +95,6 @@ class ControlCore:
     staged: TrajectorySource | None = None
     pending: list[_Pending] = field(default_factory=list)
     counters: StreamCounters = field(default_factory=StreamCounters)
-    applied_target: float | None = None  # arrival time of the latest target the stream took (for the benchmark)
     latencies_us: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=100_000))
     _taken: list[float] = field(default_factory=list)  # arrivals of the targets taken at this boundary
     _rejection_noted: float = -float("inf")
@@ -229,7 +228,6 @@ class ControlCore:
                 resumed = stream.silent
                 why = stream.offer(target.x, target.y, target.t, target.arrival)
                 if not why:
-                    self.applied_target = target.arrival
                     self._taken.append(target.arrival)
                     if resumed:
                         self._note(now, "info", f"stream resumed: target ({target.x:.4f}, {target.y:.4f}) m")
@@ -262,7 +260,9 @@ class ControlCore:
             return self._answer(pending.command, False, f"not activated: the lifecycle went to {state.value}"
                                 + (f": {why}" if why else ""), now)  # fmt: skip
         if name == "rearm" and state is State.FAULT:
-            return self._answer(pending.command, False, f"the fault's cause is still present ({lc.fault.value if lc.fault else '?'}); fix it, then rearm", now)  # noqa: E501
+            fault = lc.fault.value if lc.fault else "?"
+            return self._answer(pending.command, False, f"the fault's cause is still present ({fault}); fix it, "
+                                "then rearm", now)  # fmt: skip
         return self._answer(pending.command, True, None, now)
 
     # ---- status and records ---------------------------------------------------------------------------------
