@@ -9,6 +9,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -45,17 +47,31 @@ def poll_status(endpoint: str, until: Any, timeout: float, demo: subprocess.Pope
     raise AssertionError(f"status never matched within {timeout} s; last: {last}")
 
 
+@contextmanager
+def demo_waiting_for_arm(tmp_path: Path, seconds: float = 45) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+    """`hil demo --wait-arm` on the simulated clock, paced to the wall clock (the machine's load cannot starve the
+    rig; the real-time loop with hil ctl: tests/test_control_access.py, the VM rig scenario); its endpoint. At the
+    end of the block SIGINT ends it, as its --seconds would, and it must exit 0; its MCAP is in tmp_path/logs."""
+    port = free_port()
+    demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds",
+                             str(seconds), "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    out = err = ""
+    try:
+        yield f"tcp/127.0.0.1:{port}", demo
+        demo.send_signal(signal.SIGINT)
+        out, err = demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.communicate()
+    assert demo.returncode == 0, (out, err)
+
+
 def test_lab_workflow_wait_arm_load_arm_refusals_disarm_and_the_log(tmp_path: Path) -> None:
     for name, text in (("F", F_CSV), ("G", G_CSV), ("outside", OUTSIDE_CSV)):
         (tmp_path / f"{name}.csv").write_text(text)
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    # on the simulated clock, paced to the wall clock: the machine's load cannot starve the rig (the real-time loop
-    # with hil ctl: tests/test_control_access.py, and the VM rig scenario)
-    demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds", "45",
-                             "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
+    with demo_waiting_for_arm(tmp_path) as (endpoint, demo):
         status = poll_status(endpoint, lambda s: s["state"] == "inactive", 60, demo)
         assert status["armed_by"] is None and status["mode"] == "trajectory"
 
@@ -79,13 +95,6 @@ def test_lab_workflow_wait_arm_load_arm_refusals_disarm_and_the_log(tmp_path: Pa
 
         rc, reply, err = ctl(endpoint, "disarm")
         assert rc == 0 and reply["state"] == "inactive" and reply["status"]["armed_by"] is None, (rc, reply, err)
-        demo.send_signal(signal.SIGINT)  # ends the run as its --seconds would
-        out, err = demo.communicate(timeout=60)
-    finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.communicate()
-    assert demo.returncode == 0, (out, err)
     (log,) = sorted((tmp_path / "logs").glob("*.mcap"))
     commands = [r for _, r in read_log(log)["/events"] if r.get("kind") == "command"]
     assert [(r["command"], r["ok"]) for r in commands] == [

@@ -5,13 +5,12 @@ and from the demo's MCAP. No sleeps: every wait polls with a deadline."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
-from test_control_process import ctl, free_port, poll_status
+from test_control_process import ctl, demo_waiting_for_arm, poll_status
 
 from hil.service.mcap_log import read_log
 
@@ -25,14 +24,9 @@ def _doc_example() -> str:
 
 
 def test_targets_are_followed_bad_ones_rejected_and_a_silent_stream_holds(tmp_path: Path) -> None:
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds", "60",
-                             "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     script = tmp_path / "targets.py"
     script.write_text(_doc_example())
-    try:
+    with demo_waiting_for_arm(tmp_path, seconds=60) as (endpoint, demo):
         poll_status(endpoint, lambda s: s["state"] == "inactive", 60, demo)
         rc, reply, err = ctl(endpoint, "stream")
         assert rc == 0 and reply["status"]["mode"] == "stream" and reply["status"]["trajectory"] == "stream", err
@@ -58,13 +52,6 @@ def test_targets_are_followed_bad_ones_rejected_and_a_silent_stream_holds(tmp_pa
         poll_status(endpoint, lambda s: s["targets"].get("silent"), 30, demo)  # and holds again
         rc, reply, err = ctl(endpoint, "disarm")
         assert rc == 0
-        demo.send_signal(signal.SIGINT)
-        out, err = demo.communicate(timeout=60)
-    finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.communicate()
-    assert demo.returncode == 0, (out, err)
     (log,) = sorted((tmp_path / "logs").glob("*.mcap"))
     records = read_log(log)
     foot = [r for _, r in records["/foot"] if r.get("phase") == "track"]
