@@ -191,14 +191,11 @@ class Rig:
 
     def _sample_due(self) -> None:
         """The sensor timer: sample the plant at each feedback slot it reaches (to within a plant step), whether or
-        not the loop sending the frames keeps up. A sample still unsent when the next one is taken is lost (its
-        counters advance: the receiver counts the lost frame), so the counter stays the index of the sampling slot,
-        as on a firmware whose timer samples on its own schedule."""
+        not the loop sending the frames keeps up, so a frame's values are those of its slot. A sample still unsent
+        when the next one is taken is replaced; the counter counts frames sent (the DBC's rule), so after a stall
+        the next frame's counter says one period where several passed: the receiver's clock sees a slip."""
         if self.plant.steps < self._slot_steps():
             return
-        if self._sampled is not None:
-            for kind in (HduDisplacement, CapPressures, RodPressures):
-                self._counters[kind].next()
         self._sampled = (self.plant.state(), self._next_feedback)
         self._slot += 1
         self._next_feedback = self.boot_time + self._slot * self.frame_period
