@@ -141,7 +141,7 @@ def _filter(dim_z: int, dim_x: int = 2) -> KalmanFilter:
 
 
 def _inverse_diagonal(S: Array) -> Array:
-    return np.diag(1.0 / np.diag(S))
+    return np.diag(1.0 / S.diagonal())
 
 
 class HduEstimator:
@@ -194,7 +194,12 @@ class HduEstimator:
         """This HDU's blocks of the transition F and process noise Q for a step of dt (in place)."""
         i = self._i
         F[i, i + 1] = dt
-        Q[i : i + 2, i : i + 2] = fill_process_noise(self._Q, dt, self.settings.accel_sigma)
+        # fill_process_noise's entries written in place: a 2×2 slice assignment costs more than the four numbers
+        g0 = 0.5 * dt * dt
+        var = self.settings.accel_sigma * self.settings.accel_sigma
+        Q[i, i] = g0 * g0 * var
+        Q[i, i + 1] = Q[i + 1, i] = g0 * dt * var
+        Q[i + 1, i + 1] = dt * dt * var
 
     def predict(self, t: float) -> None:
         """Advance the state to time t without a measurement (no-op before the first one or for t ≤ now)."""
