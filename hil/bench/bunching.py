@@ -84,9 +84,14 @@ def run_once(rate_hz: float, hold_s: float, seconds: float, workdir: Path, timin
     if svc.returncode != 0 or not summary_path.exists():
         raise RuntimeError(f"hil run at {rate_hz:g} Hz exited {svc.returncode}: {tail}")
     summary = json.loads(summary_path.read_text())
+    try:
+        tracking = _tracking(read_log(summary["mcap"][0]), json.loads(truth.read_text()))
+    except RuntimeError as exc:  # say why: usually a fault before the motion began (a loaded machine)
+        raise RuntimeError(f"{rate_hz:g} Hz, hold {hold_s:g} s: {exc}; the service ended in "
+                           f"{summary['state_before_stop']} (fault {summary['fault']}), the rig at real-time factor "
+                           f"{json.loads(truth.read_text())['loop']['realtime_factor']:.2f}") from None
     return {"rate_hz": rate_hz, "hold_s": hold_s, "timing": timing, "relay": relayed[0] if relayed else "",
-            "fault": summary["fault"], "state": summary["state_before_stop"],
-            **_tracking(read_log(summary["mcap"][0]), json.loads(truth.read_text()))}
+            "fault": summary["fault"], "state": summary["state_before_stop"], **tracking}
 
 
 def _tracking(log: dict[str, list[tuple[int, dict[str, Any]]]], truth: dict[str, Any]) -> dict[str, Any]:
