@@ -233,7 +233,6 @@ class Service:
             self.logger.start()
         if self.telemetry is not None:
             self.telemetry.start()
-        self.notifier.notify("READY=1")
         t0 = time.monotonic()
         k = 0
         prev_start = None
@@ -270,6 +269,10 @@ class Service:
                 timing.compute_us.append(compute * 1e6)
                 if on_cycle is not None:
                     on_cycle(out)
+                if k == 0:
+                    # READY once the loop runs: systemd arms the watchdog at READY, and the first cycle's lazy
+                    # set-up (numba's cache loads) took over 2 s in the VM guest, so READY before it was fatal
+                    self.notifier.notify("READY=1")
                 self.notifier.watchdog(now)
                 k += 1
                 end = time.monotonic()
