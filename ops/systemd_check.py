@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import tomllib
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,12 +44,13 @@ RATE_HZ = 10.0  # control rate the emulated CPU sustains with the rig beside it 
 CAN0_DEVICE = "sys-subsystem-net-devices-can0.device"
 
 # The service's start under TCG: its imports (scipy.stats, via filterpy, alone takes 4 s of CPU on the host) take
-# 1-2 minutes of emulated CPU; the unit's TimeoutStartSec (the manager's default, 90 s, for a real PC) is raised
-# for the guest in the drop-in. Measured: the figures' start_s and stall_to_ready_s.
-START_TIMEOUT_S = 240.0
+# 1-6 minutes in the guest (the longer when other VMs share the host). The unit's TimeoutStartSec (the manager's
+# default, 90 s, for a real PC) is raised in the drop-in. Measured: the figures' start_s and stall_to_ready_s.
+START_TIMEOUT_S = 400.0
 MOVE_WITHIN_S = 30.0  # arm -> a displacement change on the bus
 MOVED_M = 1e-3  # a displacement change that counts as motion (the rig's quantum is 1.25 µm)
-RESTART_WITHIN_S = START_TIMEOUT_S + 15.0  # SIGSTOP -> the watchdog kill -> RestartSec -> READY again
+WATCHDOG_S = 10.0  # the guest's WatchdogSec (the unit ships 2 s): see dropin()
+RESTART_WITHIN_S = START_TIMEOUT_S + WATCHDOG_S + 10.0  # SIGSTOP -> the watchdog kill -> RestartSec -> READY again
 STOP_WITHIN_S = 10.0  # the unit's TimeoutStopSec is 5 s
 
 
@@ -73,8 +75,11 @@ def dropin(root: Path = ROOT, python_home: Path | None = None) -> str:
         f"ExecStart={root}/.venv/bin/hil run --config {CONFIG}",
         "# numba's cache compiled for the generic x86-64 CPU: the guest's emulated CPU would recompile for minutes",
         f"Environment=NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR={NUMBA_CACHE}",
-        "# the emulated CPU starts the service in 1-2 minutes, not seconds (START_TIMEOUT_S in ops/systemd_check.py)",
+        "# the emulated CPU starts the service in minutes, not seconds (START_TIMEOUT_S in ops/systemd_check.py)",
         f"TimeoutStartSec={START_TIMEOUT_S:g}s",
+        "# a busy host starves the emulated CPU for seconds at a time: with the shipped 2 s the watchdog killed a",
+        "# healthy service in the guest (host load 7-9); a SIGSTOPped one is still caught within this",
+        f"WatchdogSec={WATCHDOG_S:g}s",
     ]
     if hidden:
         lines += ["# this machine's checkout or interpreter lives where ProtectHome=yes hides it: an empty /home and",
@@ -89,9 +94,11 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     for a plant in slow motion (docs/rig.md has the reasons)."""
     config = tomllib.loads(shipped.read_text())
     config["bus"]["channel"] = CHANNEL
-    config["control"].update(rate_hz=RATE_HZ, stale_periods=2, approach_speed=0.1, following_error=0.05,
+    # the staleness limits are wider than the rig scenario's (0.35 s, 2 periods): the guest shares the host with
+    # the checks' own processes (hil ctl, systemctl), and a stale_feedback fault came 9 s after start at host load 7-9
+    config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
                              stuck_sensor_quanta=0)  # fmt: skip
-    config["estimator"] = {"max_age_s": 3.5 / RATE_HZ, "noise_sigma": 1.0e-4}
+    config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
     config["trajectory"] = {"kind": "table8", "start": [0.278, -0.758], "end": [0.178, -0.708], "duration": 20.0,
                             "loop": True}  # fmt: skip
     config["telemetry"].update(rate_hz=2.0, listen=[ZENOH])
@@ -113,7 +120,10 @@ def _toml(tables: dict[str, dict[str, Any]]) -> str:
 
 
 def sh(*args: str, check: bool = True, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    result = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+    try:
+        result = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise StepError(f"`{' '.join(args)}` did not return within {timeout:g} s") from None
     if check and result.returncode != 0:
         raise StepError(f"`{' '.join(args)}` exited {result.returncode}: {(result.stderr or result.stdout).strip()}")
     return result
@@ -144,7 +154,7 @@ def install() -> None:
 # ---- the bus, seen from outside the service --------------------------------------------------------------------
 @dataclass
 class BusLog:
-    """A candump-like logger on vcan0: every frame with its arrival time, decoded where the service needs it."""
+    """A candump-like logger on vcan0: the valve commands and displacements with their arrival times."""
 
     frames: list[tuple[float, int, bytes]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -161,7 +171,12 @@ class BusLog:
         try:
             import can
 
-            self._bus = can.Bus(interface="socketcan", channel=CHANNEL)
+            from hil.codec import CODEC, HduDisplacement, ValveCommand
+
+            # the kernel filters: the emulated CPU has no time to spare for frames nobody checks
+            ids = [CODEC.layout(t).frame_id for t in (HduDisplacement, ValveCommand)]
+            filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+            self._bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=filters)
             self.listening.set()
             while not self._stop.is_set():
                 msg = self._bus.recv(timeout=0.2)
@@ -205,7 +220,7 @@ def journal() -> str:
     return sh("journalctl", "--no-pager", "-o", "short-monotonic", f"--unit={UNIT}", check=False).stdout
 
 
-def wait_until(predicate: Callable[[], bool], timeout: float, poll: float = 0.5) -> float | None:
+def wait_until(predicate: Callable[[], bool], timeout: float, poll: float = 1.0) -> float | None:
     """Seconds until predicate() held, or None after timeout."""
     t0 = time.monotonic()
     while True:
@@ -223,7 +238,9 @@ def has_ctl() -> bool:
 
 
 def ctl(*args: str) -> subprocess.CompletedProcess[str]:
-    return sh(str(ROOT / ".venv/bin/hil"), "ctl", "--connect", ZENOH, "--json", *args, check=False, timeout=90.0)
+    # --wait: finding the service over Zenoh takes longer than the default 3 s on the emulated CPU
+    hil = str(ROOT / ".venv/bin/hil")
+    return sh(hil, "ctl", "--connect", ZENOH, "--json", "--wait", "30", *args, check=False, timeout=120.0)
 
 
 # ---- the run ---------------------------------------------------------------------------------------------------
@@ -268,6 +285,9 @@ def run(out: Path) -> int:
     except StepError as exc:
         v.problems.append(str(exc))
         print(f"  FAIL {exc}", flush=True)
+    except Exception as exc:  # a defect of this script: still collect the evidence and say so
+        traceback.print_exc()
+        v.problems.append(f"systemd_check.py itself failed: {type(exc).__name__}: {exc}")
     finally:
         sh("systemctl", "stop", UNIT, check=False)
         firmware.send_signal(signal.SIGTERM)
@@ -330,7 +350,12 @@ def scenario(v: Verdict, bus: BusLog, firmware: subprocess.Popen[bytes]) -> None
 
         armed_at = time.time()
         r = ctl("arm")
-        v.check(r.returncode == 0, "hil ctl arm accepted", f"exit {r.returncode}{_err(r)}")
+        reply = _json(r.stdout)
+        v.check(
+            r.returncode == 0 and reply.get("state") == "active",
+            "hil ctl arm accepted",
+            f"exit {r.returncode}, state after {reply.get('state')!r} (expected active){_err(r)}",
+        )
 
         def displacement_change() -> float:
             frames = bus.decoded(HduDisplacement, since=armed_at)
@@ -349,6 +374,10 @@ def scenario(v: Verdict, bus: BusLog, firmware: subprocess.Popen[bytes]) -> None
         v.skipped.append("hil ctl status / arm (this checkout has no `hil ctl`: issue 11 items 1 and 4)")
 
     # 3. a stalled service: the watchdog kills it, Restart=on-failure starts it again
+    state = show("ActiveState", "NRestarts", "MainPID")
+    if (state["ActiveState"], state["NRestarts"]) != ("active", "0") or state["MainPID"] != str(first_pid):
+        raise StepError(f"the service restarted before the stall test (NRestarts={state['NRestarts']}, "
+                        f"MainPID {state['MainPID']}, was {first_pid}): journal.txt says why")  # fmt: skip
     progress(f"SIGSTOP to the service (pid {first_pid})")
     os.kill(first_pid, signal.SIGSTOP)
     stalled_at = time.monotonic()
