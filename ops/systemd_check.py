@@ -47,6 +47,7 @@ CAN0_DEVICE = "sys-subsystem-net-devices-can0.device"
 # 1-6 minutes in the guest (the longer when other VMs share the host). The unit's TimeoutStartSec (the manager's
 # default, 90 s, for a real PC) is raised in the drop-in. Measured: the figures' start_s and stall_to_ready_s.
 START_TIMEOUT_S = 400.0
+ARM_TRIES = 4  # hil ctl arm refused for stale feedback: tried again this often
 MOVE_WITHIN_S = 30.0  # arm -> a displacement change on the bus
 MOVED_M = 1e-3  # a displacement change that counts as motion (the rig's quantum is 1.25 µm)
 WATCHDOG_S = 10.0  # the guest's WatchdogSec (the unit ships 2 s): see dropin()
@@ -349,8 +350,18 @@ def scenario(v: Verdict, bus: BusLog, firmware: subprocess.Popen[bytes]) -> None
         from hil.codec import HduDisplacement, ValveCommand
 
         armed_at = time.time()
-        r = ctl("arm")
-        reply = _json(r.stdout)
+        # a refusal for stale feedback is the service's rule working on a rig the busy host starves: an operator
+        # tries again, and so does this check (the refusals are counted in the figures)
+        refusals = []
+        for _ in range(ARM_TRIES):
+            r = ctl("arm")
+            reply = _json(r.stdout)
+            if r.returncode == 1 and "fresh feedback" in str(reply.get("reason")):
+                refusals.append(str(reply.get("reason")))
+                time.sleep(2.0)
+                continue
+            break
+        v.figures["arm_refused_stale"] = len(refusals)
         v.check(
             r.returncode == 0 and reply.get("state") == "active",
             "hil ctl arm accepted",
