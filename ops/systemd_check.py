@@ -453,13 +453,12 @@ def check_status(v: Verdict, what: str, state: str) -> None:
     )
 
 
-def check_logs(v: Verdict) -> None:
+def check_logs(v: Verdict, logs: Path = STATE_DIR / "logs") -> None:
     """The instance stopped by systemctl finished its file; the one the watchdog killed was recovered at restart."""
     from mcap.reader import make_reader
 
     from hil.service.mcap_log import is_finished, read_log
 
-    logs = STATE_DIR / "logs"
     files = sorted(logs.glob("*.mcap")) if logs.is_dir() else []
     finished = [p for p in files if is_finished(p) and not p.name.endswith(".recovered.mcap")]
     v.figures["log_files"] = sorted(p.name for p in logs.iterdir()) if logs.is_dir() else []
