@@ -245,7 +245,6 @@ class Service:
         self.realtime = claim(self.controller.config.control.realtime)
         for refusal in self.realtime.refused:
             log.warning("real-time scheduling: %s; the loop runs without it", refusal)
-        self.notifier.notify("READY=1")
         t0 = time.monotonic()
         k = 0
         prev_start = None
@@ -282,6 +281,11 @@ class Service:
                 timing.compute_us.append(compute * 1e6)
                 if on_cycle is not None:
                     on_cycle(out)
+                if k == 0:
+                    # READY once the first cycle has run: systemd arms the watchdog at READY, so no start-up
+                    # work may fall after it (a first cycle in the VM guest once took over 2 s, before the
+                    # kernels were warmed up ahead of the loop: hil.warmup)
+                    self.notifier.notify("READY=1")
                 self.notifier.watchdog(now)
                 k += 1
                 end = time.monotonic()
