@@ -44,12 +44,18 @@ class LatticeSettings:
     # Posture prior: J per rad² per s of deviation from a reference hip angle (solve_nodes' hip_reference). 0: off.
     # Guided labelling (hil.offline.dataset) uses it to pull the DP towards what a network can follow.
     reference_weight: float = 0.0
+    # Fraction of a_max the lattice keeps free. The lattice checks s̈ as second differences over T (16 ms); the
+    # expansion between nodes (interpolate_hip "spline") reaches up to ~1.2x that where s̈ turns within a node
+    # (heldout-403-1: 0.568 m/s² between nodes whose differences are ≤ 0.5), so a reference DP keeps a margin.
+    accel_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_theta < 16:
             raise ValueError(f"n_theta must be ≥ 16, got {self.n_theta}")
         if self.n_nodes < 3:
             raise ValueError(f"n_nodes must be ≥ 3, got {self.n_nodes}")
+        if not 0.0 <= self.accel_margin < 0.5:
+            raise ValueError(f"accel_margin must be in [0, 0.5), got {self.accel_margin}")
         if not 0.0 <= self.margin < 0.035:
             raise ValueError(f"stroke margin must be in [0, 35) mm, got {self.margin * 1e3:g} mm")
         if self.model not in ("P", "S"):
@@ -101,12 +107,14 @@ class LatticeResult:
         return float(self.t[1] - self.t[0])
 
     def joint_trajectory(
-        self, trajectory: Any, dt: float = 1e-3, interpolation: Literal["linear", "pchip"] = "linear", leg: Leg = LEG
+        self, trajectory: Any, dt: float = 1e-3, interpolation: Literal["linear", "pchip", "spline"] = "linear",
+        leg: Leg = LEG
     ) -> Any:
         """Dense ``JointTrajectory``: θ1 interpolated between the nodes, knee and ankle from IK case 1 at X(t).
 
         ``trajectory`` supplies ``position(t)``. "linear" is §3.2's execution rule; "pchip" (monotone cubic) gives
-        a continuous θ̇1 and never overshoots the node values, so θ1 stays between its neighbouring nodes. Either
+        a continuous θ̇1 and never overshoots the node values, so θ1 stays between its neighbouring nodes; "spline"
+        keeps the DP's step rates and node accelerations (:func:`interpolate_hip`). Either
         way, feasibility between the nodes is checked, not assumed: ``feasible``/``reason`` of the result say.
         """
         if not self.feasible:
@@ -129,14 +137,46 @@ def dense_joint_trajectory(t_nodes: Array, theta1_nodes: Array, trajectory: Any,
 
 
 def interpolate_hip(t_nodes: Array, theta1_nodes: Array, t: Array, interpolation: str = "linear") -> Array:
-    """θ1(t) between the DP nodes: piecewise linear, or monotone cubic (PCHIP) without overshoot."""
+    """θ1(t) between the DP nodes: piecewise linear, monotone cubic (PCHIP) without overshoot, or "spline".
+
+    "spline" is the uniform quadratic B-spline with the node values as control points (the node before the first
+    and after the last repeat them: at rest). Its θ̇1 at each mid-step is the DP step's rate and its θ̈1 over each
+    node's interval is the node's second difference, so the expansion keeps the speeds and accelerations the DP
+    checked; it passes within a·T²/8 of the node values. PCHIP does not: where the hip starts to move from rest
+    it puts a zero slope at the node and makes up for it inside one interval, which is 3.5x the node's
+    acceleration (heldout-403-2: 0.99 m/s² on the hip HDU against the DP's 0.28 m/s²)."""
     if interpolation == "linear":
         return np.interp(t, t_nodes, theta1_nodes)
     if interpolation == "pchip":
         from scipy.interpolate import PchipInterpolator
 
         return PchipInterpolator(t_nodes, theta1_nodes)(t)
-    raise ValueError(f"interpolation must be 'linear' or 'pchip', got {interpolation!r}")
+    if interpolation == "spline":
+        return _quadratic_bspline(np.asarray(t_nodes, float), np.asarray(theta1_nodes, float), np.asarray(t, float))
+    raise ValueError(f"interpolation must be 'linear', 'pchip' or 'spline', got {interpolation!r}")
+
+
+def _quadratic_bspline(t_nodes: Array, c: Array, t: Array) -> Array:
+    T = float(t_nodes[1] - t_nodes[0])
+    k = np.clip(np.rint((t - t_nodes[0]) / T).astype(np.int64), 0, len(c) - 1)
+    s = (t - t_nodes[k]) / T + 0.5  # position inside node k's interval [t_k − T/2, t_k + T/2], 0…1
+    padded = np.concatenate([c[:1], c, c[-1:]])
+    before, here, after = padded[k], padded[k + 1], padded[k + 2]
+    return 0.5 * (1.0 - s) ** 2 * before + 0.5 * (1.0 + 2.0 * s * (1.0 - s)) * here + 0.5 * s * s * after
+
+
+def clamp_into_band(X: Array, theta1: Array, leg: Leg = LEG) -> Array:
+    """θ1 moved to the nearest hip angle within every limit where the pose at X is outside them (between DP nodes
+    the feasible band moves with the foot, and an expansion that was feasible at the nodes can graze its edge)."""
+    from hil.leg.feasibility import feasibility_args, nearest_feasible_hip_kernel
+    from hil.leg.kinematics import within_limits
+
+    theta1 = np.array(theta1, dtype=float)
+    X = np.asarray(X, dtype=float)
+    args = feasibility_args(0.0, leg)
+    for i in np.flatnonzero(~within_limits(ik_hip(X, theta1, leg=leg), leg=leg)):
+        theta1[i] = nearest_feasible_hip_kernel(X[i, 0], X[i, 1], theta1[i], 32768, *args)
+    return theta1
 
 
 def _stage_inputs(
@@ -187,11 +227,14 @@ def solve_nodes(
     leg: Leg = LEG,
     stage_power: StagePower | None = None,
     hip_reference: Array | None = None,
+    keep_policy: bool = False,
 ) -> LatticeResult:
     """Run the lattice DP on foot nodes X (N, 2) at uniformly spaced times t (N,).
 
     ``hip_reference`` (N,) rad with ``settings.reference_weight`` > 0 adds w·T·(θ1 − ref_k)² at every node: the
-    minimum of energy plus a posture prior (the reported ``cost`` includes it)."""
+    minimum of energy plus a posture prior (the reported ``cost`` includes it). ``keep_policy`` puts the optimal
+    control a*(k, j, w) of every lattice state (``policy``, (N−1, N_θ, 2W+1) int8), the ``feasible`` table and the
+    hip ``grid`` into ``extra``: the DP's answer from any state, not only along its optimum (hil.dp.policy)."""
     started = time.perf_counter()
     t = np.asarray(t, dtype=float)
     X = np.asarray(X, dtype=float)
@@ -202,6 +245,7 @@ def solve_nodes(
     if not T > 0.0 or np.max(np.abs(steps - T)) > 1e-9 * max(1.0, T):
         raise ValueError("the lattice DP needs uniformly spaced, increasing node times")
     W_auto, A_auto = lattice_size(settings.n_theta, T, leg)
+    a_max = leg.limits.a_max * (1.0 - settings.accel_margin)
     W = settings.W if settings.W is not None else W_auto
     A = settings.A if settings.A is not None else A_auto
     tables = node_tables(X, settings.n_theta, settings.margin, leg)
@@ -223,7 +267,7 @@ def solve_nodes(
 
     def run(terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         V0, policy = backward_pass(tables.s, tables.feasible, terminal, T, W, A, table, v_lo, dv, load,
-                                   settings.k_lim, leg.limits.v_max, leg.limits.a_max, node_cost)
+                                   settings.k_lim, leg.limits.v_max, a_max, node_cost)
         if node_cost.shape[0]:
             V0 = V0 + node_cost[0][:, None]
         return V0, policy
@@ -253,15 +297,16 @@ def solve_nodes(
     path = forward_pass(policy, j0, W)
     theta, v, acc = _path_kinematics(tables, path, T)
     if best >= settings.k_lim:
-        n_acc = int((np.abs(acc) > leg.limits.a_max).sum())
+        n_acc = int((np.abs(acc) > a_max).sum())
         n_vel = int((np.abs(v) > leg.limits.v_max).sum())
         unit = delta / (T * T) * leg.limits.a_max / hip_rate_bounds(leg)[1]
         return _infeasible(t, X, settings, W, A, f"HDU velocity/acceleration limits cannot be met with "
                            f"N_θ={n_theta}: the best path violates {n_acc} acceleration and {n_vel} velocity limits "
                            f"(one lattice acceleration unit moves the hip HDU by at least {unit:.2f} m/s²)", started)
+    extra = {"policy": policy, "feasible": tables.feasible, "grid": tables.theta1} if keep_policy else {}
     return LatticeResult(t=t, X=X, theta=theta, j=path, cost=best, step_velocity=v, node_acceleration=acc,
                          feasible=True, reason="", settings=settings, W=W, A=A,
-                         seconds=time.perf_counter() - started)
+                         seconds=time.perf_counter() - started, extra=extra)
 
 
 def _cyclic_search(run: Any, tables: NodeTables, fixed_j: int | None, W: int) -> tuple[int, float, np.ndarray]:

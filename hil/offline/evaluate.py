@@ -5,7 +5,8 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
   desired trajectory, with X_{−1} = X_0; nothing closes the loop on the foot error.
 - ``eiknn_exact``: the network picks θ1, IK case 1 completes θ2, θ3 (foot exact; θ1 clamped into the band).
 - ``dp``: the lattice DP (MODEL.md §3.2) on nodes spaced :data:`DP_NODE_SPACING`, θ1 expanded between nodes by
-  PCHIP (continuous θ̇1, no overshoot; linear interpolation would put a 1/dt acceleration spike at every node).
+  the quadratic B-spline of the node values (the DP's step rates and node accelerations; linear interpolation puts
+  a 1/dt acceleration spike at every node, PCHIP up to 3.5x the node's acceleration), then kept inside the band.
 - ``geometric``, ``dls`` (open loop), ``dls_clik`` (K = 10 s⁻¹), ``gradient_projection`` (null-space GPM, the
   true method of that name; MODEL.md §2.5 (d)). The rate laws integrate RK4 at 1 ms and are read at the samples.
   They start from the geometric pose when it is within limits, else from the band-midpoint pose (random paths
@@ -30,7 +31,7 @@ from numpy.typing import NDArray
 from hil.baselines.dls import CLIK_GAIN, dls
 from hil.baselines.geometric import geometric, geometric_ik
 from hil.baselines.gradient import null_space_projection
-from hil.dp.lattice import LatticeSettings, interpolate_hip, solve_nodes
+from hil.dp.lattice import LatticeSettings, clamp_into_band, interpolate_hip, solve_nodes
 from hil.eiknn import Eiknn, EiknnSolver
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
@@ -43,6 +44,9 @@ Array = NDArray[np.float64]
 
 METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "dp", "geometric", "dls", "dls_clik", "gradient_projection")
 DP_NODE_SPACING = 2.0 / 124  # s: MODEL.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
+# Fraction of a_max the reference DP keeps free (LatticeSettings.accel_margin): its expansion between the nodes
+# stays within the limit then (0.49 m/s² at most on the default set; none kept, heldout-403-1 reached 0.57).
+DP_ACCEL_MARGIN = 0.1
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (MODEL.md §2.5)
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
 
@@ -137,12 +141,13 @@ def _eiknn(foot: FootTrajectory, net: Eiknn, mode: str, leg: Leg) -> tuple[Array
 def _dp(foot: FootTrajectory, settings: EvaluateSettings, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
     n_nodes = max(125, math.ceil(foot.duration / settings.node_spacing - 1e-9) + 1)
     nodes = foot.resample(n_nodes)
-    result = solve_nodes(nodes.t, nodes.X, LatticeSettings(n_theta=settings.n_theta, n_nodes=n_nodes), leg)
+    result = solve_nodes(nodes.t, nodes.X, LatticeSettings(n_theta=settings.n_theta, n_nodes=n_nodes,
+                                                                accel_margin=DP_ACCEL_MARGIN), leg)
     extra: dict[str, Any] = {"n_theta": settings.n_theta, "n_nodes": n_nodes, "W": result.W, "A": result.A,
                              "node_cost_J": result.cost if result.feasible else None, "seconds": result.seconds}
     if not result.feasible:
         return np.full((len(foot), 3), np.nan), result.reason, extra
-    theta1 = interpolate_hip(result.t, result.theta[:, 0], foot.t, "pchip")
+    theta1 = clamp_into_band(foot.X, interpolate_hip(result.t, result.theta[:, 0], foot.t, "spline"), leg)
     return kinematics.ik_hip(foot.X, theta1, leg=leg), "", extra
 
 
