@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "dp": ("hil.offline.dp_cli", "generate minimum-energy DP labels along foot trajectories"),
     "field": ("hil.offline.field_cli", "fit the exact-closure hip-angle field to energy; write it as labels"),
     "train": ("hil.offline.train_cli", "train the EIKNN network on DP labels"),
+    "policy": ("hil.offline.policy_cli", "train the policy network (the default) on the DP's policy with DAgger"),
     "evaluate": ("hil.offline.evaluate_cli", "compare EIKNN with DP and the baselines (error, energy, limits)"),
     "run": ("hil.service.run", "run the controller service on a CAN bus"),
     "demo": ("hil.service.demo", "run the simulated rig and the service together on a virtual bus"),

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from hil import cli
-from hil.eiknn import DEFAULT_MODEL, EiknnSolver, load_model
+from hil.eiknn import PAPER_MODEL, EiknnSolver, load_model, load_paper_model
 from hil.eiknn.energy_field import (
     ExactClosureEnergy,
     FieldSettings,
@@ -24,7 +24,7 @@ from hil.leg.kinematics import foot_position, ik_hip, within_limits
 from hil.offline.dataset import load_dataset
 from hil.trajectory import random_set, table8_line
 
-NET = load_model()
+NET = load_paper_model()  # the field is of the paper's 4-input network
 LINES = [table8_line("S1T2"), table8_line("S2T3")]
 
 
@@ -118,7 +118,7 @@ def test_settings_and_paths_are_checked() -> None:
 
 def test_hil_field_writes_labels_that_hil_train_takes(tmp_path, capsys) -> None:
     out = tmp_path / "field.npz"
-    assert cli.main(["field", "--model", "hil/models/eiknn_default.npz", "--out", str(out), "--trajectories", "0",
+    assert cli.main(["field", "--model", "hil/models/eiknn_paper.npz", "--out", str(out), "--trajectories", "0",
                      "--lines", "3", "--lines-seed", "12", "--iterations", "3", "--label-trajectories", "0",
                      "--label-lines", "2"]) == 0  # fmt: skip
     text = capsys.readouterr().out
@@ -135,10 +135,10 @@ def test_hil_field_writes_labels_that_hil_train_takes(tmp_path, capsys) -> None:
 
 @pytest.mark.parametrize(("extra", "message"), [
     (["--model", "nope.npz"], "nope.npz"),
-    (["--model", "hil/models/eiknn_default.npz", "--seed", "403"], "held-out"),
-    (["--model", "hil/models/eiknn_default.npz", "--trajectories", "0", "--lines", "0"], "not both be 0"),
-    (["--model", "hil/models/eiknn_default.npz", "--label-lines", "-1"], "must be ≥ 0"),
-    (["--model", "hil/models/eiknn_default.npz", "--iterations", "0"], "iterations"),
+    (["--model", "hil/models/eiknn_paper.npz", "--seed", "403"], "held-out"),
+    (["--model", "hil/models/eiknn_paper.npz", "--trajectories", "0", "--lines", "0"], "not both be 0"),
+    (["--model", "hil/models/eiknn_paper.npz", "--label-lines", "-1"], "must be ≥ 0"),
+    (["--model", "hil/models/eiknn_paper.npz", "--iterations", "0"], "iterations"),
 ])  # fmt: skip
 def test_hil_field_bad_input_exits_2_with_the_reason(extra, message, tmp_path, capsys) -> None:
     out = tmp_path / "field.npz"
@@ -151,7 +151,7 @@ def test_a_fit_never_ends_worse_than_its_start(fitted) -> None:
     """From the candidate network, already fitted to energy: large Adam steps overshoot (the last iterate is worse,
     measured), and the best weights seen are returned instead."""
     paths = fitted[0]
-    start = load_model(DEFAULT_MODEL.with_name("eiknn_energy_field.npz"))
+    start = load_model(PAPER_MODEL.with_name("eiknn_energy_field.npz"))
     field, report = fit_field(start, paths, FieldSettings(iterations=5, learning_rate=0.05))
     assert report.energy_after_J <= report.energy_before_J
     assert max(energy for _, energy in report.history) > report.energy_before_J  # the overshoot happened

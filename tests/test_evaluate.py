@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hil import cli
-from hil.eiknn import DEFAULT_MODEL, load_model
+from hil.eiknn import DEFAULT_MODEL, PAPER_MODEL, load_model
 from hil.leg import kinematics
 from hil.offline.evaluate import METHODS, EvaluateSettings, evaluate
 from hil.trajectory import random_set, table8_line, write_trajectory_csv
@@ -68,7 +68,7 @@ def test_scores_agree_with_an_independent_recomputation(s1t1):
 def test_pure_network_meets_the_paper_error_bound_on_random_paths(heldout):
     """Paper Table 7 method 2: 1.50-1.63 % (x) and 3.91-4.00 % (y) of travel; our bound 1.6 % and 3.9 %."""
     for ev in heldout:
-        pct = ev.runs["eiknn"].score.peak_error_pct
+        pct = ev.runs["paper_eiknn"].score.peak_error_pct  # the paper's 4-input network, kept for this
         assert pct["x"] <= 1.6 and pct["y"] <= 3.9, (ev.foot.name, pct)
 
 
@@ -82,14 +82,14 @@ def test_exact_closure_is_near_the_dp_optimum_on_heldout_paths(heldout):
 
 
 ENERGY_FIELD_MODEL = DEFAULT_MODEL.with_name("eiknn_energy_field.npz")  # the candidate (hil/models/README.md)
-MODELS = {"shipped": DEFAULT_MODEL, "energy-field": ENERGY_FIELD_MODEL}
+MODELS = {"shipped": DEFAULT_MODEL, "paper": PAPER_MODEL, "energy-field": ENERGY_FIELD_MODEL}
 
 
-S1T1_ABOVE = pytest.mark.xfail(strict=True, reason="the shipped model is 3.6 % above the geometric constraint on S1T1")
+S1T1_ABOVE = pytest.mark.xfail(strict=True, reason="the paper model is 3.6 % above the geometric constraint on S1T1")
 
 
 @pytest.mark.parametrize(("name", "model"), [
-    pytest.param(name, model, marks=[S1T1_ABOVE] if (name, model) == ("S1T1", "shipped") else [])
+    pytest.param(name, model, marks=[S1T1_ABOVE] if (name, model) == ("S1T1", "paper") else [])
     for name in sorted(TABLE8_LINES) for model in sorted(MODELS)])  # fmt: skip
 def test_exact_closure_beats_the_geometric_constraint_on_every_table8_line_where_it_is_feasible(name, model):
     ev = evaluate(table8_line(name), load_model(MODELS[model]),
@@ -99,6 +99,26 @@ def test_exact_closure_beats_the_geometric_constraint_on_every_table8_line_where
     if not geo.within_limits:
         pytest.skip(f"{name}: the geometric constraint leaves the HDU strokes, no fair comparison")
     assert exact.energy_J["model_P"] < geo.energy_J["model_P"]
+
+
+BASELINES = ("geometric", "dls", "dls_clik", "gradient_projection")
+# filled in from the shipped model's measured figures (docs/offline.md): lines where exact closure is not below
+# every baseline that stays within the limits; strict, so a model that gets there turns the mark into a failure
+ABOVE_A_BASELINE = {"S1T2": "5.60 J against DLS 5.15 J", "S2T3": "5.95 J against DLS 5.42 J"}
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(name, marks=[pytest.mark.xfail(strict=True, reason=ABOVE_A_BASELINE[name])]
+                 if name in ABOVE_A_BASELINE else [])
+    for name in sorted(TABLE8_LINES)])  # fmt: skip
+def test_the_shipped_exact_closure_is_below_every_baseline_within_the_limits_on_table8(name):
+    ev = evaluate(table8_line(name), load_model(), EvaluateSettings(methods=("eiknn_exact", *BASELINES)))
+    exact = ev.runs["eiknn_exact"].score
+    assert exact.within_limits and exact.velocity_within
+    for method in BASELINES:
+        base = ev.runs[method].score
+        if base.within_limits and base.velocity_within and base.acceleration_within:
+            assert exact.energy_J["model_P"] < base.energy_J["model_P"], method
 
 
 # ---- the command line -----------------------------------------------------------------------------------------
@@ -136,7 +156,7 @@ def _bad_model(tmp_path, kind):
     if kind == "pickle":
         path.write_bytes(pickle.dumps({"W1": np.zeros((13, 4))}))
     else:
-        with np.load(DEFAULT_MODEL, allow_pickle=False) as data:
+        with np.load(PAPER_MODEL, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
         arrays["W1"] = np.zeros((13, 5))
         np.savez(path, **arrays)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.eiknn.modelfile import DEFAULT_MODEL
+from hil.eiknn.modelfile import PAPER_MODEL
 
 REPO = Path(__file__).resolve().parent.parent
 QUIET = "[telemetry]\nenabled = false\n[logging]\nenabled = false\n"  # no side effects if a case were accepted
@@ -53,7 +53,7 @@ TRAJECTORIES = {
 
 
 def shipped_arrays() -> dict[str, np.ndarray]:
-    with np.load(DEFAULT_MODEL, allow_pickle=False) as data:
+    with np.load(PAPER_MODEL, allow_pickle=False) as data:  # the format-1 file (the policy: test_policy.py)
         return {name: data[name] for name in data.files}
 
 

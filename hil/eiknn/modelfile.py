@@ -1,12 +1,18 @@
 """EIKNN model files: a plain ``.npz`` of float64 arrays plus a JSON metadata blob, loaded without pickle.
 
-Layout (format 1): arrays ``W1 (h,4) b1 (h,) W2 (3,h) b2 (3,) in_lo in_hi (4,) out_lo out_hi (3,)`` and ``meta``, a
-uint8 array holding UTF-8 JSON: ``{"format": 1, "hidden": h, "params_digest", "limits", "provenance"}``.
+Format 1, the paper's network: arrays ``W1 (h,4) b1 (h,) W2 (3,h) b2 (3,) in_lo in_hi (4,) out_lo out_hi (3,)`` and
+``meta``, a uint8 array holding UTF-8 JSON: ``{"format": 1, "hidden": h, "params_digest", "limits", "provenance"}``.
+
+Format 2, the policy network (hil.eiknn.policy): per MLP (``policy``, ``start``) arrays ``<mlp>_W1 <mlp>_b1 <mlp>_W2
+<mlp>_b2 <mlp>_W3 <mlp>_b3 <mlp>_in_lo <mlp>_in_hi``; ``meta`` adds ``"kind": "policy"``, ``"inputs"`` and
+``"start_inputs"`` (the feature names, in order), ``"preview_offsets_s"``, ``"hidden"`` {mlp: [h1, h2]} and
+``"output_range"`` {mlp: [lo, hi]} (θ̇1 rad/s, θ1 rad).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -16,10 +22,15 @@ import numpy as np
 
 from hil.atomic_file import atomic_write
 from hil.eiknn.network import N_IN, N_OUT, Eiknn
+from hil.eiknn.policy import Mlp, PolicyNet, feature_names, start_feature_names
 from hil.leg.params import LEG, Leg
 
 FORMAT = 1
+POLICY_FORMAT = 2
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "eiknn_default.npz"
+PAPER_MODEL = DEFAULT_MODEL.parent / "eiknn_paper.npz"  # the paper's 4-input network (format 1)
+MAX_OFFSETS = 16
+MAX_PREVIEW_S = 10.0
 _SHAPES = {"W1": ("h", N_IN), "b1": ("h",), "W2": (N_OUT, "h"), "b2": (N_OUT,), "in_lo": (N_IN,), "in_hi": (N_IN,),
            "out_lo": (N_OUT,), "out_hi": (N_OUT,)}  # fmt: skip
 MAX_HIDDEN = 256
@@ -29,15 +40,21 @@ class ModelFileError(ValueError):
     """A model file that cannot be used; the message names the file and the problem."""
 
 
-def save_model(path: str | os.PathLike[str], net: Eiknn, leg: Leg = LEG) -> Path:
+def _limits(leg: Leg) -> dict[str, Any]:
+    return {"theta_min": list(leg.limits.theta_min), "theta_max": list(leg.limits.theta_max),
+            "s_min": leg.limits.s_min, "s_max": leg.limits.s_max}
+
+
+def save_model(path: str | os.PathLike[str], net: Eiknn | PolicyNet, leg: Leg = LEG) -> Path:
     """Write atomically (temp file, fsync, rename), so a crash never leaves half a model behind."""
     path = Path(path)
+    if isinstance(net, PolicyNet):
+        return _save_policy(path, net, leg)
     meta = {
         "format": FORMAT,
         "hidden": net.hidden,
         "params_digest": leg.digest(),
-        "limits": {"theta_min": list(leg.limits.theta_min), "theta_max": list(leg.limits.theta_max),
-                   "s_min": leg.limits.s_min, "s_max": leg.limits.s_max},
+        "limits": _limits(leg),
         "provenance": net.provenance,
     }  # fmt: skip
     arrays = {name: np.asarray(getattr(net, name), dtype=np.float64) for name in _SHAPES}
@@ -48,7 +65,7 @@ def save_model(path: str | os.PathLike[str], net: Eiknn, leg: Leg = LEG) -> Path
     return path
 
 
-def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Eiknn:
+def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Eiknn | PolicyNet:
     """Load and validate a model file (default: the shipped model). Raises :class:`ModelFileError`."""
     path = Path(DEFAULT_MODEL if path is None else path)
     where = f"model file {path}"
@@ -61,10 +78,19 @@ def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Ei
             arrays = {name: data[name] for name in data.files}
     except (ValueError, OSError, zipfile.BadZipFile, KeyError) as exc:
         raise ModelFileError(f"{where}: unreadable ({exc}); pickled objects are refused") from None
-    missing = sorted(set(_SHAPES) - set(arrays)) + ([] if "meta" in arrays else ["meta"])
+    if "meta" not in arrays:
+        raise ModelFileError(f"{where}: missing arrays meta")
+    meta = _metadata(arrays.pop("meta"), where)
+    if meta.get("params_digest") != leg.digest():
+        raise ModelFileError(
+            f"{where}: trained for leg parameters {meta.get('params_digest')}, but this leg is {leg.digest()}; "
+            "retrain with `hil dp` and `hil train` (or `hil policy`) for these parameters"
+        )
+    if meta["format"] == POLICY_FORMAT:
+        return _load_policy(arrays, meta, where)
+    missing = sorted(set(_SHAPES) - set(arrays))
     if missing:
         raise ModelFileError(f"{where}: missing arrays {', '.join(missing)}")
-    meta = _metadata(arrays.pop("meta"), where)
     hidden = arrays["W1"].shape[0] if arrays["W1"].ndim == 2 else -1
     if not 1 <= hidden <= MAX_HIDDEN or meta.get("hidden") != hidden:
         raise ModelFileError(f"{where}: hidden size {hidden} does not match metadata {meta.get('hidden')!r}")
@@ -77,12 +103,88 @@ def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Ei
             raise ModelFileError(f"{where}: array {name} contains NaN or infinity")
     if np.any(arrays["in_hi"] <= arrays["in_lo"]) or np.any(arrays["out_hi"] <= arrays["out_lo"]):
         raise ModelFileError(f"{where}: normalisation ranges are empty (hi <= lo)")
-    if meta.get("params_digest") != leg.digest():
-        raise ModelFileError(
-            f"{where}: trained for leg parameters {meta.get('params_digest')}, but this leg is {leg.digest()}; "
-            "retrain with `hil dp` and `hil train` for these parameters"
-        )
     return Eiknn(**{name: arrays[name] for name in _SHAPES}, provenance=dict(meta.get("provenance", {})))
+
+
+def load_paper_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Eiknn:
+    """The paper's 4-input network (default: the shipped paper-faithful model)."""
+    net = load_model(PAPER_MODEL if path is None else path, leg)
+    if not isinstance(net, Eiknn):
+        raise ModelFileError(f"model file {path}: a policy network, not the paper's 4-input network")
+    return net
+
+
+_MLPS = ("policy", "start")
+_LAYERS = ("W1", "b1", "W2", "b2", "W3", "b3")
+
+
+def _save_policy(path: Path, net: PolicyNet, leg: Leg) -> Path:
+    arrays: dict[str, np.ndarray] = {}
+    for name in _MLPS:
+        mlp: Mlp = getattr(net, name)
+        if len(mlp.weights) != 3:
+            raise ValueError(f"policy model: the {name} network must have two hidden layers")
+        for i, (W, b) in enumerate(zip(mlp.weights, mlp.biases, strict=True)):
+            arrays[f"{name}_W{i + 1}"], arrays[f"{name}_b{i + 1}"] = np.asarray(W, float), np.asarray(b, float)
+        arrays[f"{name}_in_lo"], arrays[f"{name}_in_hi"] = np.asarray(mlp.in_lo, float), np.asarray(mlp.in_hi, float)
+    meta = {"format": POLICY_FORMAT, "kind": "policy", "params_digest": leg.digest(), "limits": _limits(leg),
+            "inputs": feature_names(net.offsets), "start_inputs": start_feature_names(net.offsets),
+            "preview_offsets_s": list(net.offsets),
+            "hidden": {name: getattr(net, name).hidden for name in _MLPS},
+            "output_range": {name: [getattr(net, name).out_lo, getattr(net, name).out_hi] for name in _MLPS},
+            "provenance": net.provenance}  # fmt: skip
+    arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as fh:
+        np.savez(fh, **arrays)
+    return path
+
+
+def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str) -> PolicyNet:
+    offsets = meta.get("preview_offsets_s")
+    if (not isinstance(offsets, list) or len(offsets) > MAX_OFFSETS
+            or not all(isinstance(o, int | float) and 0.0 < o <= MAX_PREVIEW_S for o in offsets)
+            or sorted(offsets) != offsets):  # fmt: skip
+        raise ModelFileError(f"{where}: preview_offsets_s must be up to {MAX_OFFSETS} increasing offsets in "
+                             f"(0, {MAX_PREVIEW_S:g}] s, got {offsets!r}")  # fmt: skip
+    offsets_t = tuple(float(o) for o in offsets)
+    expected = {"policy": feature_names(offsets_t), "start": start_feature_names(offsets_t)}
+    if meta.get("inputs") != expected["policy"] or meta.get("start_inputs") != expected["start"]:
+        raise ModelFileError(f"{where}: its inputs {meta.get('inputs')!r} are not this version's policy inputs "
+                             f"{expected['policy']!r}; retrain it with `hil policy`")  # fmt: skip
+    missing = [f"{m}_{k}" for m in _MLPS for k in (*_LAYERS, "in_lo", "in_hi") if f"{m}_{k}" not in arrays]
+    if missing:
+        raise ModelFileError(f"{where}: missing arrays {', '.join(missing)}")
+    hidden, ranges = meta.get("hidden"), meta.get("output_range")
+    mlps = {}
+    for name in _MLPS:
+        h = hidden.get(name) if isinstance(hidden, dict) else None
+        out = ranges.get(name) if isinstance(ranges, dict) else None
+        if (not isinstance(h, list) or len(h) != 2 or not all(isinstance(v, int) and 1 <= v <= MAX_HIDDEN for v in h)
+                or not isinstance(out, list) or len(out) != 2
+                or not all(isinstance(v, int | float) and math.isfinite(v) for v in out) or not out[1] > out[0]):
+            raise ModelFileError(f"{where}: metadata of the {name} network (hidden {h!r}, output range {out!r}) is "
+                                 "not two hidden sizes and an increasing finite range")  # fmt: skip
+        n_in = len(expected[name])
+        sizes = [n_in, *h, 1]
+        shapes = {}
+        for i in range(3):
+            shapes[f"W{i + 1}"], shapes[f"b{i + 1}"] = (sizes[i + 1], sizes[i]), (sizes[i + 1],)
+        shapes["in_lo"] = shapes["in_hi"] = (n_in,)
+        for key, want in shapes.items():
+            arr = arrays[f"{name}_{key}"]
+            if arr.shape != want or arr.dtype != np.float64:
+                raise ModelFileError(f"{where}: array {name}_{key} has shape {arr.shape} {arr.dtype}, expected "
+                                     f"{want} float64 (the inputs {len(expected[name])} features)")  # fmt: skip
+            if not np.all(np.isfinite(arr)):
+                raise ModelFileError(f"{where}: array {name}_{key} contains NaN or infinity")
+        if np.any(arrays[f"{name}_in_hi"] <= arrays[f"{name}_in_lo"]):
+            raise ModelFileError(f"{where}: normalisation ranges of the {name} network are empty (hi <= lo)")
+        mlps[name] = Mlp(weights=tuple(arrays[f"{name}_W{i}"] for i in (1, 2, 3)),
+                         biases=tuple(arrays[f"{name}_b{i}"] for i in (1, 2, 3)), in_lo=arrays[f"{name}_in_lo"],
+                         in_hi=arrays[f"{name}_in_hi"], out_lo=float(out[0]), out_hi=float(out[1]))  # fmt: skip
+    return PolicyNet(policy=mlps["policy"], start=mlps["start"], offsets=offsets_t,
+                     provenance=dict(meta.get("provenance", {})))
 
 
 def _metadata(raw: np.ndarray, where: str) -> dict[str, Any]:
@@ -92,7 +194,7 @@ def _metadata(raw: np.ndarray, where: str) -> dict[str, Any]:
         meta = json.loads(raw.tobytes().decode())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{where}: metadata is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") not in (FORMAT, POLICY_FORMAT):
         raise ModelFileError(f"{where}: unsupported format {meta.get('format') if isinstance(meta, dict) else meta!r}, "
-                             f"expected {FORMAT}")  # fmt: skip
+                             f"expected {FORMAT} or {POLICY_FORMAT}")  # fmt: skip
     return meta

@@ -14,6 +14,7 @@ make. Only the stroke clamp may move θ1 further (the feasible band itself moved
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -22,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hil.eiknn.network import Eiknn, network_inputs, predict_kernel
+from hil.eiknn.policy import Mlp, PolicyNet
 from hil.leg.drive import drive_kernel
 from hil.leg.feasibility import (
     feasibility_args,
@@ -42,6 +44,7 @@ _jacobian = numba.njit(cache=True)(jacobian_kernel)
 
 
 RATE_MARGIN = 0.8  # of the HDU speed limit that exact closure keeps to
+POLICY_SUBSTEP = 0.01  # s: the longest step over which the policy network's hip acceleration is integrated
 _SINGULAR = 1e-6  # m²: |det[J2 J3]| = l2 l3 |sin θ3| below this (θ3 ≈ 0.01°) the knee/ankle rates are not defined
 
 
@@ -105,6 +108,77 @@ def _online_step(xin, weights, exact, limits, prev, period, v_lim):
     return fixed, ok, th1 != theta[0]
 
 
+@numba.njit(cache=True)
+def _mlp2(x, flat, h1, h2):
+    """The two-hidden-layer MLP from one flat array (_mlp_args: one array to pass, not ten, is most of the call)."""
+    n = x.shape[0]
+    i = 0
+    W1 = flat[i : i + h1 * n].reshape(h1, n)
+    i += h1 * n
+    b1 = flat[i : i + h1]
+    i += h1
+    W2 = flat[i : i + h2 * h1].reshape(h2, h1)
+    i += h2 * h1
+    b2 = flat[i : i + h2]
+    i += h2
+    w3 = flat[i : i + h2]
+    i += h2
+    b3 = flat[i]
+    in_lo, in_hi = flat[i + 1 : i + 1 + n], flat[i + 1 + n : i + 1 + 2 * n]
+    out_lo, out_hi = flat[i + 1 + 2 * n], flat[i + 2 + 2 * n]
+    a = np.tanh(W1 @ (2.0 * (x - in_lo) / (in_hi - in_lo) - 1.0) + b1)
+    a = np.tanh(W2 @ a + b2)
+    y = np.dot(w3, a) + b3
+    return out_lo + 0.5 * (y + 1.0) * (out_hi - out_lo)
+
+
+@numba.njit(cache=True)
+def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, hidden, exact, limits, prev, period,
+                 v_lim):  # fmt: skip
+    """The policy network's step (hil.eiknn.policy): its features from (X_{k−1}, X_k), the preview (m, 2) or its
+    extrapolation and the posture; θ1 from the start network when there is no previous pose, else
+    θ1_prev + T·(θ̇1 + T·θ̈1); then as _online_step: speed projection, band clamp, IK case 1 (exact), or IK alone."""
+    x, y = xin[2], xin[3]
+    m = offsets.shape[0]
+    feat = np.empty(6 + 2 * m)
+    start_feat = np.empty(2 + 2 * m)
+    feat[0], feat[1], feat[2], feat[3] = prev[0], rate_prev, x, y
+    feat[4], feat[5] = (x - xin[0]) / period, (y - xin[1]) / period
+    start_feat[0], start_feat[1] = x, y
+    for i in range(m):
+        if has_preview:
+            dx, dy = preview[i, 0] - x, preview[i, 1] - y
+        else:  # posture-only form: the target extrapolated at its current velocity
+            dx, dy = offsets[i] * feat[4], offsets[i] * feat[5]
+        feat[6 + 2 * i], feat[7 + 2 * i] = dx, dy
+        start_feat[2 + 2 * i], start_feat[3 + 2 * i] = dx, dy
+    if np.all(np.isfinite(prev)):
+        rate = rate_prev + period * _mlp2(feat, policy, hidden[0], hidden[1])
+        if exact:
+            rate = _hip_rate(prev, feat[4:6], rate, limits, v_lim)
+        wanted = prev[0] + period * rate
+    else:
+        wanted = _mlp2(start_feat, start, hidden[2], hidden[3])
+    if not exact:
+        theta, ok = hip_pose_kernel(x, y, wanted, *limits)
+        return theta, ok, False
+    th1 = nearest_feasible_hip_kernel(x, y, wanted, 2048, *limits)
+    if not np.isfinite(th1):
+        th1 = nearest_feasible_hip_kernel(x, y, wanted, 32768, *limits)
+    if not np.isfinite(th1):
+        return np.array([wanted, np.nan, np.nan]), False, False
+    fixed, ok = hip_pose_kernel(x, y, th1, *limits)
+    return fixed, ok, th1 != wanted
+
+
+def _mlp_args(net: Mlp) -> NDArray[np.float64]:
+    """The flat layout _mlp2 reads: W1, b1, W2, b2, w3, b3, in_lo, in_hi, out_lo, out_hi."""
+    if len(net.weights) != 3:
+        raise ValueError(f"the compiled policy step takes two hidden layers, this network has {len(net.hidden)}")
+    parts = [a.reshape(-1) for pair in zip(net.weights, net.biases, strict=True) for a in pair]
+    return np.ascontiguousarray(np.concatenate([*parts, net.in_lo, net.in_hi, [net.out_lo, net.out_hi]]))
+
+
 @dataclass(frozen=True)
 class Solution:
     theta: Array  # (..., 3) rad
@@ -119,45 +193,102 @@ class EiknnSolver:
     closure keeps the HDU speeds within their limit (module docstring). Without it every call stands alone.
     """
 
-    def __init__(self, net: Eiknn, mode: Mode = "exact", leg: Leg = LEG, period: float | None = None) -> None:
+    def __init__(self, net: Eiknn | PolicyNet, mode: Mode = "exact", leg: Leg = LEG,
+                 period: float | None = None) -> None:  # fmt: skip
         if mode not in MODES:
             raise ValueError(f"EIKNN mode {mode!r}: expected one of {', '.join(MODES)}")
         if period is not None and not period > 0:
             raise ValueError(f"EIKNN period {period!r}: must be a positive number of seconds")
         self.net, self.mode, self.leg, self.period = net, mode, leg, period
-        self._weights = tuple(np.ascontiguousarray(getattr(net, k)) for k in
-                              ("W1", "b1", "W2", "b2", "in_lo", "in_hi", "out_lo", "out_hi"))  # fmt: skip
         self._limits = feasibility_args(0.0, leg)
-        self._xin = np.zeros(4)
         self._period = 0.0 if period is None else float(period)
         self._v_lim = RATE_MARGIN * leg.limits.v_max
         self._prev = np.full(3, np.nan)
+        self.preview_active = False  # the last step had the path ahead (policy network; False: posture-only form)
+        if isinstance(net, PolicyNet):
+            if period is None:
+                raise ValueError("the policy network answers a hip rate: the solver needs the control period")
+            self.offsets: tuple[float, ...] = tuple(net.offsets)
+            self._policy, self._start = _mlp_args(net.policy), _mlp_args(net.start)
+            self._hidden = np.array([*net.policy.hidden, *net.start.hidden], dtype=np.int64)
+            self._o = np.asarray(self.offsets, dtype=float)
+            self._no_preview = np.zeros((len(self.offsets), 2))
+            self._rate = 0.0
+        else:
+            self.offsets = ()
+            self._weights = tuple(np.ascontiguousarray(getattr(net, k)) for k in
+                                  ("W1", "b1", "W2", "b2", "in_lo", "in_hi", "out_lo", "out_hi"))  # fmt: skip
+        self._xin = np.zeros(4)
+
+    @property
+    def is_policy(self) -> bool:
+        return isinstance(self.net, PolicyNet)
 
     def reset(self) -> None:
-        """Forget the previous pose (the next step is not rate-limited)."""
+        """Forget the previous pose (the next step is not rate-limited; a policy network starts afresh)."""
         self._prev = np.full(3, np.nan)
+        self._rate = 0.0
 
-    def solve(self, X_prev: ArrayLike, X: ArrayLike) -> Solution:
+    def solve(self, X_prev: ArrayLike, X: ArrayLike, preview: ArrayLike | None = None) -> Solution:
         """Over a sequence of (..., 2) foot positions, in order, through the same compiled step as the control loop
-        (rate-limited when the solver has a period: the samples are then ``period`` apart)."""
+        (rate-limited when the solver has a period: the samples are then ``period`` apart). ``preview``
+        (..., m, 2): the desired foot at each sample's offsets (policy network; None: posture-only form)."""
         inputs = network_inputs(X_prev, X)
         flat = inputs.reshape(-1, 4)
+        ahead = None if preview is None else np.asarray(preview, dtype=float).reshape(len(flat), -1, 2)
         theta = np.empty((len(flat), 3))
         ok = np.empty(len(flat), dtype=bool)
         clamped = np.empty(len(flat), dtype=bool)
         self.reset()
         for n, row in enumerate(flat):
-            th, ok[n], clamped[n] = self.step(*row)
+            th, ok[n], clamped[n] = self.step(*row, None if ahead is None else ahead[n])
             theta[n] = th
         self.reset()
         shape = inputs.shape[:-1]
         return Solution(theta.reshape(*shape, 3), ok.reshape(shape), clamped.reshape(shape))
 
-    def step(self, x_prev: float, y_prev: float, x: float, y: float) -> tuple[Array, bool, bool]:
-        """One control-cycle solve: (θ, within limits, clamped). Compiled: a few µs, clamping included."""
+    def step(self, x_prev: float, y_prev: float, x: float, y: float,
+             preview: Array | None = None) -> tuple[Array, bool, bool]:  # fmt: skip
+        """One control-cycle solve: (θ, within limits, clamped). Compiled: a few µs, clamping included.
+
+        ``preview`` (m, 2): the desired foot at the policy network's offsets ahead of (x, y) (``offsets``), or None
+        (posture-only form, ``preview_active`` False); the paper's network ignores it."""
+        if self.is_policy:
+            return self._policy_step(x_prev, y_prev, x, y, preview)
         xin = self._xin
         xin[0], xin[1], xin[2], xin[3] = x_prev, y_prev, x, y
         theta, ok, clamped = _online_step(xin, self._weights, self.mode == "exact", self._limits, self._prev,
                                           self._period, self._v_lim)  # fmt: skip
         self._prev = theta if ok else np.full(3, np.nan)
         return theta, ok, clamped
+
+    def _policy_step(self, x_prev: float, y_prev: float, x: float, y: float,
+                     preview: Array | None) -> tuple[Array, bool, bool]:  # fmt: skip
+        self.preview_active = preview is not None
+        ahead = self._no_preview if preview is None else np.asarray(preview, dtype=float)
+        if ahead.shape != self._no_preview.shape:
+            raise ValueError(f"preview: expected {self._no_preview.shape} positions at {self.offsets} s, got "
+                             f"shape {ahead.shape}")  # fmt: skip
+        # The network's acceleration is integrated at most POLICY_SUBSTEP at a time: at the paper's 5 Hz a single
+        # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %); the target is
+        # interpolated linearly between the two samples and the preview held.
+        n = max(1, math.ceil(self._period / POLICY_SUBSTEP - 1e-9)) if np.all(np.isfinite(self._prev)) else 1
+        T = self._period / n
+        xin = self._xin
+        theta, ok, clamped_any = self._prev, False, False
+        for i in range(1, n + 1):
+            f0, f1 = (i - 1) / n, i / n
+            xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
+            xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
+            theta, ok, clamped = _policy_step(xin, ahead, self.preview_active, self._o, self._rate, self._policy,
+                                              self._start, self._hidden, self.mode == "exact", self._limits,
+                                              self._prev, T, self._v_lim)  # fmt: skip
+            clamped_any = clamped_any or clamped
+            # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
+            if ok or (self.mode == "network" and np.all(np.isfinite(theta))):
+                self._rate = (theta[0] - self._prev[0]) / T if np.isfinite(self._prev[0]) else 0.0  # as realised
+                self._prev = theta
+            else:
+                self._prev, self._rate = np.full(3, np.nan), 0.0
+                break
+        return theta, ok, clamped_any

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.eiknn import Eiknn, EiknnSolver, load_model
+from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_model, load_paper_model
 
 # recorded on the 2-core build machine when the shipped model was made (hil/models/README.md)
 # (paths 12.4 s + guided paths 13.9 s + lines 14.2 s: the three `hil dp` runs of the recipe)
@@ -58,7 +58,7 @@ def _torch_eager(net: Eiknn) -> Callable[[], Any]:
 
 
 def measure(dp: bool = True) -> dict[str, Any]:
-    net = load_model()
+    net = load_paper_model()  # the step/torch/numpy figures are the paper's network's (as before)
     training = net.provenance.get("training", {})
     out: dict[str, Any] = {
         "label_generation": LABEL_GENERATION,
@@ -76,6 +76,14 @@ def measure(dp: bool = True) -> dict[str, Any]:
     for mode in ("network", "exact"):
         solver = EiknnSolver(net, mode=mode)  # type: ignore[arg-type]
         out[f"step_{mode}"] = _latency(lambda s=solver: s.step(*TEST_INPUT))
+    policy = load_model()
+    if isinstance(policy, PolicyNet):  # the shipped default: with its preview, and in posture-only form
+        X = np.array(TEST_INPUT[2:])
+        preview = X + np.outer(policy.offsets, [0.05, -0.02])
+        solver = EiknnSolver(policy, "exact", period=1e-3)
+        solver.step(*TEST_INPUT, preview)  # a previous pose: the timed steps are the policy's, not the start's
+        out["policy_step_exact"] = _latency(lambda s=solver: s.step(*TEST_INPUT, preview))
+        out["policy_step_exact_no_preview"] = _latency(lambda s=solver: s.step(*TEST_INPUT))
     out["torch_eager"] = _latency(_torch_eager(net))
     out["numpy_predict"] = _latency(lambda: net.predict(x))
     return out

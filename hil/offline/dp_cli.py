@@ -84,12 +84,12 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
     guide = None
     if args.guide is not None:
-        from hil.eiknn import ModelFileError, load_model
+        from hil.eiknn import ModelFileError, load_paper_model
 
         if not args.guide_weight > 0:
             raise UsageError(f"--guide-weight must be > 0, got {args.guide_weight}")
         try:
-            guide = load_model(args.guide)
+            guide = load_paper_model(args.guide)  # guided labels are for the 4-input network
         except ModelFileError as exc:
             raise UsageError(str(exc)) from None
     try:

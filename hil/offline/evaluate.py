@@ -1,9 +1,13 @@
 """Offline comparison of the IK methods on one foot trajectory: run each method, score it (pure; no I/O).
 
 Every method is scored on the trajectory's own time samples (the 1 ms grid of the built-in trajectories):
-- ``eiknn``: the paper's pure-network IK. Online semantics: at sample k the network sees (X_{k−1}, X_k) of the
-  desired trajectory, with X_{−1} = X_0; nothing closes the loop on the foot error.
-- ``eiknn_exact``: the network picks θ1, IK case 1 completes θ2, θ3 (foot exact; θ1 clamped into the band).
+- ``eiknn_exact``: the shipped network picks θ1, IK case 1 completes θ2, θ3 (foot exact; θ1 clamped into the band,
+  HDU speeds projected). The shipped default is the policy network (hil.eiknn.policy): at sample k it sees its own
+  previous θ1 and rate, X_k, the foot velocity and the path ahead at its preview offsets (held at the path's end).
+- ``eiknn``: the same network without clamp or projection; for a 4-input network its pure-network IK.
+- ``paper_eiknn`` / ``paper_eiknn_exact``: the paper's 4-input network (hil/models/eiknn_paper.npz) in the two
+  modes. Online semantics: at sample k it sees (X_{k−1}, X_k) of the desired trajectory, with X_{−1} = X_0; in
+  pure-network mode nothing closes the loop on the foot error.
 - ``dp``: the lattice DP (MODEL.md §3.2) on nodes spaced :data:`DP_NODE_SPACING`, θ1 expanded between nodes by
   the quadratic B-spline of the node values (the DP's step rates and node accelerations; linear interpolation puts
   a 1/dt acceleration spike at every node, PCHIP up to 3.5x the node's acceleration), then kept inside the band.
@@ -32,7 +36,8 @@ from hil.baselines.dls import CLIK_GAIN, dls
 from hil.baselines.geometric import geometric, geometric_ik
 from hil.baselines.gradient import null_space_projection
 from hil.dp.lattice import LatticeSettings, clamp_into_band, interpolate_hip, solve_nodes
-from hil.eiknn import Eiknn, EiknnSolver
+from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_paper_model
+from hil.eiknn.policy import path_preview
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
 from hil.leg.params import DEG, LEG, Leg
@@ -42,11 +47,16 @@ from hil.trajectory.reference import hip_band_midpoint
 
 Array = NDArray[np.float64]
 
-METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "dp", "geometric", "dls", "dls_clik", "gradient_projection")
+METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "paper_eiknn", "paper_eiknn_exact", "dp", "geometric", "dls",
+                             "dls_clik", "gradient_projection")
 DP_NODE_SPACING = 2.0 / 124  # s: MODEL.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
 # Fraction of a_max the reference DP keeps free (LatticeSettings.accel_margin): its expansion between the nodes
-# stays within the limit then (0.49 m/s² at most on the default set; none kept, heldout-403-1 reached 0.57).
-DP_ACCEL_MARGIN = 0.1
+# stays within the limit then (none kept, heldout-403-1 reached 0.57 m/s²; 10 % kept, 0.502 m/s²).
+DP_ACCEL_MARGIN = 0.15
+# m of stroke the reference DP keeps from the stroke ends (LatticeSettings.margin): the expansion passes within
+# a·T²/8 of the nodes and the band edge bends between them, so a DP riding the edge grazed it, and clamping the
+# graze back put a kink in θ1 (heldout-404-0: 1.06 m/s² on the hip HDU). 16 µm is the expansion's own reach.
+DP_STROKE_MARGIN = 1e-4
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (MODEL.md §2.5)
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
 
@@ -124,10 +134,14 @@ def _previous(X: Array) -> Array:
     return np.concatenate([X[:1], X[:-1]])
 
 
-def _eiknn(foot: FootTrajectory, net: Eiknn, mode: str, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
+def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
     period = float(np.median(np.diff(foot.t)))  # the samples are the control cycles the solver sees
     solver = EiknnSolver(net, mode=mode, leg=leg, period=period)  # type: ignore[arg-type]
-    solution = solver.solve(_previous(foot.X), foot.X)
+    preview = None
+    if isinstance(net, PolicyNet):
+        check_preview(net, foot)
+        preview = path_preview(foot, foot.t, net.offsets)
+    solution = solver.solve(_previous(foot.X), foot.X, preview)
     extra = {"clamped_samples": int(solution.clamped.sum())} if mode == "exact" else {}
     theta = solution.theta
     if mode == "exact" and not solution.within_limits.all():
@@ -138,10 +152,18 @@ def _eiknn(foot: FootTrajectory, net: Eiknn, mode: str, leg: Leg) -> tuple[Array
     return theta, "", extra
 
 
+def check_preview(net: Eiknn | PolicyNet, foot: FootTrajectory) -> None:
+    """A policy network's preview must fit in the path (ValueError saying so)."""
+    if isinstance(net, PolicyNet) and net.preview_horizon > foot.duration:
+        raise ValueError(f"the model previews {net.preview_horizon:g} s of path, but trajectory {foot.name!r} lasts "
+                         f"{foot.duration:g} s; use a longer path or a model with a shorter preview")
+
+
 def _dp(foot: FootTrajectory, settings: EvaluateSettings, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
     n_nodes = max(125, math.ceil(foot.duration / settings.node_spacing - 1e-9) + 1)
     nodes = foot.resample(n_nodes)
     result = solve_nodes(nodes.t, nodes.X, LatticeSettings(n_theta=settings.n_theta, n_nodes=n_nodes,
+                                                                margin=DP_STROKE_MARGIN,
                                                                 accel_margin=DP_ACCEL_MARGIN), leg)
     extra: dict[str, Any] = {"n_theta": settings.n_theta, "n_nodes": n_nodes, "W": result.W, "A": result.A,
                              "node_cost_J": result.cost if result.feasible else None, "seconds": result.seconds}
@@ -176,10 +198,16 @@ def _rate_law(
 
 
 def run_method(
-    method: str, foot: FootTrajectory, net: Eiknn | None, settings: EvaluateSettings = EvaluateSettings(),
-    leg: Leg = LEG,
+    method: str, foot: FootTrajectory, net: Eiknn | PolicyNet | None, settings: EvaluateSettings = EvaluateSettings(),
+    leg: Leg = LEG, paper: Eiknn | None = None,
 ) -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
-    """θ (N, 3) on ``foot.t`` (NaN where the method has no solution), a reason when it has none, and extras."""
+    """θ (N, 3) on ``foot.t`` (NaN where the method has no solution), a reason when it has none, and extras.
+
+    ``eiknn``/``eiknn_exact`` run ``net`` (the shipped default: the policy network; its "pure network" mode is its
+    hip angle with IK case 1 and neither band clamp nor speed projection), ``paper_eiknn``/``paper_eiknn_exact``
+    the paper's 4-input network ``paper`` (None: the shipped one)."""
+    if method.startswith("paper_"):
+        net, method = (load_paper_model(leg=leg) if paper is None else paper), method.removeprefix("paper_")
     if method in ("eiknn", "eiknn_exact"):
         if net is None:
             raise ValueError(f"method {method} needs a trained network")
@@ -257,12 +285,13 @@ def score(
 
 
 def evaluate(
-    foot: FootTrajectory, net: Eiknn | None, settings: EvaluateSettings = EvaluateSettings(), leg: Leg = LEG
+    foot: FootTrajectory, net: Eiknn | PolicyNet | None, settings: EvaluateSettings = EvaluateSettings(),
+    leg: Leg = LEG, paper: Eiknn | None = None,
 ) -> Evaluation:
-    """Run and score every method of ``settings.methods`` on ``foot``."""
+    """Run and score every method of ``settings.methods`` on ``foot`` (``paper``: the paper's network)."""
     runs = {}
     for method in settings.methods:
-        theta, reason, extra = run_method(method, foot, net, settings, leg)
+        theta, reason, extra = run_method(method, foot, net, settings, leg, paper)
         runs[method] = score(method, foot, theta, reason, extra, leg)
     return Evaluation(foot, runs)
 
@@ -286,7 +315,7 @@ def comparison(evaluation: Evaluation) -> dict[str, float | None]:
         return run.score.energy_J["model_P"]
 
     out: dict[str, float | None] = {}
-    for a in ("eiknn_exact", "dp"):
+    for a in ("eiknn_exact", "paper_eiknn_exact", "dp"):
         for b in ("dp", "geometric", "dls", "dls_clik", "gradient_projection"):
             if a != b and a in evaluation.runs and b in evaluation.runs:
                 out[f"{a}_vs_{b}_pct"] = _saving(energy(a, False), energy(b))

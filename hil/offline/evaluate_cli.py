@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from hil.cli import UsageError
-from hil.eiknn import ModelFileError, load_model
-from hil.offline.evaluate import METHODS, EvaluateSettings, Evaluation, evaluate
+from hil.eiknn import ModelFileError, load_model, load_paper_model
+from hil.offline.evaluate import METHODS, EvaluateSettings, Evaluation, check_preview, evaluate
 from hil.trajectory import HELDOUT_SEEDS, FootTrajectory, TrajectoryError, random_set, read_trajectory_csv
 from hil.trajectory.table8 import table8_lines
 
@@ -36,6 +36,8 @@ DEFAULT_HELDOUT_SEED = 403
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="model file (default: the shipped model)")
+    parser.add_argument("--paper-model", type=Path, default=None,
+                        help="the paper's 4-input network for paper_eiknn* (default: hil/models/eiknn_paper.npz)")
     parser.add_argument("--table8", action="store_true", help="evaluate the five Table-8 lines")
     parser.add_argument("--trajectory", action="append", type=Path, default=[], metavar="FILE.csv",
                         help="evaluate this t,x,y CSV trajectory (repeatable)")
@@ -160,18 +162,26 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--n-theta {args.n_theta}: need at least 16 (1024 recommended)")
     _check_folder(args.out, "--out")
     _check_folder(args.joints_out, "--joints-out")
-    net = None
-    if any(m.startswith("eiknn") for m in methods):
-        try:
+    net = paper = None
+    try:
+        if any(m.startswith("eiknn") for m in methods):
             net = load_model(args.model)
-        except ModelFileError as exc:
-            raise UsageError(str(exc)) from None
+        if any(m.startswith("paper_eiknn") for m in methods):
+            paper = load_paper_model(args.paper_model)
+    except ModelFileError as exc:
+        raise UsageError(str(exc)) from None
     trajectories = _trajectories(args)
+    for foot in trajectories:
+        try:
+            if net is not None:
+                check_preview(net, foot)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
 
     evaluations = []
     for foot in trajectories:
         print(f"evaluating {foot.name} ({foot.duration:.2f} s, {len(foot)} samples)", file=sys.stderr)
-        evaluations.append(evaluate(foot, net, settings))
+        evaluations.append(evaluate(foot, net, settings, paper=paper))
 
     stages: list[tuple[Path, Path]] = []
     try:
@@ -205,5 +215,6 @@ def main(args: argparse.Namespace) -> int:
 
 def _report(evaluations: list[Evaluation], args: argparse.Namespace) -> dict[str, Any]:
     model = str(args.model) if args.model is not None else "shipped default"
-    return _json_safe({"model": model, "n_theta": args.n_theta,
+    paper = str(args.paper_model) if args.paper_model is not None else "shipped paper model"
+    return _json_safe({"model": model, "paper_model": paper, "n_theta": args.n_theta,
                        "trajectories": [ev.as_dict() for ev in evaluations]})

@@ -38,7 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from hil.eiknn import ModelFileError, load_model
+    from hil.eiknn import ModelFileError, load_paper_model
     from hil.eiknn.energy_field import field_labels, fit_field
     from hil.offline.dataset import DatasetError, LabelSet, label_provenance, save_dataset
     from hil.trajectory.random_paths import random_set
@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     try:
-        start = load_model(args.model)
+        start = load_paper_model(args.model)  # the field is of the 4-input network
     except ModelFileError as exc:
         raise UsageError(str(exc)) from None
 

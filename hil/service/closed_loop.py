@@ -40,7 +40,13 @@ def build_controller(config: Config, leg: Leg = LEG) -> Controller:
     """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
     net = load_model(config.model.path, leg)
     solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
-    source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
+    foot = build_trajectory(config.trajectory)
+    horizon = getattr(net, "preview_horizon", 0.0)
+    if horizon > foot.duration:
+        raise ValueError(f"model {config.model.path or 'shipped default'} previews {horizon:g} s of path, but the "
+                         f"trajectory lasts {foot.duration:g} s; use a longer trajectory or a model with a shorter "
+                         "preview")  # fmt: skip
+    source = TrajectorySource(foot, config.control.period, config.trajectory.loop)
     return Controller(config, solver, source, leg)
 
 

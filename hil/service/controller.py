@@ -351,6 +351,7 @@ class Controller:
         if self.lifecycle.state is not State.ACTIVE:
             # not moving: hold where the leg is (nothing is commanded anyway)
             X0 = traj.start
+            self.solver.reset()  # a policy network integrates its posture: at rest it starts afresh every cycle
             theta, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
             self._x_ref_prev = None
             self.phase = "hold"
@@ -358,7 +359,8 @@ class Controller:
         if self._motion_t0 is None:
             if self._approach is None:
                 X0 = traj.start
-                theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
+                self.solver.reset()  # the start pose is the network's free start (and the paper model's same pose)
+                theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1], traj.preview(0, self.solver.offsets))
                 if not ok:
                     return x_hat.copy(), np.zeros(3), theta0, X0, False
                 self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg,
@@ -384,7 +386,8 @@ class Controller:
         self.phase = "track"
         k = round((now - self._motion_t0) / T)
         X_k, X_next = traj.at(k), traj.at(k + 1)
-        theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1])
+        preview = traj.preview(k + 1, self.solver.offsets)  # the path ahead, for a policy network
+        theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview)
         self.clamped_cycles += clamped
         x_next = hdu_displacement(theta, self.leg)
         # track the previous target now, and feed forward the velocity that reaches the next one in one period

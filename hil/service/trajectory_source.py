@@ -58,6 +58,19 @@ class TrajectorySource:
         """Peak-to-peak foot travel (m): the denominator of the % tracking error."""
         return self.trajectory.travel
 
+    def preview(self, k: int, offsets: tuple[float, ...]) -> Array | None:
+        """The desired foot at ``offsets`` (s) after sample k, (m, 2), as ``at`` plays the path (looped, or held
+        at its end); None when there are no offsets."""
+        if not offsets:
+            return None
+        steps = getattr(self, "_preview_steps", None)
+        if steps is None or steps[0] != offsets:
+            steps = (offsets, np.rint(np.asarray(offsets) / self.period).astype(np.int64))
+            self._preview_steps = steps
+        index = k + steps[1]
+        n = len(self.samples)
+        return self.samples[index % n if self.loop else np.clip(index, 0, n - 1)]
+
     def at(self, k: int) -> Array:
         n = len(self.samples)
         if self.loop:

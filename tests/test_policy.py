@@ -1,0 +1,192 @@
+"""The policy network: the DP's policy as labels, DAgger, its model file, its solver step, the DP reference's
+expansion, label jobs on a dask cluster."""
+
+from __future__ import annotations
+
+import json
+import socket
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hil import cli
+from hil.dp.lattice import LatticeSettings, clamp_into_band, interpolate_hip, solve_nodes
+from hil.dp.policy import solve_policy
+from hil.eiknn import EiknnSolver, ModelFileError, PolicyNet, load_model, load_paper_model, save_model
+from hil.eiknn.network import Eiknn
+from hil.eiknn.policy import path_preview
+from hil.eiknn.policy_train import MlpSettings
+from hil.leg import kinematics
+from hil.offline.policy_dagger import DaggerSettings, preview_offsets, solve_policies, train_policy
+from hil.trajectory import quintic_line, random_set
+
+SMALL = LatticeSettings(n_theta=256)
+
+
+@pytest.fixture(scope="module")
+def line():
+    return quintic_line((0.0, -0.6), (0.4, -0.7), 2.0, name="S1T1", source="table8")
+
+
+@pytest.fixture(scope="module")
+def dp_policy(line):
+    nodes = line.resample(125)
+    return solve_policy("S1T1", nodes.t, nodes.X, LatticeSettings(n_theta=256))
+
+
+def test_the_dp_policy_queried_along_its_optimum_reproduces_the_optimum(dp_policy):
+    k, theta1, rate = dp_policy.optimal_states()
+    accel = dp_policy.next_accel(k, theta1, rate)
+    theta = dp_policy.grid[dp_policy.j]
+    assert np.allclose(theta1 + dp_policy.T * (rate + dp_policy.T * accel), theta[1:], atol=1e-12)
+
+
+def test_the_dp_policy_followed_from_another_start_is_that_starts_optimum(dp_policy, line):
+    # rolling the queried policy forward from an off-optimum start reproduces the DP solved for that fixed start
+    start = dp_policy.start + 12 * dp_policy.delta
+    theta, rate = [start], 0.0
+    for k in range(len(dp_policy.t) - 1):
+        a = float(dp_policy.next_accel(np.array([k]), np.array([theta[-1]]), np.array([rate]))[0])
+        rate += dp_policy.T * a
+        theta.append(theta[-1] + dp_policy.T * rate)
+    nodes = line.resample(125)
+    fixed = solve_nodes(nodes.t, nodes.X, LatticeSettings(n_theta=256, start=start))
+    assert fixed.feasible
+    assert np.allclose(theta, fixed.theta[:, 0], atol=1e-9)
+    assert not np.allclose(theta, dp_policy.grid[dp_policy.j])  # a different path: the test can tell
+
+
+def test_the_spline_expansion_keeps_the_dp_step_rates_and_node_accelerations(line):
+    nodes = line.resample(125)
+    result = solve_nodes(nodes.t, nodes.X, LatticeSettings(n_theta=1024))
+    t = np.arange(0.0, 2.0, 1e-4)
+    th = interpolate_hip(result.t, result.theta[:, 0], t, "spline")
+    mid = result.t[:-1] + 0.5 * result.step
+    rate = np.interp(mid, t[1:] - 0.5e-4, np.diff(th) / 1e-4)
+    assert np.allclose(rate, np.diff(result.theta[:, 0]) / result.step, atol=2e-3)
+    acc = np.diff(th, 2) / 1e-8
+    node_acc = np.diff(result.theta[:, 0], 2) / result.step**2
+    assert np.max(np.abs(acc)) <= np.max(np.abs(node_acc)) * 1.0001 + 1e-9
+    pchip = interpolate_hip(result.t, result.theta[:, 0], t, "pchip")
+    assert np.max(np.abs(np.diff(pchip, 2) / 1e-8)) > 2 * np.max(np.abs(node_acc))  # what the spline fixes
+
+
+def test_clamp_into_band_moves_only_poses_outside_the_limits(line):
+    X = line.position(np.linspace(0.0, 2.0, 50))
+    inside = np.full(50, np.radians(-20.0))
+    outside = np.full(50, np.radians(-80.0))
+    assert np.array_equal(clamp_into_band(X, inside), inside)
+    fixed = clamp_into_band(X, outside)
+    assert np.all(kinematics.within_limits(kinematics.ik_hip(X, fixed)))
+
+
+@pytest.fixture(scope="module")
+def tiny_net():
+    paths = random_set(11, 4, n_points=2)
+    settings = DaggerSettings(offsets=preview_offsets(0.25), rounds=1, n_theta=128, perturbed=1,
+                              policy=MlpSettings(hidden=(8, 8), steps=80), refit_steps=40,
+                              start=MlpSettings(hidden=(4, 4), steps=40), rollout_dt=4e-3)
+    net, report = train_policy(paths, settings, workers=1)
+    return net, report, paths
+
+
+def test_dagger_adds_the_visited_states_and_the_network_runs_in_both_forms(tiny_net):
+    net, report, paths = tiny_net
+    assert [r["round"] for r in report.rounds] == [0, 1] and report.rounds[1]["added"] > 0
+    assert report.rounds[1]["labels"] == report.rounds[0]["labels"] + report.rounds[1]["added"]
+    foot = paths[0]
+    solver = EiknnSolver(net, "exact", period=1e-3)
+    t = foot.t
+    preview = path_preview(foot, t, net.offsets)
+    prev = np.concatenate([foot.X[:1], foot.X[:-1]])
+    with_preview = solver.solve(prev, foot.X, preview)
+    assert solver.preview_active and with_preview.within_limits.all()
+    solver.step(*prev[0], *foot.X[0])
+    assert not solver.preview_active  # no preview given: posture-only form, and it says so
+    posture_only = solver.solve(prev, foot.X)
+    assert posture_only.within_limits.all()
+    assert np.allclose(kinematics.foot_position(with_preview.theta), foot.X, atol=1e-9)
+
+
+def test_the_compiled_step_is_the_networks_rate_integrated(tiny_net):
+    net, _, paths = tiny_net
+    foot = paths[0]
+    solver = EiknnSolver(net, "network", period=1e-3)
+    X0 = foot.X[0]
+    theta0, _, _ = solver.step(*X0, *X0, path_preview(foot, np.zeros(1), net.offsets)[0])
+    ahead = path_preview(foot, np.zeros(1), net.offsets)[0] - X0
+    assert theta0[0] == pytest.approx(net.start(np.concatenate([X0, ahead.reshape(-1)])), abs=1e-12)
+    X1 = foot.position(np.array([1e-3]))[0]
+    p1 = path_preview(foot, np.array([1e-3]), net.offsets)[0]
+    theta1, _, _ = solver.step(*X0, *X1, p1)
+    feat = np.concatenate([[theta0[0], 0.0], X1, (X1 - X0) / 1e-3, (p1 - X1).reshape(-1)])
+    assert theta1[0] == pytest.approx(theta0[0] + 1e-6 * net.policy(feat), abs=1e-12)  # from rest: T²·θ̈1
+
+
+def test_policy_model_file_round_trip_and_refusals(tiny_net, tmp_path):
+    net = tiny_net[0]
+    path = save_model(tmp_path / "p.npz", net)
+    back = load_model(path)
+    assert isinstance(back, PolicyNet) and back.offsets == net.offsets
+    x = np.random.default_rng(0).normal(size=(5, back.policy.n_in))
+    assert np.allclose(back.policy(x), net.policy(x))
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    for change in ({"inputs": meta["inputs"][:-2]}, {"preview_offsets_s": [0.5, 0.1]},
+                   {"hidden": {"policy": [8], "start": [4, 4]}}):
+        bad = {**arrays, "meta": np.frombuffer(json.dumps({**meta, **change}).encode(), dtype=np.uint8)}
+        np.savez(tmp_path / "bad.npz", **bad)
+        with pytest.raises(ModelFileError):
+            load_model(tmp_path / "bad.npz")
+    np.savez(tmp_path / "short.npz", **{**arrays, "policy_W1": arrays["policy_W1"][:, :-2]})
+    with pytest.raises(ModelFileError, match="policy_W1"):
+        load_model(tmp_path / "short.npz")
+    with pytest.raises(ModelFileError, match="policy network"):
+        load_paper_model(path)
+    assert isinstance(load_paper_model(), Eiknn)  # the paper's 4-input file still loads
+
+
+def test_preview_longer_than_the_path_is_one_line_exit_2(tiny_net, tmp_path, capsys):
+    net = replace(tiny_net[0], offsets=(0.5, 1.0, 2.0, 4.0))
+    path = save_model(tmp_path / "long.npz", net)
+    csv = tmp_path / "short.csv"
+    t = np.linspace(0.0, 1.0, 1001)
+    csv.write_text("t,x,y\n" + "".join(f"{a},{0.1 * a},{-0.65}\n" for a in t))
+    assert cli.main(["evaluate", "--model", str(path), "--trajectory", str(csv), "--methods", "eiknn_exact"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "previews 4 s" in err[0]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, capsys):
+    argv = ["policy", "--out", str(tmp_path / "m.npz"), "--trajectories", "0", "--lines", "2", "--n-theta", "64",
+            "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no dask scheduler answers" in err[0]
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_labels_on_a_local_two_worker_cluster_equal_a_serial_run():
+    distributed = pytest.importorskip("distributed")
+    paths = random_set(11, 4, n_points=2)
+    serial = solve_policies(paths, SMALL, workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        remote = solve_policies(paths, SMALL, scheduler=cluster.scheduler_address)
+    pooled = solve_policies(paths, SMALL, workers=2)
+    assert sum(not isinstance(a, str) for a in serial) >= 2
+    for a, b, c in zip(serial, remote, pooled, strict=True):
+        if isinstance(a, str):  # an infeasible path: the same reason everywhere
+            assert a == b == c
+            continue
+        for other in (b, c):
+            assert np.array_equal(a.policy, other.policy) and np.array_equal(a.j, other.j)
+            assert a.cost == other.cost
