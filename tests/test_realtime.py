@@ -23,6 +23,7 @@ import pytest
 from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.truth import TruthRecorder
 from hil.eiknn import load_model
+from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.params import LEG
 from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service import schemas
@@ -72,7 +73,7 @@ def check_path_energy(energy: dict, mcap: Path) -> None:
     assert set(path_J) == set(PATH_METHODS) and 0.0 <= window[0] < 0.1 and 1.0 < window[1] < 2.0, energy
     settings = load_config(DEFAULT_CONFIG).trajectory  # the demo's line, run once (not looped)
     foot = build_trajectory(replace(settings, loop=False))
-    evaluation = evaluate(foot, load_model(), EvaluateSettings(methods=PATH_METHODS))
+    evaluation = evaluate(foot, load_model(SERVICE_MODEL), EvaluateSettings(methods=PATH_METHODS))  # the service's
     for method, run in evaluation.runs.items():
         assert run.score.within_limits, method  # on this line every method stays within the limits (S1T1)
         expected = float(np.diff(np.interp(window, foot.t, run.cumulative_energy_P))[0])  # over the window

@@ -25,7 +25,14 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hil.dp.lattice import LatticeSettings, interpolate_hip, solve_nodes
+from hil.dp.lattice import (
+    DP_ACCEL_MARGIN,
+    DP_STROKE_MARGIN,
+    LatticeSettings,
+    clamp_into_band,
+    interpolate_hip,
+    solve_nodes,
+)
 from hil.eiknn.solver import RATE_MARGIN, Solution, _hip_rate
 from hil.leg.feasibility import feasibility_args, hip_pose_kernel, nearest_feasible_hip_kernel
 from hil.leg.params import LEG, Leg
@@ -64,7 +71,9 @@ def plan_hip(path: FootTrajectory, t: ArrayLike, n_theta: int = 1024, node_spaci
     cyclic = path.cyclic if cyclic is None else cyclic
     n_nodes = max(125, math.ceil(path.duration / node_spacing - 1e-9) + 1)
     nodes = path.resample(n_nodes)
-    settings = LatticeSettings(n_theta=n_theta, n_nodes=n_nodes)
+    # the margins and the expansion of hil evaluate's reference DP: its θ1 between the nodes stays within the limits
+    settings = LatticeSettings(n_theta=n_theta, n_nodes=n_nodes, margin=DP_STROKE_MARGIN,
+                               accel_margin=DP_ACCEL_MARGIN)  # fmt: skip
     result = solve_nodes(nodes.t, nodes.X, settings, leg)
     if not result.feasible:
         raise PlanError(f"DP planner on {path.name!r}: {result.reason}")
@@ -76,7 +85,8 @@ def plan_hip(path: FootTrajectory, t: ArrayLike, n_theta: int = 1024, node_spaci
         if not feasible:
             raise PlanError(f"DP planner on {path.name!r} (looped): {loops[0].reason}")
         result = min(feasible, key=lambda r: r.cost)
-    theta1 = interpolate_hip(result.t, result.theta[:, 0], np.asarray(t, dtype=float), "pchip")
+    t = np.asarray(t, dtype=float)
+    theta1 = clamp_into_band(path.position(t), interpolate_hip(result.t, result.theta[:, 0], t, "spline"), leg)
     return HipPlan(np.asarray(t, dtype=float), theta1, result.cost, n_nodes, n_theta, cyclic,
                    time.perf_counter() - started)
 
@@ -103,6 +113,7 @@ class PlannedSolver:
     a step without a cue solves for sample 0, the start pose)."""
 
     mode = "exact"
+    offsets: tuple[float, ...] = ()  # no path preview: the plan already knows the whole path
 
     def __init__(self, plan: HipPlan, looped: bool, leg: Leg = LEG, period: float | None = None) -> None:
         if period is not None and not period > 0:
@@ -128,7 +139,8 @@ class PlannedSolver:
         self._prev = np.full(3, np.nan)
         self._k = 0
 
-    def step(self, x_prev: float, y_prev: float, x: float, y: float) -> tuple[Array, bool, bool]:
+    def step(self, x_prev: float, y_prev: float, x: float, y: float,
+             preview: Array | None = None) -> tuple[Array, bool, bool]:  # fmt: skip
         theta, ok, clamped = _follow_step(x_prev, y_prev, x, y, self.wanted(self._k), self._limits, self._prev,
                                           self._period, self._v_lim)  # fmt: skip
         self._prev = theta if ok else np.full(3, np.nan)

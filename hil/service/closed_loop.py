@@ -24,6 +24,7 @@ from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import run as run_rig_realtime
 from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
+from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config
@@ -41,8 +42,14 @@ PATH_WAIT_S = 300.0  # s the result waits at most for the methods' energy on the
 
 def build_controller(config: Config, leg: Leg = LEG) -> Controller:
     """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
-    net = load_model(config.model.path, leg)
-    source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, config.trajectory.loop)
+    net = load_model(config.model.path or SERVICE_MODEL, leg)
+    foot = build_trajectory(config.trajectory)
+    horizon = getattr(net, "preview_horizon", 0.0)
+    if horizon > foot.duration:
+        raise ValueError(f"model {config.model.path or 'shipped default'} previews {horizon:g} s of path, but the "
+                         f"trajectory lasts {foot.duration:g} s; use a longer trajectory or a model with a shorter "
+                         "preview")  # fmt: skip
+    source = TrajectorySource(foot, config.control.period, config.trajectory.loop)
     if config.control.planner == "dp":  # the DP's θ1 over the whole path, planned now (PlanError: a ValueError)
         plan = plan_hip(service_path(source.trajectory, source.loop), sample_times(source), cyclic=source.loop,
                         leg=leg)  # fmt: skip

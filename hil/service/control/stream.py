@@ -76,6 +76,11 @@ class StreamSource:
         self._v_s = np.zeros(3)  # HDU velocities of the last step
 
     # ---- the trajectory interface ----------------------------------------------------------------------------
+    def preview(self, k: int, offsets: tuple[float, ...]) -> None:
+        """A streamed target has no path ahead: a policy network runs in its posture-only form (it says so:
+        ``solver.preview_active``)."""
+        return None
+
     @property
     def start(self) -> Array:
         return self._start
