@@ -1,4 +1,4 @@
-"""The simulated rig's physics: the 3-link leg driven by three valve-controlled asymmetric cylinders (MODEL.md §4).
+"""The simulated rig's physics: the 3-link leg driven by three valve-controlled asymmetric cylinders (docs/model.md §4).
 
 One ODE over the full coupled state, written once (:func:`plant_rhs`) as plain scalar/array arithmetic so that
 ``numba.njit`` compiles it; the fixed-step RK4 loop (:func:`rk4_advance`) runs compiled, and the stiff reference
@@ -12,7 +12,7 @@ Rigid coupling: the joints *are* the piston states, x_i = s_i(θ_i) − L0, v_i 
     (M(θ) + diag(m_t J_s²)) θ̈ = τ − m_t J_s H_s θ̇² − C(θ, θ̇)θ̇ − G(θ)
 
 (the m_t J_s H_s θ̇² term is the piston's own centripetal part: its acceleration is J_s θ̈ + H_s θ̇²).
-Hydraulics, valve and LuGre as MODEL.md §4.2. Modelling choices (see docs/firmware-sim.md):
+Hydraulics, valve and LuGre as docs/model.md §4.2. Modelling choices (see docs/firmware-sim.md):
 - no cavitation or relief model: a pressure at 0 or at ``hdu.p_max`` may not move further out (its rate is
   zeroed there, and RK4 clips each step);
 - end stops outside [0, L]: F_stop = −k_s·penetration − c_s·v (``hdu.k_stop``, ``hdu.c_stop``);
@@ -48,7 +48,7 @@ N_STATE = 21
 N_PARAM = 29
 
 STEP = 20e-6
-"""s, default RK4 step: 7× below the smallest RK4 stability limit of MODEL.md §4.3 (147 µs) and 1.6× below the
+"""s, default RK4 step: 7× below the smallest RK4 stability limit of docs/model.md §4.3 (147 µs) and 1.6× below the
 end-stop contact of the bare piston (c_s/m_t = 8.8e4 s⁻¹ → 32 µs). See docs/firmware-sim.md for the figures."""
 
 _jit = numba.njit(cache=True, fastmath=False)  # cached: a firmware-sim start costs seconds, not 10+ s of compiling
@@ -72,7 +72,8 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.step <= 1e-4:
-            raise ValueError(f"plant step must be in (0, 100 µs] for RK4 stability (MODEL.md §4.3), got {self.step!r}")
+            raise ValueError(f"plant step must be in (0, 100 µs] for RK4 stability (docs/model.md §4.3), "
+                             f"got {self.step!r}")
 
     @property
     def effective_leg(self) -> Leg:

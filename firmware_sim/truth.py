@@ -1,7 +1,7 @@
 """Ground truth of a run: the true states and, per HDU, the energies the controller's accounting should reproduce.
 
 Per HDU, accumulated by the trapezoidal rule over the recorder's samples (the rig samples every 1 ms or faster):
-- model P (paper, MODEL.md §2.6) on the true piston velocity and the true LuGre friction force, split into
+- model P (paper, docs/model.md §2.6) on the true piston velocity and the true LuGre friction force, split into
   valve / pipe / friction, via ``hil.energy.losses.model_p_power``;
 - model S on the true velocity with the swing load F_L = G(θ)/J_s of the true pose, ``model_s_power``;
 - the hydraulic energy actually drawn, ∫ (p_s q_s − p_0 q_t) dt from the true valve flows: integrated exactly

@@ -1,4 +1,5 @@
-"""Comparison IK methods against MODEL.md §5.4-5.6 (example line S1T1: (0, −0.6) → (0.4, −0.7), 2 s quintic, 1 ms)."""
+"""Comparison IK methods against docs/model.md §5.4-5.6 (example line S1T1: (0, −0.6) → (0.4, −0.7), 2 s quintic,
+1 ms)."""
 
 import numpy as np
 import pytest
@@ -70,7 +71,7 @@ def test_geometric_flags_the_hip_limit_on_s2t1() -> None:
 
 
 def test_hdu_travel_and_foot_error_match_the_reference(s1t1, runs) -> None:
-    expected = {  # MODEL.md §5.6: travel hip/knee/ankle (mm), max foot error (mm)
+    expected = {  # docs/model.md §5.6: travel hip/knee/ankle (mm), max foot error (mm)
         "geometric": ((17.6, 32.6, 18.0), 0.0),
         "dls": ((13.2, 33.7, 9.3), 1.59),
         "clik": ((13.4, 34.0, 9.5), 0.18),
@@ -119,7 +120,7 @@ def test_null_space_projection_tracks_and_pulls_towards_mid_range(s1t1, runs) ->
 
 
 def test_energies_match_the_reference(runs) -> None:
-    expected = {"geometric": 9.981, "dls": 8.484, "clik": 8.660}  # MODEL.md §5.6, model P, plausible LuGre
+    expected = {"geometric": 9.981, "dls": 8.484, "clik": 8.660}  # docs/model.md §5.6, model P, plausible LuGre
     for name, energy in expected.items():
         run = runs[name]
         assert pytest.approx(energy, rel=0.01) == trajectory_energy(run.t, run.theta).E_P, name

@@ -105,7 +105,7 @@ def test_tracks_the_table8_line_within_one_percent(line_run: dict) -> None:
 def test_accounted_energy_matches_the_rig_ground_truth(line_run: dict) -> None:
     e = line_run["result"].energy_J
     assert e["window"] == "tracking"
-    assert e["ground_truth"] > 5.0  # a real move, not an idle leg (MODEL.md §5.6 scale: ~8-10 J)
+    assert e["ground_truth"] > 5.0  # a real move, not an idle leg (docs/model.md §5.6 scale: ~8-10 J)
     assert abs(e["accounted_model_P"] - e["ground_truth"]) <= 0.05 * e["ground_truth"], e
 
 

@@ -1,4 +1,4 @@
-"""Lattice DP (MODEL.md §3.2) against the §5.6 reference values and a brute-force optimum."""
+"""Lattice DP (docs/model.md §3.2) against the §5.6 reference values and a brute-force optimum."""
 
 from __future__ import annotations
 

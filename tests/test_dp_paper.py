@@ -1,4 +1,5 @@
-"""The paper-form DP (MODEL.md §3.4): feasible on the example, and between the lattice optimum and the baselines."""
+"""The paper-form DP (docs/model.md §3.4): feasible on the example, and between the lattice optimum and the
+baselines."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ def test_paper_form_on_the_example_line():
     joint = result.joint_trajectory(line)
     assert joint.feasible
     energy = trajectory_energy(joint.t, joint.theta).E_P
-    # MODEL.md §5.6 measured 7.972 J; this reading gives 8.30 J (see the report): above the lattice optimum
+    # docs/model.md §5.6 measured 7.972 J; this reading gives 8.30 J (see the report): above the lattice optimum
     # (7.898 J at N_θ = 1024) and well below the geometric method (9.981 J)
     assert 7.9 < energy < 8.5
     assert np.all(np.abs(np.diff(result.theta1_dot)) <= 3.0 * (result.t[1] - result.t[0]) + 1e-12)

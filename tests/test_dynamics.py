@@ -1,4 +1,4 @@
-"""Leg rigid-body dynamics (MODEL.md §4.4): reference values, independent Lagrangian checks, numba kernels."""
+"""Leg rigid-body dynamics (docs/model.md §4.4): reference values, independent Lagrangian checks, numba kernels."""
 
 import numba
 import numpy as np

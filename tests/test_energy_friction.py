@@ -1,4 +1,4 @@
-"""LuGre friction (MODEL.md §2.7): steady state, the exponential bristle update, and its numba kernel."""
+"""LuGre friction (docs/model.md §2.7): steady state, the exponential bristle update, and its numba kernel."""
 
 import numba
 import numpy as np

@@ -1,4 +1,4 @@
-"""Model P hydraulic losses against MODEL.md §2.6 reference values."""
+"""Model P hydraulic losses against docs/model.md §2.6 reference values."""
 
 import numpy as np
 import pytest

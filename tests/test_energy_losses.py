@@ -1,4 +1,4 @@
-"""Model P, model S and the tabulated stage power (MODEL.md §2.6)."""
+"""Model P, model S and the tabulated stage power (docs/model.md §2.6)."""
 
 import numpy as np
 import pytest

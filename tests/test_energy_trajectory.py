@@ -1,4 +1,4 @@
-"""trajectory_energy: energies of sampled joint trajectories, and the MODEL.md §5.6 geometric-method example."""
+"""trajectory_energy: energies of sampled joint trajectories, and the docs/model.md §5.6 geometric-method example."""
 
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ from hil.trajectory.quintic import quintic_line
 
 
 def example_line() -> tuple[np.ndarray, np.ndarray]:
-    """(0, −0.6) → (0.4, −0.7) in 2 s, quintic rest-to-rest timing, 1 ms grid (MODEL.md §5.6)."""
+    """(0, −0.6) → (0.4, −0.7) in 2 s, quintic rest-to-rest timing, 1 ms grid (docs/model.md §5.6)."""
     foot = quintic_line((0.0, -0.6), (0.4, -0.7), 2.0, dt=1e-3)
     assert foot.t.size == 2001
     return foot.t, foot.X
@@ -34,7 +34,7 @@ def test_geometric_example_matches_model_md() -> None:
     printed = trajectory_energy(t, theta, friction=LUGRE_PRINTED)
     e_printed = printed.E_P
     assert e_printed == pytest.approx(4.367, abs=5e-4)
-    assert printed.energy_P["friction"].sum() < 2e-3  # the printed bristles never develop (MODEL.md §2.7)
+    assert printed.energy_P["friction"].sum() < 2e-3  # the printed bristles never develop (docs/model.md §2.7)
 
 
 def test_constant_velocity_approaches_steady_state_power() -> None:

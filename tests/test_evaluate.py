@@ -51,7 +51,7 @@ def test_exact_closure_and_the_closed_form_methods_put_the_foot_on_the_path(s1t1
     for method in ("eiknn_exact", "dp", "geometric", "gradient_projection"):
         pct = s1t1.runs[method].score.peak_error_pct
         assert pct["x"] <= 0.01 and pct["y"] <= 0.01, method
-    assert s1t1.runs["dls"].score.peak_error_m["norm"] == pytest.approx(1.59e-3, rel=0.05)  # MODEL.md §5.6 drift
+    assert s1t1.runs["dls"].score.peak_error_m["norm"] == pytest.approx(1.59e-3, rel=0.05)  # docs/model.md §5.6 drift
 
 
 def test_scores_agree_with_an_independent_recomputation(s1t1):
@@ -61,7 +61,7 @@ def test_scores_agree_with_an_independent_recomputation(s1t1):
     assert run.score.peak_error_pct["y"] == pytest.approx(100 * err[:, 1].max() / 0.1)
     assert run.score.hip_amplitude_deg == pytest.approx(np.degrees(np.ptp(run.joint.theta[:, 0])))
     geo = s1t1.runs["geometric"].score
-    assert geo.energy_J["model_P"] == pytest.approx(9.981, rel=0.005)  # MODEL.md §5.6
+    assert geo.energy_J["model_P"] == pytest.approx(9.981, rel=0.005)  # docs/model.md §5.6
     assert sum(geo.energy_P_hdu_J) == pytest.approx(geo.energy_J["model_P"])
 
 

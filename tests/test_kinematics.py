@@ -1,4 +1,4 @@
-"""Leg geometry against MODEL.md §5.1-5.5 reference values."""
+"""Leg geometry against docs/model.md §5.1-5.5 reference values."""
 
 import numpy as np
 import pytest
@@ -20,7 +20,7 @@ def test_drive_map_reference_values() -> None:
 def test_joint_limits_map_onto_stroke_ends() -> None:
     lo, hi = kin.joint_limits()
     s_lo, s_hi = drive.hdu_length(lo), drive.hdu_length(hi)
-    # hip and ankle shorten with increasing angle, the knee lengthens (MODEL.md §1.3)
+    # hip and ankle shorten with increasing angle, the knee lengthens (docs/model.md §1.3)
     np.testing.assert_allclose(s_lo, [0.282, 0.212, 0.282], atol=5e-7)
     np.testing.assert_allclose(s_hi, [0.212, 0.282, 0.212], atol=5e-7)
 
@@ -97,7 +97,7 @@ def test_workspace_sampling_stays_reachable() -> None:
     X, theta = kin.sample_workspace(2000, np.random.default_rng(3))
     assert kin.within_limits(theta).all()
     np.testing.assert_allclose(kin.foot_position(theta), X, atol=1e-12)
-    # MODEL.md §5.3 bounds: x ∈ [−0.493, 0.906], y ∈ [−0.912, 0.094]
+    # docs/model.md §5.3 bounds: x ∈ [−0.493, 0.906], y ∈ [−0.912, 0.094]
     assert X[:, 0].min() > -0.494 and X[:, 0].max() < 0.907
     assert X[:, 1].min() > -0.913 and X[:, 1].max() < 0.095
     assert X[:, 0].max() - X[:, 0].min() > 1.2

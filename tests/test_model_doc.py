@@ -7,7 +7,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "model.md"
-# "MODEL.md §3.2" (the shared spec's numbering, which docs/model.md keeps) or "docs/model.md §3.2"
+# "docs/model.md §3.2" (the shared spec's numbering, which docs/model.md keeps) or "docs/model.md §3.2"
 CITATION = re.compile(r"(?:MODEL\.md|model\.md) §(\d+(?:\.\d+)?)")
 
 

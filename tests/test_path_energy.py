@@ -55,7 +55,7 @@ def test_lookup_counts_whole_passes_and_holds_the_end() -> None:
 
 
 def test_a_method_outside_the_limits_has_no_figure() -> None:
-    # S2T1: the geometric constraint leaves the hip limit near (0.4, −0.6) (MODEL.md §5.4); DLS stays within
+    # S2T1: the geometric constraint leaves the hip limit near (0.4, −0.6) (docs/model.md §5.4); DLS stays within
     source = TrajectorySource(quintic_line((0.0, -0.6), (0.4, -0.6), 2.0), 0.01, False)
     table = path_energy(source, load_model(), EvaluateSettings(methods=("geometric", "dls")))
     figures = table.at(10_000)

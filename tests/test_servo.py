@@ -148,7 +148,7 @@ def test_integrator_accumulates_clamps_and_stops_winding_while_saturated() -> No
 
 
 def test_natural_frequency_matches_model_table() -> None:
-    # MODEL.md §4.3: piston only 4359 rad/s minimum at 39.3 mm, 20256 rad/s at x_p = 0; knee 379 rad/s
+    # docs/model.md §4.3: piston only 4359 rad/s minimum at 39.3 mm, 20256 rad/s at x_p = 0; knee 379 rad/s
     assert hydraulic_natural_frequency(0.0393, HDU.m_t) == pytest.approx(4359, rel=2e-3)
     assert hydraulic_natural_frequency(0.0, HDU.m_t) == pytest.approx(20256, rel=2e-3)
     assert hydraulic_natural_frequency(0.0393, 149.4) == pytest.approx(379, rel=3e-3)

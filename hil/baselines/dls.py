@@ -1,4 +1,4 @@
-"""Damped-least-squares IK (MODEL.md §2.5 (c)): θ̇ = Jᵀ(JJᵀ + λ²I)⁻¹(Ẋ_d + K(X_d − FK(θ))).
+"""Damped-least-squares IK (docs/model.md §2.5 (c)): θ̇ = Jᵀ(JJᵀ + λ²I)⁻¹(Ẋ_d + K(X_d − FK(θ))).
 
 K = 0 is the open-loop rate law the paper prints: it integrates the foot velocity only, so the foot drifts (1.59 mm on
 the S1T1 example). K = 10 s⁻¹ closes the loop on the foot error (CLIK). The rate law is integrated with classical RK4

@@ -1,9 +1,9 @@
-"""Geometric-constraint IK (MODEL.md §2.5 (b), paper Eq. 54): hip O, ankle H and foot I kept collinear.
+"""Geometric-constraint IK (docs/model.md §2.5 (b), paper Eq. 54): hip O, ankle H and foot I kept collinear.
 
 With OH = r − l3 the leg reduces to a two-link arm O-G-H reaching H on the ray O→I. The pose is unique, so the method
-has no redundancy left to use; it is within the joint limits for only 69% of reachable points (MODEL.md §5.5), and on
-S2T1 it leaves the hip limit near (0.4, −0.6) m, where θ1 = −1.44° > −4.618° (MODEL.md §5.4, §6 #30). Such a result
-is returned with ``feasible = False`` and the reason, never clipped silently.
+has no redundancy left to use; it is within the joint limits for only 69% of reachable points (docs/model.md §5.5),
+and on S2T1 it leaves the hip limit near (0.4, −0.6) m, where θ1 = −1.44° > −4.618° (docs/model.md §5.4, §6 #30).
+Such a result is returned with ``feasible = False`` and the reason, never clipped silently.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gradient methods (MODEL.md §2.5 (d), §6 #28).
+"""Gradient methods (docs/model.md §2.5 (d), §6 #28).
 
 ``gradient_descent``: what the paper calls "gradient projection" is, as described, plain gradient-descent IK on
 f(θ) = ½|X_d − FK(θ)|²: at every sample, warm-started from the previous one, iterate θ ← θ + α·Jᵀ(X_d − FK(θ)) until

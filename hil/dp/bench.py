@@ -1,4 +1,4 @@
-"""Timing of the lattice DP on the MODEL.md §5.6 example line (2 s, N = 125), and of the DP planner
+"""Timing of the lattice DP on the docs/model.md §5.6 example line (2 s, N = 125), and of the DP planner
 (``control.planner = "dp"``) per second of path on that line and on the looped gait: ``python -m hil.dp.bench``."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Second-order lattice DP for minimum-energy redundancy resolution (MODEL.md §3.2, the recommended form).
+"""Second-order lattice DP for minimum-energy redundancy resolution (docs/model.md §3.2, the recommended form).
 
 Along foot nodes X_k (uniform spacing T) the DP chooses the hip angle θ1 on an N_θ grid; knee and ankle follow
 from IK case 1. The lattice state carries the previous node, so both HDU limits |ṡ| ≤ v_max and |s̈| ≤ a_max

@@ -1,4 +1,4 @@
-"""Node tables of the DP (MODEL.md §3.2): the θ1 grid, HDU lengths and feasibility at every (node, θ1) pair.
+"""Node tables of the DP (docs/model.md §3.2): the θ1 grid, HDU lengths and feasibility at every (node, θ1) pair.
 
 Pure numpy: the foot positions X_k and the hip grid in, tables out. IK case 1, branch +1 (the physical one).
 """

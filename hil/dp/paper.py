@@ -1,4 +1,4 @@
-"""The paper's Algorithm 1 made consistent (MODEL.md §3.4), kept to reproduce the paper, not for labels.
+"""The paper's Algorithm 1 made consistent (docs/model.md §3.4), kept to reproduce the paper, not for labels.
 
 State x_k = [θ1, θ̇1] on an N_θ × N_ω grid (256 × 41 over ±1.2 rad/s); control u = θ̈1 from {−3, −1, 1, 3} rad/s²;
 transition θ1⁺ = θ1 + Tθ̇1 + T²u/2, θ̇1⁺ = θ̇1 + Tu (Eq. 45/46 with the missing T restored); stage cost

@@ -1,4 +1,4 @@
-"""The Bellman recursion of the second-order lattice DP (MODEL.md §3.2), compiled with numba.
+"""The Bellman recursion of the second-order lattice DP (docs/model.md §3.2), compiled with numba.
 
 State at node k: (j, w) with w = j_k − j_{k−1} ∈ [−W, W]; control a ∈ [−A, A]; dynamics w⁺ = w + a, j⁺ = j + w⁺.
 The stage cost is T·Σ_i P_i(v_i) (+ the model-S load term) plus k_lim per HDU velocity or acceleration limit

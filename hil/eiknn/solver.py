@@ -4,7 +4,7 @@ Exact closure: the network chooses the redundancy (θ1); IK case 1 completes θ2
 desired point. A θ1 outside the feasible band at that point is clamped to the nearest feasible hip angle.
 
 Given the sample period, exact closure also keeps the three HDU speeds within their limit. With θ1 prescribed, the
-knee and ankle rates follow from the foot velocity (MODEL.md Eq. 47): [θ̇2 θ̇3] = [J2 J3]⁻¹(Ẋ − J1 θ̇1), so every
+knee and ankle rates follow from the foot velocity (docs/model.md Eq. 47): [θ̇2 θ̇3] = [J2 J3]⁻¹(Ẋ − J1 θ̇1), so every
 piston speed ṡ_i = J_s,i θ̇_i is affine in θ̇1, and |ṡ_i| ≤ 0.8·v_max is an interval of θ̇1. The network's wish
 (θ1_net − θ1_prev)/T is clipped into the intersection of the three intervals (or, when they do not meet, the θ̇1
 with the least overspeed is taken). Near the workspace edges the network's hip angle can sit where the cylinders

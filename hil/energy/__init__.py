@@ -1,4 +1,4 @@
-"""Energy-loss models of the leg's HDUs (MODEL.md §2.6–2.7).
+"""Energy-loss models of the leg's HDUs (docs/model.md §2.6–2.7).
 
 Usage::
 

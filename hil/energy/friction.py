@@ -1,4 +1,4 @@
-"""LuGre piston friction (MODEL.md §2.7) in the paper's normalisation, where g(v) is a bristle deflection in m.
+"""LuGre piston friction (docs/model.md §2.7) in the paper's normalisation, where g(v) is a bristle deflection in m.
 
 The per-step math lives in kernels of plain floats so that the plant's numba kernel can call them
 (``numba.njit(lugre_step_kernel)``). They are written with numpy ufuncs only, so the same kernels also run

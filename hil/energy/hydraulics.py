@@ -1,4 +1,4 @@
-"""Flow-dependent hydraulic loss of one HDU (MODEL.md §2.6, paper Eqs. 36–38): model P's valve and pipe parts.
+"""Flow-dependent hydraulic loss of one HDU (docs/model.md §2.6, paper Eqs. 36–38): model P's valve and pipe parts.
 
 Velocities v are piston velocities ṡ in m/s (+ = extension), element-wise over any shape. The valve is model P's
 fixed orifice A0 per metering edge; each flow path is a hose, one metering edge and one valve↔chamber passage.

@@ -1,4 +1,4 @@
-"""Energy-loss power of the HDUs (MODEL.md §2.6): model P (paper-faithful) and model S (load-aware), a tabulated
+"""Energy-loss power of the HDUs (docs/model.md §2.6): model P (paper-faithful) and model S (load-aware), a tabulated
 steady-state stage power for the DP, and the energy of a sampled joint trajectory.
 
 Power is in W, energy in J. Velocities are piston velocities ṡ in m/s, element-wise over any shape (usually
@@ -41,7 +41,7 @@ def friction_loss_power(v: ArrayLike, F_f: ArrayLike, leg: Leg = LEG, friction: 
     """F_f·v, plus B_p·v² when the LuGre set carries no viscous term (σ2 = 0), so viscosity is counted once.
 
     The plausible set has σ2 = 0 and puts the viscous friction into B_p (Table 6); the printed set has its own σ2
-    and then B_p is not added (this reproduces both friction columns of MODEL.md §5.6).
+    and then B_p is not added (this reproduces both friction columns of docs/model.md §5.6).
     """
     friction = leg.friction if friction is None else friction
     v = np.asarray(v, dtype=float)

@@ -1,4 +1,4 @@
-"""Drive-space map (MODEL.md §2.2): joint angle θ_i ↔ HDU pin length s_i, by the law of cosines.
+"""Drive-space map (docs/model.md §2.2): joint angle θ_i ↔ HDU pin length s_i, by the law of cosines.
 
 All functions are vectorised: ``theta`` and ``s`` have shape (..., 3) in the order hip, knee, ankle.
 """

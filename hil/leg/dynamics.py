@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of the planar 3-link leg (MODEL.md §4.4) and the loads it puts on the HDUs.
+"""Rigid-body dynamics of the planar 3-link leg (docs/model.md §4.4) and the loads it puts on the HDUs.
 
 Links are point masses m_k at c_k·l_k from the proximal joint with uniform-rod inertia m_k·l_k²/12 about the COM.
 In absolute link angles φ = (θ1, θ1+θ2, θ1+θ2+θ3) the chain's mass matrix is D_ab = h_ab·cos(φ_a − φ_b) and its

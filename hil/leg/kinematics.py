@@ -1,4 +1,4 @@
-"""Planar kinematics of the 3-link leg (MODEL.md §2.3-2.4): FK, Jacobian, J̇θ̇ and the parameterised IK cases.
+"""Planar kinematics of the 3-link leg (docs/model.md §2.3-2.4): FK, Jacobian, J̇θ̇ and the parameterised IK cases.
 
 Hip frame: x forward, y up, angles counter-clockwise. θ1 is the thigh's absolute angle, θ2 and θ3 are relative.
 Everything is vectorised: ``theta`` (..., 3), foot positions ``X`` (..., 2). IK returns NaN where no solution exists.
@@ -13,7 +13,7 @@ from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
 
-# Tolerances of the limit check: the stroke ends are exact images of the joint limits (MODEL.md §5.2) to ~0.3 µm
+# Tolerances of the limit check: the stroke ends are exact images of the joint limits (docs/model.md §5.2) to ~0.3 µm
 STROKE_TOL = 1e-9  # m
 BOX_TOL = 1e-6  # rad
 
@@ -145,7 +145,7 @@ def joint_limits(leg: Leg = LEG) -> tuple[Array, Array]:
 def within_limits(theta: ArrayLike, margin: float = 0.0, leg: Leg = LEG) -> NDArray[np.bool_]:
     """True where the pose exists and every HDU lies in [s_min + margin, s_max − margin].
 
-    Checked in HDU space (MODEL.md §1.3 [R]); the joint box is checked too, so a pose on the far side of a drive
+    Checked in HDU space (docs/model.md §1.3 [R]); the joint box is checked too, so a pose on the far side of a drive
     triangle (same length, mirrored angle) is not accepted. One compiled check serves offline and online code, so
     both agree to the last bit at the limits.
     """

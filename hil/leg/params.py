@@ -1,6 +1,6 @@
 """Every parameter of the leg, its HDUs, the oil and the losses: the one place each fact lives.
 
-Values are SI. Tags follow MODEL.md: [P] printed in the paper, [D] decoded, [C] corrected misprint,
+Values are SI. Tags follow docs/model.md: [P] printed in the paper, [D] decoded, [C] corrected misprint,
 [A] assumption. Everything is frozen; build a variant with ``dataclasses.replace``.
 """
 
@@ -46,7 +46,7 @@ class Geometry:
 
     @property
     def kappa(self) -> tuple[float, float, float]:
-        """Included angle at the joint is φ_i = κ_i + σ_i·θ_i (MODEL.md §1.2)."""
+        """Included angle at the joint is φ_i = κ_i + σ_i·θ_i (docs/model.md §1.2)."""
         return (self.beta - self.BOG, math.pi + self.HGD - self.OGC, math.pi - self.IHF - self.GHE)
 
     @property
@@ -87,7 +87,7 @@ class LuGre:
     sigma2: float  # viscous coefficient, N·s/m
 
 
-# As printed [P]: friction ≈ 0 because σ0 is tiny (MODEL.md §1.5). Kept for reproduction.
+# As printed [P]: friction ≈ 0 because σ0 is tiny (docs/model.md §1.5). Kept for reproduction.
 LUGRE_PRINTED = LuGre(v_s=0.0103, F_c=2.444, F_s=0.5991, sigma0=0.4766, sigma1=0.2701, sigma2=0.0049)
 # Plausible set [A], used for the main results; viscous friction is carried by B_p instead of σ2.
 LUGRE_PLAUSIBLE = LuGre(v_s=0.0103, F_c=40.0, F_s=60.0, sigma0=1.0e6, sigma1=1.0e3, sigma2=0.0)
@@ -115,9 +115,9 @@ class Hdu:
     throttle_index: float = 0.5  # m of Eq. 36 [A]
     A0: float = 3.05e-6  # m² fixed throttle area per metering edge [A]
     valve_bandwidth: float = 2.0 * math.pi * 100.0  # rad/s, optional first-order spool lag [A]
-    V_d1: float = 0.0  # m³ extra dead volume, chamber 1 (MODEL.md §4.2, default 0) [A]
+    V_d1: float = 0.0  # m³ extra dead volume, chamber 1 (docs/model.md §4.2, default 0) [A]
     V_d2: float = 0.0  # m³ extra dead volume, chamber 2 [A]
-    k_stop: float = 1.0e8  # N/m end-stop stiffness outside [0, L] (MODEL.md §4.2) [A]
+    k_stop: float = 1.0e8  # N/m end-stop stiffness outside [0, L] (docs/model.md §4.2) [A]
     c_stop: float = 1.0e5  # N·s/m end-stop damping outside [0, L] [A]
     p_max: float = 1.2e7  # Pa ceiling of the simulated chamber pressures (no relief/cavitation model) [A]
 
@@ -155,7 +155,7 @@ class Oil:
 
 @dataclass(frozen=True)
 class Lines:
-    """Hoses and passages of each HDU [A] (MODEL.md §1.7)."""
+    """Hoses and passages of each HDU [A] (docs/model.md §1.7)."""
 
     hose: Pipe = Pipe(d=0.006, length=2.0, zeta=3.0, lam_C=108.0)  # supply and return hose each
     # valve↔chamber passages in the HDU block; lengths follow from V_g1, V_g2 over a Ø4 mm bore
@@ -165,7 +165,7 @@ class Lines:
 
 @dataclass(frozen=True)
 class Masses:
-    """Link masses and mass distribution [A] (MODEL.md §4.4): hip carries the largest swing load."""
+    """Link masses and mass distribution [A] (docs/model.md §4.4): hip carries the largest swing load."""
 
     m: tuple[float, float, float] = (5.0, 2.0, 0.6)  # kg
     c: tuple[float, float, float] = (0.5, 0.3, 0.3)  # COM as fraction of link length from the proximal joint

@@ -1,4 +1,4 @@
-"""Servo-valve flow of one HDU (MODEL.md §4.2): a critically centred 4-way valve with turbulent metering edges.
+"""Servo-valve flow of one HDU (docs/model.md §4.2): a critically centred 4-way valve with turbulent metering edges.
 
 Sign convention: q1 is the flow *into* chamber 1 (cap side, area A1) and q2 the flow *out of* chamber 2 (rod
 side, area A2), so the pressure equations read ṗ1 ∝ q1 − A1·v and ṗ2 ∝ −q2 + A2·v.
@@ -7,7 +7,7 @@ side, area A2), so the pressure equations read ṗ1 ∝ q1 − A1·v and ṗ2 �
     x_v ≥ 0:  q1 = K_q x_v √*(p_s − p1),   q2 = K_q x_v √*(p2 − p_0)
     x_v < 0:  q1 = K_q x_v √*(p1 − p_0),   q2 = K_q x_v √*(p_s − p2)
 
-No-load speeds at full command. MODEL.md's +0.408 m/s (extension) and −0.326 m/s (retraction) are the pure
+No-load speeds at full command. docs/model.md's +0.408 m/s (extension) and −0.326 m/s (retraction) are the pure
 valve limit: steady flow continuity q1 = A1·v, q2 = A2·v and the force balance p1·A1 = p2·A2 with **no viscous
 damping, no friction, no leakage and no load** (B_p = 0, F_f = 0, C_ip = C_ep = 0), p_s = 10 MPa, p_0 = 0.5 MPa.
 Solving those gives |v| = K_q·x_v,max·sqrt(F_eff/(A1³+A2³)) with F_eff = p_s·A1 − p_0·A2 (extension) or

@@ -1,4 +1,4 @@
-"""DP label dataset (MODEL.md §3.6): minimum-energy joint angles along many foot trajectories, as NN samples.
+"""DP label dataset (docs/model.md §3.6): minimum-energy joint angles along many foot trajectories, as NN samples.
 
 Every DP node k of every feasible trajectory emits one sample: in = (x_{k−1}, y_{k−1}, x_k, y_k) (at k = 0 the
 foot is at rest, x_{−1} = x_0), out = θ*_k. Infeasible trajectories are skipped and counted with their reasons.
@@ -32,7 +32,7 @@ from hil.leg.params import LEG, Leg
 Array = NDArray[np.float64]
 
 FORMAT = "eiknn-dp-labels/1"
-NODE_STEP = 2.0 / 124  # s: the paper's N = 125 nodes over a 2 s line (16.1 ms, MODEL.md §3.2)
+NODE_STEP = 2.0 / 124  # s: the paper's N = 125 nodes over a 2 s line (16.1 ms, docs/model.md §3.2)
 PROVENANCE_KEYS = ("format", "leg_digest", "code_version", "created", "dp_settings", "node_step", "seed",
                    "trajectories", "counts", "skipped")
 ARRAYS = {"inputs": (4, np.float64), "targets": (3, np.float64), "trajectory": (None, np.int32),
@@ -78,7 +78,7 @@ def label_trajectory(trajectory: Any, settings: LatticeSettings, node_step: floa
 
     ``guide`` (an EIKNN network) with ``settings.reference_weight`` > 0 gives guided labels: the DP minimises the
     energy plus a prior towards the hip angles the network's exact closure takes on this trajectory. The DP optimum
-    depends on the whole path while the network sees two samples (MODEL.md §3.6); labels pulled towards a
+    depends on the whole path while the network sees two samples (docs/model.md §3.6); labels pulled towards a
     posture the network can follow, and the network retrained on them, converge to a policy it can represent.
     """
     nodes = trajectory.resample(node_count(trajectory.duration, node_step, settings.n_nodes))

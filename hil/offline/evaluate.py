@@ -8,17 +8,17 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
 - ``paper_eiknn`` / ``paper_eiknn_exact``: the paper's 4-input network (hil/models/eiknn_paper.npz) in the two
   modes. Online semantics: at sample k it sees (X_{k−1}, X_k) of the desired trajectory, with X_{−1} = X_0; in
   pure-network mode nothing closes the loop on the foot error.
-- ``dp``: the lattice DP (MODEL.md §3.2) on nodes spaced :data:`DP_NODE_SPACING`, θ1 expanded between nodes by
+- ``dp``: the lattice DP (docs/model.md §3.2) on nodes spaced :data:`DP_NODE_SPACING`, θ1 expanded between nodes by
   the quadratic B-spline of the node values (the DP's step rates and node accelerations; linear interpolation puts
   a 1/dt acceleration spike at every node, PCHIP up to 3.5x the node's acceleration), then kept inside the band.
 - ``dp_planner``: what the service runs with ``control.planner = "dp"`` (:mod:`hil.dp.planner`): that DP's θ1
   followed through exact closure (HDU speed projection, band clamp, IK case 1), as the network's output is.
 - ``geometric``, ``dls`` (open loop), ``dls_clik`` (K = 10 s⁻¹), ``gradient_projection`` (null-space GPM, the
-  true method of that name; MODEL.md §2.5 (d)). The rate laws integrate RK4 at 1 ms and are read at the samples.
+  true method of that name; docs/model.md §2.5 (d)). The rate laws integrate RK4 at 1 ms and are read at the samples.
   They start from the geometric pose when it is within limits, else from the band-midpoint pose (random paths
   often start where the geometric pose is out of limits; ``start`` in the score says which).
 
-Scores (MODEL.md §5.6, paper Table 7): ``feasible`` (a finite solution at every sample), ``within_limits`` (every
+Scores (docs/model.md §5.6, paper Table 7): ``feasible`` (a finite solution at every sample), ``within_limits`` (every
 sample inside the HDU strokes), HDU velocity and acceleration limits separately (peaks from central differences on
 the samples), peak foot error per axis as % of the trajectory's travel on that axis, energy model P (total, per HDU,
 per kind) and model S, hip amplitude and HDU travel.
@@ -59,8 +59,8 @@ Array = NDArray[np.float64]
 
 METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "paper_eiknn", "paper_eiknn_exact", "dp", "dp_planner",
                              "geometric", "dls", "dls_clik", "gradient_projection")
-DP_NODE_SPACING = 2.0 / 124  # s: MODEL.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
-RATE_DT = 1e-3  # s, RK4 step of the rate laws (MODEL.md §2.5)
+DP_NODE_SPACING = 2.0 / 124  # s: docs/model.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
+RATE_DT = 1e-3  # s, RK4 step of the rate laws (docs/model.md §2.5)
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
 
 

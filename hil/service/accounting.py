@@ -1,7 +1,8 @@
 """Energy accounting per HDU and per cycle, from what the controller senses (filtered velocity, measured pressures).
 
-Model P loss power (MODEL.md §2.6, the paper's model) uses the same functions as the offline tools and the simulated
-rig's ground truth, fed with the Kalman-filtered piston velocity; its friction runs the LuGre ODE on that velocity.
+Model P loss power (docs/model.md §2.6, the paper's model) uses the same functions as the offline tools and the
+simulated rig's ground truth, fed with the Kalman-filtered piston velocity; its friction runs the LuGre ODE on that
+velocity.
 Beside it: the hydraulic power delivered to the pistons by the measured chamber pressures, (p1·A1 − p2·A2)·v, and the
 power drawn from the supply, p_s·q_in − p_0·q_out, with flows from the velocity.
 """

@@ -1,7 +1,7 @@
 """Kalman estimate of each HDU's piston position and velocity from its quantised, noisy displacement sensor.
 
 Model: constant velocity, x = [x_p, v], driven by piecewise-constant white acceleration of standard deviation
-``accel_sigma`` (MODEL.md Table 2: |s̈| ≤ a_max, so a_max is the natural default). For a step dt:
+``accel_sigma`` (docs/model.md Table 2: |s̈| ≤ a_max, so a_max is the natural default). For a step dt:
 
     F = [[1, dt], [0, 1]],   Q = σ_a²·G·Gᵀ with G = [dt²/2, dt],   H = [1, 0],   R = q²/12 + σ_n²
 
@@ -17,7 +17,7 @@ Robustness, in the order the cycle meets it:
   measurement, so a frame sampled before now but after that is folded in at its own time); the covariance grows with
   the time predicted over, so the gate widens on its own.
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
-  the lifecycle decides what a stale estimate means (MODEL.md-free policy lives there, not here).
+  the lifecycle decides what a stale estimate means (the policy lives there, not here).
 - *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.service.frame_clock`, which times
   it by its counter) and arriving δ after it was sampled while the piston moves at v reads v·δ off.
   :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed period, and the leg's filter

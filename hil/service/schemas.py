@@ -67,7 +67,7 @@ CHANNELS: dict[str, dict[str, Any]] = {
                   "description": "hold: the setpoint computed without commanding (desired is the path's start); "
                                  "approach/settle: the move to the path's start; track: following it"},
     }, ["desired", "actual"]),
-    "/energy": _object("eiknn.Energy", "energy accounting per HDU (MODEL.md §2.6: model P and measured power)", {
+    "/energy": _object("eiknn.Energy", "energy accounting per HDU (docs/model.md §2.6: model P and measured power)", {
         "p_valve": _per_hdu("model-P loss power in the valve metering edges", "W"),
         "p_pipe": _per_hdu("model-P loss power in hoses and passages (local + along-path)", "W"),
         "p_fric": _per_hdu("model-P friction loss power", "W"),

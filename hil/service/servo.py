@@ -14,7 +14,7 @@ Gain choice (linear analysis). With the valve inverted, the open loop from x_ref
 resonance ω_h²/(s² + 2ζ_h ω_h s + ω_h²) times the one-period delay of the sampled loop.
 - Hydraulic limit: the gain margin of an integrator + resonance is 2ζ_h ω_h / Kp. The worst case is the valve at
   null (no flow-pressure damping) and the heaviest reflected mass, where only the viscous term damps:
-  ζ_h = B_p/(2·m·ω_h), hence 2ζ_h ω_h = B_p/m. With MODEL.md §4.3-4.4 (knee, m = 149.4 kg, ω_h,min = 379 rad/s)
+  ζ_h = B_p/(2·m·ω_h), hence 2ζ_h ω_h = B_p/m. With docs/model.md §4.3-4.4 (knee, m = 149.4 kg, ω_h,min = 379 rad/s)
   that is 2000/149.4 = 13.4 s⁻¹; hip (52.1 kg) 38 s⁻¹; ankle (7.9 kg) 253 s⁻¹. An open valve adds damping.
 - Sampling limit: x_{k+1} = x_k + Kp·T·(x_ref − x_{k−1}) is stable only for Kp·T < 1 and well damped (real poles)
   for Kp·T ≤ 0.25. At 1 kHz that allows 250 s⁻¹, far above the hydraulic limit; at 5 Hz it allows only 1.25 s⁻¹, so
@@ -88,7 +88,7 @@ def nominal_pressures(hdu: Hdu = LEG.hdu) -> tuple[tuple[float, float], tuple[fl
 
 
 def hydraulic_natural_frequency(x_p: float, m: float, hdu: Hdu = LEG.hdu, stroke: float = LEG.limits.stroke) -> float:
-    """ω_h = sqrt(β_e/m·(A1²/V1 + A2²/V2)) in rad/s at piston position x_p with moving mass m (MODEL.md §4.3)."""
+    """ω_h = sqrt(β_e/m·(A1²/V1 + A2²/V2)) in rad/s at piston position x_p with moving mass m (docs/model.md §4.3)."""
     V1 = hdu.V_g1 + hdu.V_d1 + hdu.A1 * x_p
     V2 = hdu.V_g2 + hdu.V_d2 + hdu.A2 * (stroke - x_p)
     return math.sqrt(hdu.beta_e / m * (hdu.A1**2 / V1 + hdu.A2**2 / V2))

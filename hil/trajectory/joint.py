@@ -35,7 +35,7 @@ class JointTrajectory:
 
     @property
     def hdu_travel(self) -> Array:
-        """Distance each piston moves, ∫|ṡ|dt = Σ|Δs| (3,), m: MODEL.md §5.6's "HDU travel" (a hip that goes out
+        """Distance each piston moves, ∫|ṡ|dt = Σ|Δs| (3,), m: docs/model.md §5.6's "HDU travel" (a hip that goes out
         and back counts both ways; that is what the flow and so the energy follow)."""
         return np.sum(np.abs(np.diff(self.hdu_lengths, axis=0)), axis=0)
 
@@ -74,7 +74,7 @@ def limit_violation(t: Array, theta: Array, X: Array | None = None, leg: Leg = L
     if not np.all(np.isfinite(theta[k])):
         return f"no solution from {where(k)} ({share})"
     lo, hi = kinematics.joint_limits(leg)
-    # the joint box is the image of the strokes (MODEL.md §1.3), so its excess names the joint and the side
+    # the joint box is the image of the strokes (docs/model.md §1.3), so its excess names the joint and the side
     excess = np.maximum(theta - hi, lo - theta)
     i = int(np.argmax(excess[k]))
     worst = int(np.nanargmax(excess[:, i]))

@@ -1,4 +1,4 @@
-"""Rest-to-rest quintic (minimum-jerk) timing, s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (MODEL.md §6 #31), and trajectories made
+"""Rest-to-rest quintic (minimum-jerk) timing, s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (docs/model.md §6 #31), and trajectories made
 of such segments: straight lines between via points, the foot at rest at every via point.
 """
 

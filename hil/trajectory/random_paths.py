@@ -1,5 +1,5 @@
 """Random piecewise-straight foot trajectories through points drawn uniformly in the reachable workspace (the paper's
-Figure-14 kind, MODEL.md §3.6): the training paths of the DP labels and the held-out test paths.
+Figure-14 kind, docs/model.md §3.6): the training paths of the DP labels and the held-out test paths.
 
 Each segment is a straight line with rest-to-rest quintic timing (the foot stops at every via point, so corners need
 no infinite acceleration). Its duration is the shortest that keeps a reference redundancy resolution within the HDU

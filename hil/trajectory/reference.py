@@ -16,7 +16,7 @@ from hil.leg.params import LEG, Leg
 from hil.trajectory.foot import Array, FootTrajectory
 from hil.trajectory.joint import JointTrajectory, feasibility
 
-REFERENCE_MARGIN = 0.002  # m of stroke kept clear at both ends by the reference (MODEL.md §3.2 stroke margin)
+REFERENCE_MARGIN = 0.002  # m of stroke kept clear at both ends by the reference (docs/model.md §3.2 stroke margin)
 
 
 def hip_band_midpoint(X: ArrayLike, margin: float = REFERENCE_MARGIN, resolution: int = 2048, leg: Leg = LEG) -> Array:

@@ -1,8 +1,8 @@
 """The foot lines of the paper's Table 8 (two schemes of three lines; S1T2 and S2T2 are the same line).
 
 Scheme 1 has different starts and one end, scheme 2 different starts and ends. The paper gives no timing; here each
-line is a 2 s rest-to-rest quintic (MODEL.md §6 #31). S1T1 is the energy example of MODEL.md §5.6. Under the
-geometric method S2T1 leaves the hip limit near its end (MODEL.md §5.4, §6 #30).
+line is a 2 s rest-to-rest quintic (docs/model.md §6 #31). S1T1 is the energy example of docs/model.md §5.6. Under the
+geometric method S2T1 leaves the hip limit near its end (docs/model.md §5.4, §6 #30).
 """
 
 from __future__ import annotations
