@@ -275,6 +275,10 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
     bus_ctrl = can.Bus(interface="virtual", channel=channel)
     bus_rig = can.Bus(interface="virtual", channel=channel)
     controller = build_controller(config)
+    if controller.path_energy is not None:
+        # rig and service share one interpreter here, and the comparison's child computes on the other core: while
+        # the leg moved that cost following-error faults in 2 demos of 3 on the 2-core machine (3 of 3 without it)
+        controller.path_energy.wait(PATH_WAIT_S)
     rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig())
     stop_rig = threading.Event()
     rig_thread = threading.Thread(target=run_rig_realtime, args=(rig, bus_rig, None, stop_rig), name="firmware-sim",
