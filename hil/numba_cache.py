@@ -37,4 +37,9 @@ def configure() -> Path:
             config.CPU_NAME = os.environ["NUMBA_CPU_NAME"]
             if config.CPU_FEATURES is None and config.CPU_NAME == CPU_NAME:
                 config.CPU_FEATURES = ""
-    return Path(os.environ["NUMBA_CACHE_DIR"])
+    return cache_dir()
+
+
+def cache_dir() -> Path:
+    """The cache folder in use (:func:`configure` ran when :mod:`hil` was imported)."""
+    return Path(os.environ.get("NUMBA_CACHE_DIR") or DEFAULT_CACHE_DIR)

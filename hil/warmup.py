@@ -22,7 +22,7 @@ from typing import Any
 
 from numba.core import event
 
-from hil.numba_cache import configure as cache_dir
+from hil.numba_cache import cache_dir
 
 log = logging.getLogger("hil.warmup")
 
