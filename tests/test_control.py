@@ -46,12 +46,14 @@ class Script:
         self.enabled: list[bool] = []
         self.states: list[str] = []
         self.phases: list[str] = []
+        self.previews: list[str] = []
 
     def __call__(self, k: int, t: float, out: Any, rig: Any) -> None:
         self.events += out.events
         self.enabled.append(out.records["/command"]["enabled"])
         self.states.append(out.state.value)
         self.phases.append(self.core.controller.phase)
+        self.previews.append(out.records["/health"]["preview"])
         self.feet.append((out.records["/foot"]["desired"], out.records["/foot"]["actual"]))
         self.v_ref.append(out.records["/setpoint"]["v_ref"])
         commands = [(c, f"{c.name}@{k}") for c in self.at.get(k, [])]
@@ -130,6 +132,7 @@ def test_a_path_loaded_while_holding_at_its_end_is_staged_until_arm_starts_it() 
     assert staged.ok and staged.status["staged"] and staged.status["holding"], staged
     assert s.outcome("status@601").status["trajectory"] == "G" and s.states[610] == "active"
     assert s.phases[615] == "track"  # still holding the old path's end: nothing moves before arm
+    assert s.previews[615] == "path"  # the policy network sees the (held) path ahead
     start = s.outcome("arm@620")
     assert start.ok and start.status["state"] == "active" and start.status["trajectory"] == "G"
     assert not start.status["staged"] and s.phases[622] in ("approach", "settle")
@@ -211,6 +214,7 @@ def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_he
     # within the HDU speed and acceleration limits while following (measured: 0.050 m/s, 0.49 m/s²), and followed:
     # the foot error stays small (measured 1.5 mm)
     track = int(np.argmax([p == "track" for p in s.phases]))
+    assert set(s.previews[track:]) == {"posture_only"}  # a stream has no path ahead, and the telemetry says so
     v_ref = np.array(s.v_ref)[track + 1:]
     limits = build_controller(config).leg.limits
     assert np.abs(v_ref).max() <= limits.v_max

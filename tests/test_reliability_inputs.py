@@ -30,8 +30,8 @@ CONFIGS = {
     "unknown section": ("[servos]\nkp = 8.0\n", "[servos]: unknown section; did you mean [servo]?"),
     "out of range": ("[control]\nrate_hz = 100000\n", "control.rate_hz = 100000: expected a number in [5, 5000]"),
     "unstable gains": ("[servo]\nkp = 2000.0\n", "servo.kp = 2000 with control.rate_hz = 1000: the sampled"),
-    "start out of workspace": ("[trajectory]\nstart = [2.0, 0.0]\n", "trajectory (kind 'table8'): the foot "
-                               "position (2.000, -0.000) m at t = 0.001 s has no pose within the joint and HDU"),
+    "start out of workspace": ("[trajectory]\nstart = [2.0, 0.0]\n", "[trajectory] kind 'table8', path 'table8': "
+                               "the foot position (2.000, 0.000) m at t = 0.000 s has no pose within the joint"),
     "line through the unreachable core": ("[trajectory]\nend = [0.0, -0.1]\n", "has no pose within the joint and "
                                           "HDU limits"),
     "TOML syntax": ("[control\nrate_hz = 1000\n", "TOML syntax error"),

@@ -33,8 +33,8 @@ from hil.dp.lattice import (
     interpolate_hip,
     solve_nodes,
 )
-from hil.eiknn.solver import RATE_MARGIN, Solution, _hip_rate
-from hil.leg.feasibility import feasibility_args, hip_pose_kernel, nearest_feasible_hip_kernel
+from hil.eiknn.solver import RATE_MARGIN, Solution, _hip_rate, into_band_kernel
+from hil.leg.feasibility import feasibility_args, hip_pose_kernel
 from hil.leg.params import LEG, Leg
 from hil.trajectory.foot import FootTrajectory
 
@@ -98,9 +98,7 @@ def _follow_step(x_prev, y_prev, x, y, wanted, limits, prev, period, v_lim):
     if period > 0.0 and np.all(np.isfinite(prev)):
         foot_velocity = np.array([(x - x_prev) / period, (y - y_prev) / period])
         target = prev[0] + period * _hip_rate(prev, foot_velocity, (wanted - prev[0]) / period, limits, v_lim)
-    th1 = nearest_feasible_hip_kernel(x, y, target, 2048, *limits)
-    if not np.isfinite(th1):  # no band on the coarse grid: look again on a fine one (workspace edge)
-        th1 = nearest_feasible_hip_kernel(x, y, target, 32768, *limits)
+    th1 = into_band_kernel(x, y, target, prev[0], limits)
     if not np.isfinite(th1):
         return np.full(3, np.nan), False, False
     theta, ok = hip_pose_kernel(x, y, th1, *limits)

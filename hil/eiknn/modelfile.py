@@ -29,12 +29,11 @@ FORMAT = 1
 POLICY_FORMAT = 2
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "eiknn_default.npz"
 PAPER_MODEL = DEFAULT_MODEL.parent / "eiknn_paper.npz"  # the paper's 4-input network (format 1)
-# The model the service drives the leg with when its configuration names none: still the paper's network. The
-# policy network (DEFAULT_MODEL, what `hil evaluate` scores as eiknn*) spends less, but on the shipped random path its
-# exact closure commands 0.109 m/s and 45 m/s² on an HDU at t = 0.67 s (limits 0.1 m/s, 0.5 m/s²) where the band clamp
-# bends θ1 within a sample, so `load` and the start-up check refuse that default path; it drives the leg once exact
-# closure limits the HDU acceleration. Select it with [model] path.
-SERVICE_MODEL = PAPER_MODEL
+# The model the service drives the leg with when its configuration names none: the policy network. (It once was the
+# paper's: the start-up and load checks solved the path without the preview the cycle gives the network, and in that
+# posture-only form its exact closure reached 0.109 m/s and 45 m/s² on the shipped random path; with the preview, as
+# the cycle runs it, 0.080 m/s and 0.50 m/s².)
+SERVICE_MODEL = DEFAULT_MODEL
 MAX_OFFSETS = 16
 MAX_PREVIEW_S = 10.0
 _SHAPES = {"W1": ("h", N_IN), "b1": ("h",), "W2": (N_OUT, "h"), "b2": (N_OUT,), "in_lo": (N_IN,), "in_hi": (N_IN,),

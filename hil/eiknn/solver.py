@@ -1,7 +1,9 @@
 """EIKNN as an IK solver, in the paper's pure-network mode and in exact-closure mode (the default online).
 
 Exact closure: the network chooses the redundancy (θ1); IK case 1 completes θ2, θ3 so the foot lands exactly on the
-desired point. A θ1 outside the feasible band at that point is clamped to the nearest feasible hip angle.
+desired point. A θ1 outside the feasible band at that point is clamped into it: to the band's edge on the side of the
+previous hip angle (the hip cannot jump across an infeasible stretch of θ1), on a first step to the nearest feasible
+hip angle.
 
 Given the sample period, exact closure also keeps the three HDU speeds within their limit. With θ1 prescribed, the
 knee and ankle rates follow from the foot velocity (docs/model.md Eq. 47): [θ̇2 θ̇3] = [J2 J3]⁻¹(Ẋ − J1 θ̇1), so every
@@ -45,6 +47,7 @@ _jacobian = numba.njit(cache=True)(jacobian_kernel)
 
 RATE_MARGIN = 0.8  # of the HDU speed limit that exact closure keeps to
 POLICY_SUBSTEP = 0.01  # s: the longest step over which the policy network's hip acceleration is integrated
+_EDGE_TOL = 1e-10  # rad: the band clamp's bisection stops here (the stroke is then met within 1e-11 m)
 _SINGULAR = 1e-6  # m²: |det[J2 J3]| = l2 l3 |sin θ3| below this (θ3 ≈ 0.01°) the knee/ankle rates are not defined
 
 
@@ -90,6 +93,30 @@ def _hip_rate(prev, foot_velocity, wanted_rate, limits, v_lim):
 
 
 @numba.njit(cache=True)
+def into_band_kernel(x, y, wanted, anchor, limits):
+    """The band clamp: ``wanted`` if the pose there is within the limits; else, when the previous hip angle
+    ``anchor`` is (at this foot position), the band's edge between the two, by bisection: the hip cannot cross an
+    infeasible stretch of θ1 within one step, and it takes log2(|wanted − anchor|/_EDGE_TOL) pose checks (~1 µs each)
+    where the walk over the grid and its fixed 45 halvings took up to ~100; else (a first step, or the band moved off
+    the previous angle) the nearest feasible angle, on the coarse grid and then a fine one (workspace edge)."""
+    if np.isfinite(wanted) and hip_pose_kernel(x, y, wanted, *limits)[1]:
+        return wanted
+    if np.isfinite(wanted) and np.isfinite(anchor) and hip_pose_kernel(x, y, anchor, *limits)[1]:
+        inside, outside = anchor, wanted
+        while abs(outside - inside) > _EDGE_TOL:
+            mid = 0.5 * (inside + outside)
+            if hip_pose_kernel(x, y, mid, *limits)[1]:
+                inside = mid
+            else:
+                outside = mid
+        return inside
+    th1 = nearest_feasible_hip_kernel(x, y, wanted, 2048, *limits)
+    if not np.isfinite(th1):
+        th1 = nearest_feasible_hip_kernel(x, y, wanted, 32768, *limits)
+    return th1
+
+
+@numba.njit(cache=True)
 def _online_step(xin, weights, exact, limits, prev, period, v_lim):
     W1, b1, W2, b2, in_lo, in_hi, out_lo, out_hi = weights
     theta = _predict(xin, W1, b1, W2, b2, in_lo, in_hi, out_lo, out_hi)
@@ -99,9 +126,7 @@ def _online_step(xin, weights, exact, limits, prev, period, v_lim):
     if period > 0.0 and np.all(np.isfinite(prev)):
         foot_velocity = np.array([(xin[2] - xin[0]) / period, (xin[3] - xin[1]) / period])
         wanted = prev[0] + period * _hip_rate(prev, foot_velocity, (wanted - prev[0]) / period, limits, v_lim)
-    th1 = nearest_feasible_hip_kernel(xin[2], xin[3], wanted, 2048, *limits)
-    if not np.isfinite(th1):  # no band on the coarse grid: look again on a fine one (workspace edge)
-        th1 = nearest_feasible_hip_kernel(xin[2], xin[3], wanted, 32768, *limits)
+    th1 = into_band_kernel(xin[2], xin[3], wanted, prev[0], limits)
     if not np.isfinite(th1):
         return theta, False, False
     fixed, ok = hip_pose_kernel(xin[2], xin[3], th1, *limits)
@@ -162,13 +187,41 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
     if not exact:
         theta, ok = hip_pose_kernel(x, y, wanted, *limits)
         return theta, ok, False
-    th1 = nearest_feasible_hip_kernel(x, y, wanted, 2048, *limits)
-    if not np.isfinite(th1):
-        th1 = nearest_feasible_hip_kernel(x, y, wanted, 32768, *limits)
+    th1 = into_band_kernel(x, y, wanted, prev[0], limits)
     if not np.isfinite(th1):
         return np.array([wanted, np.nan, np.nan]), False, False
     fixed, ok = hip_pose_kernel(x, y, th1, *limits)
     return fixed, ok, th1 != wanted
+
+
+@numba.njit(cache=True)
+def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, policy, start, hidden, exact, limits,
+                    period, v_lim, substep):  # fmt: skip
+    """One control period of the policy network, in place on ``state`` = [θ1, θ2, θ3, θ̇1] (NaN pose: no posture
+    yet). The network's acceleration is integrated at most ``substep`` at a time (EiknnSolver._policy_step says why),
+    the target interpolated linearly between the two samples and the preview held. (θ, ok, clamped in any substep)."""
+    started = np.isfinite(state[0]) and np.isfinite(state[1]) and np.isfinite(state[2])
+    n = max(1, math.ceil(period / substep - 1e-9)) if started else 1
+    T = period / n
+    xin = np.empty(4)
+    theta = state[:3].copy()
+    ok, clamped_any = False, False
+    for i in range(1, n + 1):
+        f0, f1 = (i - 1) / n, i / n
+        xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
+        xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
+        theta, ok, clamped = _policy_step(xin, preview, has_preview, offsets, state[3], policy, start, hidden, exact,
+                                          limits, state[:3].copy(), T, v_lim)  # fmt: skip
+        clamped_any = clamped_any or clamped
+        # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
+        if ok or (not exact and np.isfinite(theta[0]) and np.isfinite(theta[1]) and np.isfinite(theta[2])):
+            state[3] = (theta[0] - state[0]) / T if np.isfinite(state[0]) else 0.0  # the rate as realised
+            state[:3] = theta
+        else:
+            state[:3] = np.nan
+            state[3] = 0.0
+            break
+    return theta, ok, clamped_any
 
 
 def _mlp_args(net: Mlp) -> NDArray[np.float64]:
@@ -213,7 +266,7 @@ class EiknnSolver:
             self._hidden = np.array([*net.policy.hidden, *net.start.hidden], dtype=np.int64)
             self._o = np.asarray(self.offsets, dtype=float)
             self._no_preview = np.zeros((len(self.offsets), 2))
-            self._rate = 0.0
+            self._state = np.array([np.nan, np.nan, np.nan, 0.0])  # the posture it integrates: θ (3,), θ̇1
         else:
             self.offsets = ()
             self._weights = tuple(np.ascontiguousarray(getattr(net, k)) for k in
@@ -227,7 +280,8 @@ class EiknnSolver:
     def reset(self) -> None:
         """Forget the previous pose (the next step is not rate-limited; a policy network starts afresh)."""
         self._prev = np.full(3, np.nan)
-        self._rate = 0.0
+        if self.is_policy:
+            self._state[:3], self._state[3] = np.nan, 0.0
 
     def solve(self, X_prev: ArrayLike, X: ArrayLike, preview: ArrayLike | None = None) -> Solution:
         """Over a sequence of (..., 2) foot positions, in order, through the same compiled step as the control loop
@@ -265,30 +319,16 @@ class EiknnSolver:
     def _policy_step(self, x_prev: float, y_prev: float, x: float, y: float,
                      preview: Array | None) -> tuple[Array, bool, bool]:  # fmt: skip
         self.preview_active = preview is not None
-        ahead = self._no_preview if preview is None else np.asarray(preview, dtype=float)
-        if ahead.shape != self._no_preview.shape:
-            raise ValueError(f"preview: expected {self._no_preview.shape} positions at {self.offsets} s, got "
-                             f"shape {ahead.shape}")  # fmt: skip
+        if preview is None:
+            ahead = self._no_preview
+        else:
+            ahead = preview if type(preview) is np.ndarray and preview.dtype == np.float64 else \
+                np.asarray(preview, float)
+            if ahead.shape != self._no_preview.shape:
+                raise ValueError(f"preview: expected {self._no_preview.shape} positions at {self.offsets} s, got "
+                                 f"shape {ahead.shape}")  # fmt: skip
         # The network's acceleration is integrated at most POLICY_SUBSTEP at a time: at the paper's 5 Hz a single
-        # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %); the target is
-        # interpolated linearly between the two samples and the preview held.
-        n = max(1, math.ceil(self._period / POLICY_SUBSTEP - 1e-9)) if np.all(np.isfinite(self._prev)) else 1
-        T = self._period / n
-        xin = self._xin
-        theta, ok, clamped_any = self._prev, False, False
-        for i in range(1, n + 1):
-            f0, f1 = (i - 1) / n, i / n
-            xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
-            xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
-            theta, ok, clamped = _policy_step(xin, ahead, self.preview_active, self._o, self._rate, self._policy,
-                                              self._start, self._hidden, self.mode == "exact", self._limits,
-                                              self._prev, T, self._v_lim)  # fmt: skip
-            clamped_any = clamped_any or clamped
-            # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
-            if ok or (self.mode == "network" and np.all(np.isfinite(theta))):
-                self._rate = (theta[0] - self._prev[0]) / T if np.isfinite(self._prev[0]) else 0.0  # as realised
-                self._prev = theta
-            else:
-                self._prev, self._rate = np.full(3, np.nan), 0.0
-                break
-        return theta, ok, clamped_any
+        # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %).
+        return _policy_advance(x_prev, y_prev, x, y, ahead, self.preview_active, self._o, self._state, self._policy,
+                               self._start, self._hidden, self.mode == "exact", self._limits, self._period,
+                               self._v_lim, POLICY_SUBSTEP)  # fmt: skip

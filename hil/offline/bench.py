@@ -15,10 +15,14 @@ from typing import Any
 import numpy as np
 
 from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_model, load_paper_model
+from hil.eiknn.policy import path_preview
+from hil.trajectory.random_paths import random_set
+from hil.trajectory.table8 import table8_line
 
 # recorded on the 2-core build machine when the shipped model was made (hil/models/README.md)
 # (paths 12.4 s + guided paths 13.9 s + lines 14.2 s: the three `hil dp` runs of the recipe)
 LABEL_GENERATION = {"trajectories": 214, "samples": 38358, "seconds": 40.5, "workers": 2}
+HELDOUT_SEED = 403
 TEST_INPUT = (0.0, -0.6, 0.0005, -0.6002)  # (x_{k−1}, y_{k−1}, x_k, y_k), m: a point on S1T1
 
 
@@ -57,6 +61,27 @@ def _torch_eager(net: Eiknn) -> Callable[[], Any]:
     return call
 
 
+def _along(net: PolicyNet, foot: Any) -> dict[str, float]:
+    """Every step along a path at 1 kHz with its preview, as the cycle takes them (clamped and unclamped as they
+    come): per-step median and p99, and the share of steps that clamp."""
+    t = np.arange(0.0, foot.duration, 1e-3)
+    X = np.asarray(foot.position(t), dtype=float)
+    ahead = path_preview(foot, t, net.offsets)
+    solver = EiknnSolver(net, "exact", period=1e-3)
+    for _ in range(2):  # the second pass is timed (the first loads every branch's code)
+        solver.reset()
+        samples = np.empty(len(t) - 1)
+        clamped = 0
+        clock = time.perf_counter_ns
+        for n in range(1, len(t)):
+            started = clock()
+            _, _, c = solver.step(X[n - 1, 0], X[n - 1, 1], X[n, 0], X[n, 1], ahead[n])
+            samples[n - 1] = clock() - started
+            clamped += c
+    return {"median_us": float(np.median(samples) / 1e3), "p99_us": float(np.percentile(samples, 99) / 1e3),
+            "clamped_pct": 100.0 * clamped / len(samples)}
+
+
 def measure(dp: bool = True) -> dict[str, Any]:
     net = load_paper_model()  # the step/torch/numpy figures are the paper's network's (as before)
     training = net.provenance.get("training", {})
@@ -82,8 +107,11 @@ def measure(dp: bool = True) -> dict[str, Any]:
         preview = X + np.outer(policy.offsets, [0.05, -0.02])
         solver = EiknnSolver(policy, "exact", period=1e-3)
         solver.step(*TEST_INPUT, preview)  # a previous pose: the timed steps are the policy's, not the start's
-        out["policy_step_exact"] = _latency(lambda s=solver: s.step(*TEST_INPUT, preview))
+        # TEST_INPUT puts the policy's hip angle just outside the band: a step that clamps (the bisection)
+        out["policy_step_exact_clamping"] = _latency(lambda s=solver: s.step(*TEST_INPUT, preview))
         out["policy_step_exact_no_preview"] = _latency(lambda s=solver: s.step(*TEST_INPUT))
+        for foot in (table8_line("S1T1"), random_set(HELDOUT_SEED, 1, heldout=True)[0]):
+            out[f"policy_step_exact_along_{foot.name}"] = _along(policy, foot)
     out["torch_eager"] = _latency(_torch_eager(net))
     out["numpy_predict"] = _latency(lambda: net.predict(x))
     return out

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -221,9 +221,7 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
                           "start_rmse_deg": math.degrees(start_fit["rmse"])})
     say(f"round 0: {len(data)} labels, fit rmse {fit['rmse']:.2f} rad/s², start rmse "
         f"{math.degrees(start_fit['rmse']):.2f}°, {fit['seconds']:.1f} s")
-    refit = MlpSettings(hidden=settings.policy.hidden, steps=settings.refit_steps,
-                        learning_rate=settings.policy.learning_rate * 0.3,
-                        final_learning_rate=settings.policy.final_learning_rate, seed=settings.policy.seed)
+    refit = replace(settings.policy, steps=settings.refit_steps, learning_rate=settings.policy.learning_rate * 0.3)
     for r in range(1, settings.rounds + 1):
         t1 = time.perf_counter()
         added = 0

@@ -379,6 +379,12 @@ class Controller:
         return quanta > 0 and any(m > limit and n >= STUCK_FRAMES
                                   for m, n in zip(self._unchanged_motion, self._unchanged_frames, strict=True))
 
+    def _preview(self) -> str:
+        """/health.preview: what the IK network saw of the path ahead (schemas)."""
+        if not getattr(self.solver, "offsets", ()):
+            return "not_used"
+        return "path" if self.solver.preview_active else "posture_only"
+
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
         max_age = max(self.config.estimator.max_age_s, 2 * self.period)
@@ -516,6 +522,6 @@ class Controller:
                         "frame_timing": "counter" if self.frame_clock is not None and self.frame_clock.timed
                                         else "arrival",
                         "following_error": self.following_error,
-                        "clamped_cycles": self.clamped_cycles},
+                        "clamped_cycles": self.clamped_cycles, "preview": self._preview()},
         }  # fmt: skip
 

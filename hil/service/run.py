@@ -15,6 +15,7 @@ from hil.cli import UsageError
 from hil.eiknn import ModelFileError
 from hil.service.closed_loop import build_controller
 from hil.service.config import ConfigError, load_config
+from hil.service.control.paths import check_commanded
 from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.runner import Service
@@ -36,21 +37,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def check_reachable(controller: Controller) -> None:
-    """Refuse, before anything moves, a trajectory with a point the leg cannot reach within its limits: the cycle
-    would otherwise start and fault (output_invalid) at that point. Same solver, same samples as the cycle; stops
-    at the first bad sample (an unreachable solve is slow)."""
-    X = controller.trajectory.samples
-    solver = controller.solver
+    """Refuse, before anything moves, a trajectory the cycle could not follow: a point the leg cannot reach within
+    its limits (the cycle would start and fault, output_invalid, there) or HDU speeds and accelerations beyond the
+    limits at the control rate (a following-error fault). The same check as ``hil ctl load``, with the cycle's
+    solver and the preview it gives it."""
     try:
-        for k in range(1, len(X)):
-            _, ok, _ = solver.step(X[k - 1, 0], X[k - 1, 1], X[k, 0], X[k, 1])
-            if not ok:
-                raise UsageError(f"trajectory (kind {controller.config.trajectory.kind!r}): the foot position "
-                                 f"({X[k, 0]:.3f}, {X[k, 1]:.3f}) m at t = {k * controller.period:.3f} s has no "
-                                 "pose within the joint and HDU limits; choose points inside the leg's workspace "
-                                 "(x forward, y up from the hip, in metres)")
-    finally:
-        solver.reset()
+        check_commanded(controller.trajectory, controller.solver, controller.leg)
+    except TrajectoryError as exc:
+        raise UsageError(f"[trajectory] kind {controller.config.trajectory.kind!r}, {exc}") from None
 
 
 def main(args: argparse.Namespace) -> int:

@@ -116,6 +116,11 @@ CHANNELS: dict[str, dict[str, Any]] = {
                          "description": "what times the displacement frames for the filter: counter (the "
                                         "sampling time from the frame counter and the rig's learnt schedule) or "
                                         "arrival (while learning it, or when the rig keeps no fixed schedule)"},
+        "preview": {"type": "string", "enum": ["path", "posture_only", "not_used"],
+                    "description": "what the IK network saw of the path ahead in the last solve: path (the policy "
+                                   "network with its preview of the trajectory), posture_only (the policy network "
+                                   "with none: streamed targets, the preview extrapolated from the foot velocity), "
+                                   "not_used (the paper's network or the DP planner)"},
         "following_error": {"type": "number", "description": "largest |s_ref − s_filt| over the HDUs this cycle "
                                                              "[m] while commanding (0 otherwise); a fault above "
                                                              "control.following_error"},
@@ -153,6 +158,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                 "rejected": {"stale": 0, "repeated": 0, "checksum": 1, "length": 0, "range": 0},
                 "log_dropped": 0, "telemetry_dropped": 0, "fault_detail": "", "degraded": False,
                 "degraded_causes": [], "spikes_rejected": [0, 2, 0], "clamped_cycles": 0, "frame_timing": "counter",
+                "preview": "path",
                 "following_error": 0.0001},
     "/events": {"cycle": 1200, "t": 1.2, "kind": "transition", "text": "activated by operator",
                 "from_state": "inactive", "to_state": "active"},

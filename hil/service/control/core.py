@@ -205,8 +205,8 @@ class ControlCore:
         if not np.all(np.isfinite(foot)):
             return None
         c = self.controller
-        if self._stream_solver is None:  # stateless solves (no period: no rate limit), apart from the cycle's
-            self._stream_solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg)
+        if self._stream_solver is None:  # stateless solves (reset before each: no rate limit), apart from the cycle's
+            self._stream_solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg, period=c.period)
         control = c.config.control
         return StreamSource(foot, c.period, self._stream_solver, control.stream_timeout, control.stream_speed,
                             c.leg, self.counters)  # fmt: skip

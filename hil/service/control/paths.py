@@ -8,9 +8,11 @@ solver used here is a separate one: the cycle's keeps its own state.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import hdu_displacement
@@ -19,6 +21,8 @@ from hil.service.config import Config, ConfigError, parse_config
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import FootTrajectory, TrajectoryError
 from hil.trajectory.csvfile import parse_trajectory_csv
+
+Array = NDArray[np.float64]
 
 
 def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
@@ -47,24 +51,39 @@ def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
 ACCEL_TOLERANCE = 1.25
 
 
-def check_commanded(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LEG) -> None:
-    """What the cycle would command for ``source``, checked before it runs: the cycle's solver (rate-limited, at the
-    control rate) finds an in-limit pose at every sample, and the HDU setpoints it gives stay within the HDU speed
-    limit and the acceleration limit (with ACCEL_TOLERANCE). Raises TrajectoryError at the first problem."""
-    X, T = source.samples, source.period
-    n = len(X) if not source.loop else len(X) + 1  # a looping path: its wrap-around too
-    theta = np.empty((n - 1, 3))
+def commanded_poses(source: TrajectorySource, solver: EiknnSolver) -> Iterator[tuple[int, Array, bool]]:
+    """The poses the cycle's solver gives along ``source``, step by step as the cycle takes them: the start pose
+    (step 0, X_0 to X_0), then X_{k−1} → X_k with the path ahead of X_k (a policy network's preview), and for a
+    looping path its wrap-around. Yields (k, θ, within limits); the solver is reset before and after."""
+    X = source.samples
+    n = len(X) if not source.loop else len(X) + 1
     solver.reset()
     try:
+        theta, ok, _ = solver.step(X[0, 0], X[0, 1], X[0, 0], X[0, 1], source.preview(0, solver.offsets))
+        yield 0, theta, ok
         for k in range(1, n):
             a, b = X[(k - 1) % len(X)], X[k % len(X)]
-            theta[k - 1], ok, _ = solver.step(a[0], a[1], b[0], b[1])
-            if not ok:
-                raise TrajectoryError(f"path {source.trajectory.name!r}: the foot position ({b[0]:.3f}, {b[1]:.3f}) m "
-                                      f"at t = {k * T:.3f} s has no pose within the joint and HDU limits; keep the "
-                                      "foot inside the leg's workspace")  # fmt: skip
+            theta, ok, _ = solver.step(a[0], a[1], b[0], b[1], source.preview(k, solver.offsets))
+            yield k, theta, ok
     finally:
         solver.reset()
+
+
+def check_commanded(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LEG) -> None:
+    """What the cycle would command for ``source``, checked before it runs: the cycle's solver (rate-limited, at the
+    control rate, with the preview the cycle gives it) finds an in-limit pose at every sample, and the HDU setpoints
+    it gives stay within the HDU speed limit and the acceleration limit (with ACCEL_TOLERANCE). Raises
+    TrajectoryError at the first problem."""
+    T = source.period
+    poses = []
+    for k, pose, ok in commanded_poses(source, solver):
+        if not ok:
+            x, y = source.at(k)
+            raise TrajectoryError(f"path {source.trajectory.name!r}: the foot position ({x:.3f}, {y:.3f}) m "
+                                  f"at t = {k * T:.3f} s has no pose within the joint and HDU limits; keep the "
+                                  "foot inside the leg's workspace")  # fmt: skip
+        poses.append(pose)
+    theta = np.array(poses)
     s = hdu_displacement(theta, leg)
     v = np.abs(np.diff(s, axis=0)) / T
     acc = np.abs(np.diff(s, 2, axis=0)) / T**2

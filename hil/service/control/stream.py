@@ -199,6 +199,11 @@ class StreamSource:
         solver = self._solver
         solver.reset()
         X_next = X if X_next is None else X_next
+        if solver.is_policy:
+            # its stateless answer is the start network, whose posture-only preview is extrapolated from the speed
+            # between the two inputs: from a moving pair it jumps with every change of speed (the guard below then
+            # brakes the foot to a crawl); at rest it is a smooth function of the position
+            X = X_next
         theta, ok, _ = solver.step(X[0], X[1], X_next[0], X_next[1])
         solver.reset()
         return hdu_displacement(theta, self.leg) if ok and np.all(np.isfinite(theta)) else None
