@@ -42,8 +42,9 @@ def test_targets_are_followed_bad_ones_rejected_and_a_silent_stream_holds(tmp_pa
                                    timeout=120)  # fmt: skip
         assert publisher.returncode == 0, publisher.stderr
         # the stream went silent: the foot decelerates and holds on the last target
-        status = poll_status(endpoint, lambda s: s["targets"].get("silent"), 30, demo)
-        assert status["state"] == "active" and status["holding"]
+        # silent, then (after braking from whatever speed the foot had at the timeout) holding
+        status = poll_status(endpoint, lambda s: s["targets"].get("silent") and s["holding"], 30, demo)
+        assert status["state"] == "active"
         np.testing.assert_allclose(status["targets"]["foot"], [0.14, -0.66], atol=1e-4)
         assert status["targets"]["received"] == 102 and status["targets"]["rejected"] == 1
 
