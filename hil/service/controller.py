@@ -16,6 +16,7 @@ acceleration limits); the trajectory starts when it is there.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
@@ -101,6 +102,18 @@ class CycleOutput:
     stages_us: dict[str, float]
 
 
+def _following_error(x_ref: Array, x_hat: Array) -> float:
+    """max |x_ref − x̂| over the HDUs, 0.0 when some entry is not finite (as np.max's NaN would be), in plain floats:
+    numpy's dispatch on 3-vectors costs more than the arithmetic."""
+    errors = [abs(a - b) for a, b in zip(x_ref.tolist(), x_hat.tolist(), strict=True)]
+    return max(errors) if all(math.isfinite(e) for e in errors) else 0.0
+
+
+def _finite_or_zero(v: Array) -> Array:
+    """v with its non-finite entries 0.0 (np.where(np.isfinite(v), v, 0.0) in plain floats)."""
+    return np.array([x if math.isfinite(x) else 0.0 for x in v.tolist()])
+
+
 STUCK_FRAMES = 3  # consecutive unchanged displacement frames, with the commanded motion, that mean a stuck sensor
 
 
@@ -179,6 +192,8 @@ class Controller:
         self._drive = np.array(drive_constants(leg))
         self._links = np.array(leg.geometry.links)
         self._foot = np.zeros(2)
+        self._no_acceleration = np.zeros(3)  # the servo law takes no acceleration feed-forward
+        self._pressures_ok = (np.zeros(3, dtype=bool), np.ones(3, dtype=bool))  # by pressures_ok: False, True
         # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
         # there), "track"
         self.phase = "hold"
@@ -258,8 +273,8 @@ class Controller:
         x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now if deadline is None else deadline, est.positions)
         t_ik = clock()
 
-        out = self.servo.command(Setpoint(x_ref, v_ref, np.zeros(3)), est.positions, est.velocities,
-                                 fb.p1, fb.p2, np.full(3, pressures_ok), self.period)  # fmt: skip
+        out = self.servo.command(Setpoint(x_ref, v_ref, self._no_acceleration), est.positions, est.velocities,
+                                 fb.p1, fb.p2, self._pressures_ok[pressures_ok], self.period)  # fmt: skip
         t_servo = clock()
 
         firmware_fault = firmware is not None and (
@@ -271,11 +286,10 @@ class Controller:
             self._firmware_restarts, self._firmware_restarted = restarts, True
         elif self._firmware_restarted and firmware is not None and not firmware.booting:
             self._firmware_restarted = False  # booted: a re-arm may now be granted
-        following = float(np.max(np.abs(x_ref - est.positions))) if self.lifecycle.commands_allowed else 0.0
-        self.following_error = following if np.isfinite(following) else 0.0
-        sensors_ready = all(h.initialised for h in self.estimator.hdus)
+        self.following_error = _following_error(x_ref, est.positions) if self.lifecycle.commands_allowed else 0.0
         state = self.lifecycle.update(Observations(
-            t=now - self.t0, sensors_ready=sensors_ready, stale=bool(est.stale.any()), invalid_frames=invalid,
+            t=now - self.t0, sensors_ready=self.estimator.initialised, stale=bool(est.stale.any()),
+            invalid_frames=invalid,
             firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
             following_error=self.following_error, unsettled=bool(self.unsettled), motion_mismatch=self.motion_mismatch,
             output_ok=output_ok and out.finite,
@@ -288,9 +302,8 @@ class Controller:
             self._approach = self._motion_t0 = None
             self.unsettled = ""
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
-        v_move = out.v_star - out.integral
-        self._v_cmd = np.where(np.isfinite(v_move), v_move, 0.0) if active else np.zeros(3)
-        u = tuple(float(x) for x in out.u) if active else NULL_COMMAND
+        self._v_cmd = _finite_or_zero(out.v_star - out.integral) if active else np.zeros(3)
+        u = tuple(out.u.tolist()) if active else NULL_COMMAND
         sent = self._frames(active, u, now)
         t_write = clock()
 
@@ -382,7 +395,9 @@ class Controller:
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
         max_age = max(self.config.estimator.max_age_s, 2 * self.period)
-        return fb.p_time is not None and now - fb.p_time <= max_age and bool(np.all(np.isfinite(fb.p1 + fb.p2)))
+        # in plain floats: numpy's dispatch on two 3-vectors cost more than the check (25 µs of the 1 kHz cycle)
+        return fb.p_time is not None and now - fb.p_time <= max_age and all(
+            math.isfinite(a + b) for a, b in zip(fb.p1.tolist(), fb.p2.tolist(), strict=True))
 
     def _setpoint(self, now: float, x_hat: Array) -> tuple[Array, Array, Array, Array, bool]:
         """HDU position setpoint for now (the cycle's deadline), velocity feed-forward to the next one, joint angles,
@@ -512,7 +527,7 @@ class Controller:
                         "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
                         "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),
                         "log_dropped": self.log_dropped, "telemetry_dropped": self.telemetry_dropped,
-                        "spikes_rejected": [h.counters.rejected for h in self.estimator.hdus],
+                        "spikes_rejected": self.estimator.spikes_rejected,
                         "frame_timing": "counter" if self.frame_clock is not None and self.frame_clock.timed
                                         else "arrival",
                         "following_error": self.following_error,

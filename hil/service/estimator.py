@@ -378,6 +378,16 @@ class LegEstimator:
     def counters(self) -> tuple[EstimatorCounters, EstimatorCounters, EstimatorCounters]:
         return tuple(h.counters for h in self.hdus)  # type: ignore[return-value]
 
+    @property
+    def initialised(self) -> bool:
+        """Every HDU has had a measurement."""
+        return not any(math.isnan(t) for t in self._blocks.t.tolist())
+
+    @property
+    def spikes_rejected(self) -> list[int]:
+        """Each HDU's measurements gated out as spikes so far (the /health record's, every cycle)."""
+        return self._blocks.counts[:, kernels.REJECTED].tolist()
+
 
 def measure(cycles: int = 20000, rate_hz: float = 1000.0) -> dict[str, float]:
     """Per-cycle cost (µs) of :meth:`LegEstimator.step` for three HDUs on a noisy 1 kHz ramp."""
