@@ -191,6 +191,7 @@ class Controller:
         warm_up()  # the cycle's own kernels (servo, energy, forward kinematics) likewise
         self._drive = np.array(drive_constants(leg))
         self._links = np.array(leg.geometry.links)
+        self._L0 = leg.limits.L0
         self._foot = np.zeros(2)
         self._no_acceleration = np.zeros(3)  # the servo law takes no acceleration feed-forward
         self._pressures_ok = (np.zeros(3, dtype=bool), np.ones(3, dtype=bool))  # by pressures_ok: False, True
@@ -381,7 +382,7 @@ class Controller:
                     frames[i] += 1
                 else:
                     motion[i], frames[i] = 0.0, 0
-        self._dx_last, self._dx_last_t = tuple(float(x) for x in dx), t
+        self._dx_last, self._dx_last_t = dx if type(dx) is tuple else tuple(float(x) for x in dx), t
 
     @property
     def motion_mismatch(self) -> bool:
@@ -424,7 +425,7 @@ class Controller:
             t = now - self._approach_t0
             x_ref, v_ref = self._approach.at(t, T)
             theta = np.empty(3)
-            angle_kernel(x_ref, self.leg.limits.L0, self._drive, theta)
+            angle_kernel(x_ref, self._L0, self._drive, theta)
             self.phase = "approach" if t < self._approach.duration else "settle"
             if self.phase == "settle":
                 # the motion starts from the start pose, not from wherever a lagging leg is when the approach's
@@ -438,7 +439,7 @@ class Controller:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
                                       f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
-            foot_kernel(x_ref, self.leg.limits.L0, self._drive, self._links, self._foot)
+            foot_kernel(x_ref, self._L0, self._drive, self._links, self._foot)
             return x_ref, v_ref, theta, self._foot.copy(), True
         self.phase = "track"
         k = round((now - self._motion_t0) / T)
@@ -449,7 +450,7 @@ class Controller:
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview)
         self.clamped_cycles += clamped
         x_next = np.empty(3)
-        displacement_kernel(theta, self.leg.limits.L0, self._drive, x_next)
+        displacement_kernel(theta, self._L0, self._drive, x_next)
         # track the previous target now, and feed forward the velocity that reaches the next one in one period
         x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
         behind = k - self._k_ref  # > 0 after skipped deadlines: the previous target is sample k - behind
@@ -459,7 +460,7 @@ class Controller:
             x_ref = x_ref + (x_next - x_ref) * (behind / (behind + 1))
         v_ref = (x_next - x_ref) / T
         self._x_ref_prev, self._k_ref = x_next, k + 1
-        return x_ref, v_ref, theta, X_k, ok and bool(np.all(np.isfinite(x_next)))
+        return x_ref, v_ref, theta, X_k, ok and all(math.isfinite(x) for x in x_next.tolist())
 
     def _frames(self, active: bool, u: tuple[float, float, float], now: float,
                 force_heartbeat: bool = False) -> list[EncodedFrame]:  # fmt: skip
@@ -511,16 +512,17 @@ class Controller:
         fb = self.feedback
         dx = fb.dx if fb.dx is not None else np.full(3, np.nan)
         # the actual foot from forward kinematics of the measured displacements (not the filter's estimate)
-        foot_kernel(dx, self.leg.limits.L0, self._drive, self._links, self._foot)
+        foot_kernel(dx, self._L0, self._drive, self._links, self._foot)
         actual = self._foot
         lc = self.lifecycle
+        desired = X_des.tolist()
         return {
             "/state": {**base, "s_meas": dx.tolist(), "s_filt": est.positions.tolist(),
                        "v_filt": est.velocities.tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
             "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
-                          "v_ref": v_ref.tolist(), "foot_desired": X_des.tolist()},
+                          "v_ref": v_ref.tolist(), "foot_desired": desired},
             "/command": {**base, "u": list(u), "enabled": active},
-            "/foot": {**base, "desired": X_des.tolist(), "actual": actual.tolist(), "tracking": self.phase == "track",
+            "/foot": {**base, "desired": list(desired), "actual": actual.tolist(), "tracking": self.phase == "track",
                       "phase": self.phase},
             "/energy": {**base, **energy, **self._path_energy()},
             "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
