@@ -73,7 +73,7 @@ def warm_up(config: Any = None) -> WarmUp:
     """Compile or load every kernel of the control cycle and the simulated rig; ``config`` (a
     :class:`hil.service.config.Config`, default the shipped one) gives the model and EIKNN mode to exercise."""
     from firmware_sim.firmware import FirmwareConfig
-    from hil.service.closed_loop import run_lockstep
+    from hil.service.closed_loop import build_controller, run_lockstep
     from hil.service.config import Config
 
     base = config if config is not None else Config()
@@ -85,8 +85,26 @@ def warm_up(config: Any = None) -> WarmUp:
     warm_config = replace(base, control=control, estimator=estimator)
     t0 = time.perf_counter()
     with CompileWatch(warn=False) as watch:
-        run_lockstep(warm_config, WARM_SECONDS, firmware=FirmwareConfig(rate=WARM_FEEDBACK_HZ, command_timeout=0.5))
+        controller = build_controller(warm_config)
+        run_lockstep(warm_config, WARM_SECONDS, firmware=FirmwareConfig(rate=WARM_FEEDBACK_HZ, command_timeout=0.5),
+                     controller=controller)  # fmt: skip
+        _warm_load(controller)
     return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))
+
+
+# A path that `hil ctl load` sends, near the rig's rest pose: a few mm in 2 s
+WARM_LOAD_CSV = "t,x,y\n0,0.278,-0.758\n1,0.276,-0.757\n2,0.274,-0.756\n"
+
+
+def _warm_load(controller: Any) -> None:
+    """Validate a loaded path as the running service does (hil.service.control.server): the CSV's workspace check
+    uses kernels the cycle does not, and compiling them in the guest stalled an armed service for 20 s."""
+    from hil.eiknn import EiknnSolver
+    from hil.service.control.paths import loaded_source
+
+    c = controller
+    solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg, period=c.period)
+    loaded_source({"csv": WARM_LOAD_CSV, "name": "warm-up"}, c.config, solver, c.leg)
 
 
 def warm_up_rig(plant: Any = None) -> WarmUp:

@@ -52,3 +52,32 @@ def test_every_command_finds_the_one_cache_for_the_generic_cpu() -> None:
     out = subprocess.run([sys.executable, "-c", code_first], capture_output=True, text=True, env=env, check=True,
                          cwd="/").stdout.split("\n")  # fmt: skip
     assert out[0] == str(numba_cache.DEFAULT_CACHE_DIR) and out[1] == "generic ''"
+
+
+LOAD_AFTER_WARM_UP = """
+import gc
+from numba.core.registry import CPUDispatcher
+from hil.eiknn import EiknnSolver
+from hil.service.closed_loop import build_controller
+from hil.service.config import Config
+from hil.service.control.paths import loaded_source
+from hil.warmup import warm_up
+
+warm_up()
+def overloads():
+    return {id(d): len(d.overloads) for d in gc.get_objects() if isinstance(d, CPUDispatcher)}
+before = overloads()
+c = build_controller(Config())
+solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg, period=c.period)
+loaded_source({"csv": "t,x,y\\n0,0.2,-0.7\\n3,0.21,-0.71\\n", "name": "probe"}, c.config, solver, c.leg)
+print(sum(n - before.get(k, 0) for k, n in overloads().items()))
+"""
+
+
+def test_the_warm_up_covers_a_path_loaded_at_runtime() -> None:
+    """`hil ctl load` validates its path in the running service: in the VM guest its workspace check compiled a
+    kernel the cycle does not use, 20 s with the leg armed and holding. In a fresh process (nothing else has run),
+    after warm_up() such a load must need no kernel that is not already compiled or loaded."""
+    out = subprocess.run([sys.executable, "-c", LOAD_AFTER_WARM_UP], capture_output=True, text=True, check=True,
+                         timeout=120).stdout  # fmt: skip
+    assert out.strip() == "0", out
