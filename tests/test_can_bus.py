@@ -190,3 +190,15 @@ def test_socketcan_unknown_channel_raises_plain_oserror_enodev() -> None:
         can.Bus(interface="socketcan", channel="vcan9")
     assert caught.value.errno == errno.ENODEV
     assert not isinstance(caught.value, can.CanError)
+
+
+def test_hil_run_says_a_bus_it_cannot_open_before_the_warm_up(caplog: pytest.LogCaptureFixture,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """A wrong interface or channel is the first thing `hil run` says: the warm-up (a minute in the VM guest, where
+    the rig scenario's broken run checks this) comes after the bus opened."""
+    from hil.cli import main as cli_main
+
+    with caplog.at_level("INFO", logger="hil"):
+        assert cli_main(["run", "--interface", "socketcan", "--channel", "vcan9", "--seconds", "1"]) == 2
+    assert "interface vcan9:" in capsys.readouterr().err
+    assert not [r for r in caplog.records if "numba kernels ready" in r.getMessage()]

@@ -10,6 +10,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import can
+
 from hil.bus import BusOpenError, open_bus
 from hil.cli import UsageError
 from hil.eiknn import ModelFileError
@@ -73,16 +75,23 @@ def main(args: argparse.Namespace) -> int:
     except (ModelFileError, TrajectoryError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     check_reachable(controller)
+    b = config.bus
+
+    def bus_open() -> can.BusABC:
+        try:
+            return open_bus(b.interface, b.channel, bitrate=b.bitrate, receive_own_messages=b.receive_own_messages)
+        except BusOpenError as exc:
+            raise UsageError(str(exc)) from None
+
+    # a wrong interface or channel is said now, not after the warm-up (a second here, a minute in the VM guest);
+    # closed again: frames must not queue up in the socket while the kernels load
+    bus_open().shutdown()
     # every kernel compiled or loaded now, before READY and before any arm: a compile in the loop stalls it for
     # seconds (a stale-feedback fault on the first run after setup)
     warm = warm_up(config)
     log.info("numba kernels ready in %.1f s (%d compiled, the rest from %s)", warm.seconds, len(warm.compiled),
              warm.cache)  # fmt: skip
-    try:
-        b = config.bus
-        bus = open_bus(b.interface, b.channel, bitrate=b.bitrate, receive_own_messages=b.receive_own_messages)
-    except BusOpenError as exc:
-        raise UsageError(str(exc)) from None
+    bus = bus_open()
     logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
     service = Service(controller, bus, logger, telemetry)
