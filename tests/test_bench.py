@@ -3,6 +3,9 @@ CAN budget. No timing is asserted (benchmarks are not tests)."""
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import io
 import json
 import math
 import shutil
@@ -10,7 +13,7 @@ import subprocess
 
 import pytest
 
-from hil.bench import closing_note, run
+from hil.bench import closing_note
 from hil.bench.anchors import can_budget
 from hil.bench.loop import holds, loop_entry, max_rate, median_entry, private_network
 from hil.bench.report import markdown
@@ -52,20 +55,28 @@ def test_can_budget_is_the_bus_over_the_frames_per_cycle() -> None:
     assert can["max_rate_hz"] == round((can["bus_frames_per_s"] - can["fixed_frames_per_s"]) / 4)
 
 
-def test_quick_without_loop_gives_the_json_and_the_markdown(tmp_path, capsys) -> None:
-    out = tmp_path / "BENCHMARKS.md"
-    assert cli_main(["bench", "--quick", "--json", "--no-loop", "--output", str(out)]) == 0
-    result = json.loads(capsys.readouterr().out)
+@pytest.fixture(scope="module")
+def quick_bench(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+    """`hil bench --quick --json --no-loop` once (its component benchmarks take a minute on 2 cores): the JSON it
+    printed and the markdown it wrote. The markdown tests below start from a copy of that result."""
+    out = tmp_path_factory.mktemp("bench") / "BENCHMARKS.md"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli_main(["bench", "--quick", "--json", "--no-loop", "--output", str(out)]) == 0
+    return json.loads(printed.getvalue()), out.read_text()
+
+
+def test_quick_without_loop_gives_the_json_and_the_markdown(quick_bench: tuple[dict, str]) -> None:
+    result, text = quick_bench
     assert result["loop"] == [] and "max_rate_hz" in result and "not_measured" in result["loop_status"]
     for part in ("codec", "estimator", "servo", "mcap", "zenoh", "plant", "dp", "inference"):
         assert part in result["components"]
-    text = out.read_text()
     assert "hil bench --quick" in text and "ros2_control" in text and "8,696" in text and "Not measured" in text
     assert result["components"]["dp"]["planner_gait_cyclic_s_per_s"] > 0.0 and "DP planner" in text
 
 
-def test_markdown_and_note_with_a_loop_that_misses_the_aim() -> None:
-    result = run(True, (), None, loop=False)
+def test_markdown_and_note_with_a_loop_that_misses_the_aim(quick_bench: tuple[dict, str]) -> None:
+    result = copy.deepcopy(quick_bench[0])
     result["loop"] = [median_entry([loop_entry(1000.0, 1.0, _summary(1000, 5))])]
     result["loop_status"] = {}
     note = closing_note(result)
@@ -90,8 +101,8 @@ def test_private_network_is_removed_afterwards() -> None:
     assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
 
 
-def test_the_feedback_trigger_is_reported_beside_the_clock() -> None:
-    result = run(True, (), None, loop=False)
+def test_the_feedback_trigger_is_reported_beside_the_clock(quick_bench: tuple[dict, str]) -> None:
+    result = copy.deepcopy(quick_bench[0])
     result["loop_status"] = {}
     clock = loop_entry(100.0, 1.0, _summary(100, 0))
     summary = _summary(100, 0)
