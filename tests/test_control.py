@@ -12,6 +12,7 @@ import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
 from firmware_sim.firmware import FirmwareConfig
+from hil.eiknn import DEFAULT_MODEL
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import load_config, parse_config
 from hil.service.control import schemas
@@ -132,7 +133,7 @@ def test_a_path_loaded_while_holding_at_its_end_is_staged_until_arm_starts_it() 
     assert staged.ok and staged.status["staged"] and staged.status["holding"], staged
     assert s.outcome("status@601").status["trajectory"] == "G" and s.states[610] == "active"
     assert s.phases[615] == "track"  # still holding the old path's end: nothing moves before arm
-    assert s.previews[615] == "path"  # the policy network sees the (held) path ahead
+    assert s.previews[615] == "not_used"  # the paper's network (the service's default) takes no preview
     start = s.outcome("arm@620")
     assert start.ok and start.status["state"] == "active" and start.status["trajectory"] == "G"
     assert not start.status["staged"] and s.phases[622] in ("approach", "settle")
@@ -214,7 +215,6 @@ def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_he
     # within the HDU speed and acceleration limits while following (measured: 0.050 m/s, 0.49 m/s²), and followed:
     # the foot error stays small (measured 1.5 mm)
     track = int(np.argmax([p == "track" for p in s.phases]))
-    assert set(s.previews[track:]) == {"posture_only"}  # a stream has no path ahead, and the telemetry says so
     v_ref = np.array(s.v_ref)[track + 1:]
     limits = build_controller(config).leg.limits
     assert np.abs(v_ref).max() <= limits.v_max
@@ -222,3 +222,16 @@ def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_he
     assert np.nanmax(np.linalg.norm(desired[track:] - actual[track:], axis=1)) < 3e-3
     texts = [e["text"] for e in s.events if e["kind"] == "info"]
     assert any("rejected" in t for t in texts) and any("stream silent" in t for t in texts)
+
+
+def test_the_policy_network_says_what_it_saw_of_the_path_ahead() -> None:
+    """/health.preview: the path while it follows a trajectory, posture_only on streamed targets (no path ahead)."""
+    config = _config()
+    config = replace(config, model=replace(config.model, path=DEFAULT_MODEL))
+    s = _run(config, 1.5, {2: [Command("arm", "tester")]})
+    track = s.phases.index("track")
+    assert set(s.previews[track:]) == {"path"}
+    s = _run(config, 1.5, {5: [Command("stream", "tester")], 6: [Command("arm", "tester")]},
+             targets={200: [(0.12, -0.66)]})  # fmt: skip
+    track = s.phases.index("track")
+    assert set(s.previews[track:]) == {"posture_only"}
