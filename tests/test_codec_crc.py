@@ -46,3 +46,12 @@ def test_frame_crc_covers_id_and_skips_crc_byte() -> None:
     assert frame_crc(0x111, data) == expected
     assert frame_crc(0x111, bytes([0x00]) + data[1:]) == expected
     assert frame_crc(0x112, data) != expected
+
+
+def test_frame_crc_of_an_eight_byte_frame_is_the_table_walk() -> None:
+    # the unrolled path for 8-byte frames against the generic walk over the id's two bytes and data[1:]
+    for n in range(500):
+        can_id = (n * 97) & 0x7FF
+        data = bytes((n * 31 + k * 53 + k * k) & 0xFF for k in range(8))
+        assert frame_crc(can_id, data) == crc8_sae_j1850(bytes([can_id & 0xFF, can_id >> 8]) + data[1:])
+        assert frame_crc(can_id, data[:7]) == crc8_sae_j1850(bytes([can_id & 0xFF, can_id >> 8]) + data[1:7])

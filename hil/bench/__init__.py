@@ -43,7 +43,7 @@ def closing_note(result: dict[str, Any]) -> str:
     """Whether the aim is reached, and if not, where the time goes and what would reach it."""
     v = verdict(result)
     if not v["measured"]:
-        return "The 1 kHz loop was not measured, so the aim (1 kHz, < 0.1 % misses, p99 ≤ 300 µs, compute ≤ 200 µs) "\
+        return "The 1 kHz loop was not measured, so the aim (1 kHz, < 0.1 % misses, p99 ≤ 1 ms, compute p99 ≤ 300 µs) "\
                "is unverified on this machine."  # fmt: skip
     entry = next(e for e in result["loop"] if e["rate_hz"] == AIM["rate_hz"] and "error" not in e)
     stages = sorted(entry["stages_us"].items(), key=lambda kv: -kv[1]["p50"])

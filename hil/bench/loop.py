@@ -27,6 +27,11 @@ from typing import Any
 GROUP = "239.74.0.1"  # IPv4 multicast group inside the namespace (IPv6 over lo does not deliver here)
 MISS_LIMIT_PCT = 0.1  # the highest rate that "holds" has fewer deadline misses than this
 REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the service's cycle thread in the bench
+# The simulated rig stands in for the leg's own controller board: under SCHED_FIFO on the first CPU (the service's
+# cycle thread takes the last), so the figures are the service's and not a starved rig's. Without it, at load 4-7
+# under `nice -n 10`, the rig delivered 4-12 of its frames in a minute at every rate and every run faulted
+# (stale_feedback).
+RIG_PRIORITY = 40
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
 # Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
@@ -81,6 +86,25 @@ def _in_netns(netns: str, argv: list[str]) -> list[str]:
     return ["ip", "netns", "exec", netns, *argv]
 
 
+def claim_rig(pid: int) -> dict[str, Any]:
+    """The rig process on the first CPU under SCHED_FIFO (its threads started later inherit both); what it got."""
+    cpu, refused = min(os.sched_getaffinity(0)), []
+    try:
+        os.sched_setaffinity(pid, {cpu})
+    except OSError as exc:
+        refused.append(f"cpu {cpu}: {exc.strerror}")
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(RIG_PRIORITY))
+    except OSError as exc:
+        refused.append(f"SCHED_FIFO {RIG_PRIORITY}: {exc.strerror}")
+    try:
+        fifo, cpus = os.sched_getscheduler(pid) == os.SCHED_FIFO, sorted(os.sched_getaffinity(pid))
+    except OSError:  # the rig already ended (its start-up failed: run_rate reports its log)
+        fifo, cpus = False, []
+    return {"cpus": cpus, "policy": "fifo" if fifo else "other", "priority": RIG_PRIORITY if fifo else 0,
+            "refused": refused}  # fmt: skip
+
+
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -106,6 +130,7 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger:
                                              "--command-timeout", f"{max(0.005, 5.0 / rate_hz):g}"]),
                            stdout=rig_log, stderr=subprocess.STDOUT)  # fmt: skip
     try:
+        rig_claim = claim_rig(rig.pid)  # `ip netns exec` execs the rig: the same process
         _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
         argv = [py, "-m", "hil.cli", "run", "--config", str(config), "--arm", "--seconds", f"{seconds:g}",
                 "--summary-json", str(summary_path), "--log-level", "WARNING"]
@@ -120,7 +145,8 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger:
     if svc.returncode != 0 or not summary_path.exists():
         raise RuntimeError(f"hil run at {rate_hz:g} Hz exited {svc.returncode}: {tail}")
     summary = json.loads(summary_path.read_text())
-    return {**loop_entry(rate_hz, seconds, summary), "trigger": trigger, "summary": summary}
+    return {**loop_entry(rate_hz, seconds, summary), "trigger": trigger, "rig_realtime": rig_claim,
+            "summary": summary}
 
 
 def _wait_for(proc: subprocess.Popen[bytes], log: Any, marker: bytes, timeout: float) -> None:

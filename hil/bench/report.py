@@ -12,7 +12,8 @@ import numpy as np
 
 from hil.bench.anchors import PAPER_RATE_HZ, ROS2_CONTROL_DEFAULT_HZ
 
-AIM = {"rate_hz": 1000.0, "miss_pct": 0.1, "latency_p99_us": 300.0, "compute_us": 200.0}
+# issue 12: 1 kHz with < 0.1 % misses, compute p99 ≤ 300 µs, frame in → command out p99 ≤ 1 ms (aim 300 µs)
+AIM = {"rate_hz": 1000.0, "miss_pct": 0.1, "latency_p99_us": 1000.0, "compute_p99_us": 300.0}
 
 
 def machine() -> dict[str, Any]:
@@ -45,13 +46,13 @@ def _get(d: dict[str, Any], *path: str) -> Any:
 
 
 def verdict(result: dict[str, Any]) -> dict[str, Any]:
-    """Is the aim (1 kHz, < 0.1 % misses, p99 latency ≤ 300 µs, compute ≤ 200 µs) reached at 1 kHz?"""
+    """Is the aim (1 kHz, < 0.1 % misses, p99 latency ≤ 1 ms, compute p99 ≤ 300 µs) reached at 1 kHz?"""
     entry = next((e for e in result.get("loop", []) if e["rate_hz"] == AIM["rate_hz"] and "error" not in e), None)
     if entry is None:
         return {"measured": False}
     checks = {"deadline_miss_pct": entry["deadline_miss_pct"] < AIM["miss_pct"],
               "latency_p99_us": entry["latency_us"]["p99"] <= AIM["latency_p99_us"],
-              "compute_p50_us": entry["compute_us"]["p50"] <= AIM["compute_us"]}  # fmt: skip
+              "compute_p99_us": entry["compute_us"]["p99"] <= AIM["compute_p99_us"]}  # fmt: skip
     return {"measured": True, "reached": all(checks.values()), "checks": checks}
 
 
@@ -142,6 +143,12 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
                    else f"CPU(s) {c['cpus']}, normal scheduling")  # fmt: skip
             refused = "; ".join(sorted({r for c in claims for r in c["refused"]}))
             lines += ["", f"Service cycle thread: {got}" + (f" (refused: {refused})" if refused else "") + "."]
+        rigs = [e["rig_realtime"] for e in result["loop"] if e.get("rig_realtime")]
+        if rigs:
+            c, refused = rigs[0], "; ".join(sorted({r for c in rigs for r in c["refused"]}))
+            lines += ["", f"Simulated rig process: CPU(s) {c['cpus']}, "
+                      + (f"SCHED_FIFO priority {c['priority']}" if c["policy"] == "fifo" else "normal scheduling")
+                      + (f" (refused: {refused})" if refused else "") + "."]
         mr = result["max_rate"]
         lines += ["", f"Highest rate holding < {mr['miss_limit_pct']:g} % deadline misses (and ≥ 99 % of the cycles, "
                   f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
@@ -170,9 +177,10 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
         f"{can['fixed_frames_per_s']:g} frames/s heartbeat and status: {can['load_at_1khz_pct']:g} % of the bus at "
         f"1 kHz | classic CAN 1 Mbit/s ≈ {can['bus_frames_per_s']:,} frames/s → at most "
         f"{can['max_rate_hz']:,} Hz |",
-        f"| frame in → command out p99 (1 kHz) | {_f(_get(loop_1k or {}, 'latency_us', 'p99'))} µs | aim ≤ 300 µs |",
+        f"| frame in → command out p99 (1 kHz) | {_f(_get(loop_1k or {}, 'latency_us', 'p99'))} µs | "
+        "aim ≤ 1,000 µs (300 µs) |",
         f"| compute per cycle p50 / p99 (1 kHz) | {_f(_get(loop_1k or {}, 'compute_us', 'p50'))} / "
-        f"{_f(_get(loop_1k or {}, 'compute_us', 'p99'))} µs | aim ≤ 200 µs |",
+        f"{_f(_get(loop_1k or {}, 'compute_us', 'p99'))} µs | aim p99 ≤ 300 µs |",
     ]  # fmt: skip
     if "not_measured" in inf:
         lines.append(f"| single-sample inference | not measured: {inf['not_measured']} | — |")

@@ -40,6 +40,10 @@ def frame_crc(arbitration_id: int, data: bytes, crc_byte: int = 0) -> int:
     """
     crc = crc_seed(arbitration_id)
     if crc_byte == 0:
+        if len(data) == 8:  # every frame of the DBC: the table walk unrolled (no slice, no loop; 3x faster)
+            t = TABLE
+            crc = t[t[t[t[crc ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]]
+            return t[t[t[crc ^ data[5]] ^ data[6]] ^ data[7]] ^ XOR_OUT
         return crc8_sae_j1850(data[1:], crc)
     return crc8_sae_j1850(data[:crc_byte] + data[crc_byte + 1 :], crc)
 

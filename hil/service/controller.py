@@ -16,6 +16,7 @@ acceleration limits); the trajectory starts when it is there.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
@@ -101,6 +102,18 @@ class CycleOutput:
     stages_us: dict[str, float]
 
 
+def _following_error(x_ref: Array, x_hat: Array) -> float:
+    """max |x_ref − x̂| over the HDUs, 0.0 when some entry is not finite (as np.max's NaN would be), in plain floats:
+    numpy's dispatch on 3-vectors costs more than the arithmetic."""
+    errors = [abs(a - b) for a, b in zip(x_ref.tolist(), x_hat.tolist(), strict=True)]
+    return max(errors) if all(math.isfinite(e) for e in errors) else 0.0
+
+
+def _finite_or_zero(v: Array) -> Array:
+    """v with its non-finite entries 0.0 (np.where(np.isfinite(v), v, 0.0) in plain floats)."""
+    return np.array([x if math.isfinite(x) else 0.0 for x in v.tolist()])
+
+
 STUCK_FRAMES = 3  # consecutive unchanged displacement frames, with the commanded motion, that mean a stuck sensor
 
 
@@ -178,7 +191,10 @@ class Controller:
         warm_up()  # the cycle's own kernels (servo, energy, forward kinematics) likewise
         self._drive = np.array(drive_constants(leg))
         self._links = np.array(leg.geometry.links)
+        self._L0 = leg.limits.L0
         self._foot = np.zeros(2)
+        self._no_acceleration = np.zeros(3)  # the servo law takes no acceleration feed-forward
+        self._pressures_ok = (np.zeros(3, dtype=bool), np.ones(3, dtype=bool))  # by pressures_ok: False, True
         # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
         # there), "track"
         self.phase = "hold"
@@ -258,8 +274,8 @@ class Controller:
         x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now if deadline is None else deadline, est.positions)
         t_ik = clock()
 
-        out = self.servo.command(Setpoint(x_ref, v_ref, np.zeros(3)), est.positions, est.velocities,
-                                 fb.p1, fb.p2, np.full(3, pressures_ok), self.period)  # fmt: skip
+        out = self.servo.command(Setpoint(x_ref, v_ref, self._no_acceleration), est.positions, est.velocities,
+                                 fb.p1, fb.p2, self._pressures_ok[pressures_ok], self.period)  # fmt: skip
         t_servo = clock()
 
         firmware_fault = firmware is not None and (
@@ -271,11 +287,10 @@ class Controller:
             self._firmware_restarts, self._firmware_restarted = restarts, True
         elif self._firmware_restarted and firmware is not None and not firmware.booting:
             self._firmware_restarted = False  # booted: a re-arm may now be granted
-        following = float(np.max(np.abs(x_ref - est.positions))) if self.lifecycle.commands_allowed else 0.0
-        self.following_error = following if np.isfinite(following) else 0.0
-        sensors_ready = all(h.initialised for h in self.estimator.hdus)
+        self.following_error = _following_error(x_ref, est.positions) if self.lifecycle.commands_allowed else 0.0
         state = self.lifecycle.update(Observations(
-            t=now - self.t0, sensors_ready=sensors_ready, stale=bool(est.stale.any()), invalid_frames=invalid,
+            t=now - self.t0, sensors_ready=self.estimator.initialised, stale=bool(est.stale.any()),
+            invalid_frames=invalid,
             firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
             following_error=self.following_error, unsettled=bool(self.unsettled), motion_mismatch=self.motion_mismatch,
             output_ok=output_ok and out.finite,
@@ -288,9 +303,8 @@ class Controller:
             self._approach = self._motion_t0 = None
             self.unsettled = ""
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
-        v_move = out.v_star - out.integral
-        self._v_cmd = np.where(np.isfinite(v_move), v_move, 0.0) if active else np.zeros(3)
-        u = tuple(float(x) for x in out.u) if active else NULL_COMMAND
+        self._v_cmd = _finite_or_zero(out.v_star - out.integral) if active else np.zeros(3)
+        u = tuple(out.u.tolist()) if active else NULL_COMMAND
         sent = self._frames(active, u, now)
         t_write = clock()
 
@@ -368,7 +382,7 @@ class Controller:
                     frames[i] += 1
                 else:
                     motion[i], frames[i] = 0.0, 0
-        self._dx_last, self._dx_last_t = tuple(float(x) for x in dx), t
+        self._dx_last, self._dx_last_t = dx if type(dx) is tuple else tuple(float(x) for x in dx), t
 
     @property
     def motion_mismatch(self) -> bool:
@@ -388,7 +402,9 @@ class Controller:
     def _pressures_fresh(self, now: float) -> bool:
         fb = self.feedback
         max_age = max(self.config.estimator.max_age_s, 2 * self.period)
-        return fb.p_time is not None and now - fb.p_time <= max_age and bool(np.all(np.isfinite(fb.p1 + fb.p2)))
+        # in plain floats: numpy's dispatch on two 3-vectors cost more than the check (25 µs of the 1 kHz cycle)
+        return fb.p_time is not None and now - fb.p_time <= max_age and all(
+            math.isfinite(a + b) for a, b in zip(fb.p1.tolist(), fb.p2.tolist(), strict=True))
 
     def _setpoint(self, now: float, x_hat: Array) -> tuple[Array, Array, Array, Array, bool]:
         """HDU position setpoint for now (the cycle's deadline), velocity feed-forward to the next one, joint angles,
@@ -415,7 +431,7 @@ class Controller:
             t = now - self._approach_t0
             x_ref, v_ref = self._approach.at(t, T)
             theta = np.empty(3)
-            angle_kernel(x_ref, self.leg.limits.L0, self._drive, theta)
+            angle_kernel(x_ref, self._L0, self._drive, theta)
             self.phase = "approach" if t < self._approach.duration else "settle"
             if self.phase == "settle":
                 # the motion starts from the start pose, not from wherever a lagging leg is when the approach's
@@ -429,7 +445,7 @@ class Controller:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
                                       f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
-            foot_kernel(x_ref, self.leg.limits.L0, self._drive, self._links, self._foot)
+            foot_kernel(x_ref, self._L0, self._drive, self._links, self._foot)
             return x_ref, v_ref, theta, self._foot.copy(), True
         self.phase = "track"
         k = round((now - self._motion_t0) / T)
@@ -440,7 +456,7 @@ class Controller:
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview)
         self.clamped_cycles += clamped
         x_next = np.empty(3)
-        displacement_kernel(theta, self.leg.limits.L0, self._drive, x_next)
+        displacement_kernel(theta, self._L0, self._drive, x_next)
         # track the previous target now, and feed forward the velocity that reaches the next one in one period
         x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
         behind = k - self._k_ref  # > 0 after skipped deadlines: the previous target is sample k - behind
@@ -450,7 +466,7 @@ class Controller:
             x_ref = x_ref + (x_next - x_ref) * (behind / (behind + 1))
         v_ref = (x_next - x_ref) / T
         self._x_ref_prev, self._k_ref = x_next, k + 1
-        return x_ref, v_ref, theta, X_k, ok and bool(np.all(np.isfinite(x_next)))
+        return x_ref, v_ref, theta, X_k, ok and all(math.isfinite(x) for x in x_next.tolist())
 
     def _frames(self, active: bool, u: tuple[float, float, float], now: float,
                 force_heartbeat: bool = False) -> list[EncodedFrame]:  # fmt: skip
@@ -502,23 +518,24 @@ class Controller:
         fb = self.feedback
         dx = fb.dx if fb.dx is not None else np.full(3, np.nan)
         # the actual foot from forward kinematics of the measured displacements (not the filter's estimate)
-        foot_kernel(dx, self.leg.limits.L0, self._drive, self._links, self._foot)
+        foot_kernel(dx, self._L0, self._drive, self._links, self._foot)
         actual = self._foot
         lc = self.lifecycle
+        desired = X_des.tolist()
         return {
             "/state": {**base, "s_meas": dx.tolist(), "s_filt": est.positions.tolist(),
                        "v_filt": est.velocities.tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
             "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
-                          "v_ref": v_ref.tolist(), "foot_desired": X_des.tolist()},
+                          "v_ref": v_ref.tolist(), "foot_desired": desired},
             "/command": {**base, "u": list(u), "enabled": active},
-            "/foot": {**base, "desired": X_des.tolist(), "actual": actual.tolist(), "tracking": self.phase == "track",
+            "/foot": {**base, "desired": list(desired), "actual": actual.tolist(), "tracking": self.phase == "track",
                       "phase": self.phase},
             "/energy": {**base, **energy, **self._path_energy()},
             "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
                         "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
                         "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),
                         "log_dropped": self.log_dropped, "telemetry_dropped": self.telemetry_dropped,
-                        "spikes_rejected": [h.counters.rejected for h in self.estimator.hdus],
+                        "spikes_rejected": self.estimator.spikes_rejected,
                         "frame_timing": "counter" if self.frame_clock is not None and self.frame_clock.timed
                                         else "arrival",
                         "following_error": self.following_error,

@@ -27,6 +27,8 @@ Robustness, in the order the cycle meets it:
 filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
 ``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
 update per cycle, with results identical to three 2-state filters (block-diagonal F, Q, H, R keep P block diagonal).
+The rules above run compiled around those two calls (:mod:`hil.service.estimator_kernels`): in Python they cost
+more than the filter.
 :func:`measure` prints the figure for the three HDUs of a leg.
 """
 
@@ -41,6 +43,7 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from hil.leg.params import LEG
+from hil.service import estimator_kernels as kernels
 
 Array = NDArray[np.float64]
 
@@ -144,133 +147,114 @@ def _inverse_diagonal(S: Array) -> Array:
     return np.diag(1.0 / S.diagonal())
 
 
-class HduEstimator:
-    """Filter of one HDU. Feed it ``update(t, z)`` for each decoded displacement, ``predict(t)`` when none came.
+class FilterBlocks:
+    """The policy's state of the HDU blocks of one filter (the arrays :mod:`hil.service.estimator_kernels` works
+    on): each HDU's filter time (NaN before its first measurement), its newest accepted measurement's time and its
+    counts."""
 
-    Standalone it owns a 2-state filterpy filter. Inside a :class:`LegEstimator` its state is block ``block`` of the
-    leg's one 6-state filter (``shared``): the policy (gating, re-initialisation, timestamps, counters) stays here,
-    and the leg runs the algebra of the three HDUs in one predict and one update.
-    """
+    def __init__(self, n: int) -> None:
+        self.t = np.full(n, math.nan)
+        self.t_accepted = np.full(n, -math.inf)
+        self.counts = np.zeros((n, 5), dtype=np.int64)  # accepted, rejected, reinitialised, out of order, in a row
 
-    def __init__(self, settings: EstimatorSettings = EstimatorSettings(), *,
-                 shared: KalmanFilter | None = None, block: int = 0) -> None:  # fmt: skip
-        self.settings = settings
-        self.counters = EstimatorCounters()
-        self.consecutive_rejections = 0
-        self._kf = _filter(1) if shared is None else shared
-        if shared is None:
-            self._kf.H = np.array([[1.0, 0.0]])
-            self._kf.R = np.array([[settings.measurement_variance]])
-        self._i = 2 * block  # index of this HDU's position in the filter state
-        self._R = settings.measurement_variance
-        self._Q = np.zeros((2, 2))  # filled in place each step: allocation costs more than the arithmetic
-        self._t: float | None = None  # time of the filter state
-        self._t_accepted = -math.inf
+    def initialised(self, i: int) -> bool:
+        return not math.isnan(self.t[i])
+
+    def counters(self, i: int) -> EstimatorCounters:
+        c, k = self.counts[i].tolist(), kernels
+        return EstimatorCounters(accepted=c[k.ACCEPTED], rejected=c[k.REJECTED], reinitialised=c[k.REINITIALISED],
+                                 out_of_order=c[k.OUT_OF_ORDER])  # fmt: skip
+
+
+class HduStatus:
+    """One HDU of a :class:`LegEstimator`: whether it has a measurement yet, and its counts."""
+
+    def __init__(self, blocks: FilterBlocks, i: int) -> None:
+        self._blocks, self._i = blocks, i
 
     @property
     def initialised(self) -> bool:
-        return self._t is not None
+        return self._blocks.initialised(self._i)
+
+    @property
+    def counters(self) -> EstimatorCounters:
+        return self._blocks.counters(self._i)
+
+    @property
+    def consecutive_rejections(self) -> int:
+        return int(self._blocks.counts[self._i, kernels.CONSECUTIVE])
+
+
+class HduEstimator:
+    """Filter of one HDU on its own 2-state filterpy filter. Feed it ``update(t, z)`` for each decoded displacement,
+    ``predict(t)`` when none came. The rules are the compiled ones of the leg's filter
+    (:mod:`hil.service.estimator_kernels`, on one block): the two cannot drift apart."""
+
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
+        self.settings = settings
+        self._kf = _filter(1)
+        self._kf.H = np.array([[1.0, 0.0]])
+        self._kf.R = np.array([[settings.measurement_variance]])
+        self._R = settings.measurement_variance
+        self._blocks = FilterBlocks(1)
+        self._status = HduStatus(self._blocks, 0)
+        self._Q = np.zeros((2, 2))  # filled in place each step: allocation costs more than the arithmetic
+        self._z = np.zeros(1)
+        self._measuring = np.ones(1, dtype=np.bool_)
+        self._verdict = np.zeros(1, dtype=np.int64)
+
+    @property
+    def initialised(self) -> bool:
+        return self._status.initialised
+
+    @property
+    def counters(self) -> EstimatorCounters:
+        return self._status.counters
+
+    @property
+    def consecutive_rejections(self) -> int:
+        return self._status.consecutive_rejections
 
     def reset(self, t: float, z: float) -> None:
         """Start over at measurement z taken at time t, velocity unknown (σ = v_sigma0)."""
-        i, kf = self._i, self._kf
-        kf.x[i, 0], kf.x[i + 1, 0] = z, 0.0
-        kf.P[i : i + 2, :] = 0.0
-        kf.P[:, i : i + 2] = 0.0
-        kf.P[i, i], kf.P[i + 1, i + 1] = self._R, self.settings.v_sigma0**2
-        self._t = t
-        self._t_accepted = t
-        self.consecutive_rejections = 0
-
-    def advance(self, t: float) -> float:
-        """Move the filter's time to t; returns the step dt to predict over (0.0: nothing to predict)."""
-        if self._t is None or t <= self._t:
-            return 0.0
-        dt = t - self._t
-        self._t = t
-        return dt
-
-    def fill_transition(self, F: Array, Q: Array, dt: float) -> None:
-        """This HDU's blocks of the transition F and process noise Q for a step of dt (in place)."""
-        i = self._i
-        F[i, i + 1] = dt
-        # fill_process_noise's entries written in place: a 2×2 slice assignment costs more than the four numbers
-        g0 = 0.5 * dt * dt
-        var = self.settings.accel_sigma * self.settings.accel_sigma
-        Q[i, i] = g0 * g0 * var
-        Q[i, i + 1] = Q[i + 1, i] = g0 * dt * var
-        Q[i + 1, i + 1] = dt * dt * var
+        b = self._blocks
+        kernels.reset_block(0, float(t), float(z), self._kf.x, self._kf.P, b.t, b.t_accepted, b.counts, self._R,
+                            self.settings.v_sigma0**2)  # fmt: skip
 
     def predict(self, t: float) -> None:
         """Advance the state to time t without a measurement (no-op before the first one or for t ≤ now)."""
-        dt = self.advance(t)
-        if dt > 0.0:
-            self._kf.F[0, 1] = dt
-            self._kf.predict(Q=fill_process_noise(self._Q, dt, self.settings.accel_sigma))
-
-    def normalised_innovation(self, z: float, extra_variance: float = 0.0) -> float:
-        """y²/S of measurement z against the current prediction (call after :meth:`predict`); ``extra_variance``
-        (m²) is added to R."""
-        i, x, P = self._i, self._kf.x, self._kf.P
-        y = z - x[i, 0]
-        return y * y / (P[i, i] + self._R + extra_variance)
-
-    @property
-    def predicted_velocity(self) -> float:
-        """v̂ of the filter state (m/s), 0.0 before the first measurement."""
-        return float(self._kf.x[self._i + 1, 0]) if self._t is not None else 0.0
-
-    def begin_update(self, t: float, z: float, extra_variance: float = 0.0) -> str:
-        """The policy of :meth:`update` up to the algebra: "update" (gate passed: fold z in, then
-        :meth:`accepted`), "initialised" or "reinitialised" (done), or "rejected" (a spike). ``extra_variance``: m²
-        added to R for the gate (the leg's arrival-jitter term)."""
-        if not math.isfinite(z):
-            raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
-        if self._t is None:
-            self.reset(t, z)
-            self.counters.accepted += 1
-            return "initialised"
-        if t < self._t:
-            self.counters.out_of_order += 1
-        if self.normalised_innovation(z, extra_variance) > self.settings.gate:
-            self.counters.rejected += 1
-            self.consecutive_rejections += 1
-            if self.consecutive_rejections >= self.settings.reinit_after:
-                self.counters.reinitialised += 1
-                self.reset(self._t, z)
-                self.counters.accepted += 1
-                return "reinitialised"
-            return "rejected"
-        return "update"
-
-    def accepted(self, t: float) -> None:
-        """Book-keeping after the filter folded in the measurement taken at t."""
-        self.consecutive_rejections = 0
-        self.counters.accepted += 1
-        self._t_accepted = max(self._t_accepted, t)
+        s = self.settings
+        if kernels.advance_blocks(float(t), self._blocks.t, self._kf.F, self._Q, s.accel_sigma * s.accel_sigma):
+            self._kf.predict(Q=self._Q)
 
     def update(self, t: float, z: float) -> bool:
         """Fold in displacement z (m) measured at t (s). Returns False when the gate rejected it as a spike."""
         if not math.isfinite(z):
             raise ValueError(f"displacement {z!r} is not finite; the codec must reject such a frame")
-        if self._t is not None and t >= self._t:
-            self.predict(t)
-        verdict = self.begin_update(t, z)
-        if verdict == "update":
-            self._kf.update(z)
-            self.accepted(t)
-        return verdict != "rejected"
+        s, kf, b = self.settings, self._kf, self._blocks
+        self.predict(t)
+        self._z[0] = z
+        kernels.gate_kernel(float(t), self._z, self._measuring, kf.x, kf.P, b.t, b.t_accepted, b.counts, self._R, 0.0,
+                            kf.R, float(s.gate), int(s.reinit_after), s.v_sigma0**2, self._verdict)  # fmt: skip
+        verdict = int(self._verdict[0])
+        if verdict == kernels.UPDATE:
+            kf.update(z)
+            b.counts[0, kernels.CONSECUTIVE] = 0
+            b.counts[0, kernels.ACCEPTED] += 1
+            b.t_accepted[0] = max(b.t_accepted[0], t)
+        return verdict != kernels.REJECT
 
     def estimate(self, t: float) -> HduEstimate:
         """The state extrapolated to time t (read-only: the filter itself stays at its last step)."""
-        age = t - self._t_accepted
-        if self._t is None:
+        b = self._blocks
+        if not b.initialised(0):
             return HduEstimate(math.nan, math.nan, math.inf, False, True, math.inf)
-        i, x, P = self._i, self._kf.x, self._kf.P
-        h = max(t - self._t, 0.0)
-        x0, x1 = float(x[i, 0]), float(x[i + 1, 0])
+        age = t - float(b.t_accepted[0])
+        x, P = self._kf.x, self._kf.P
+        h = max(t - float(b.t[0]), 0.0)
+        x0, x1 = float(x[0, 0]), float(x[1, 0])
         g0 = 0.5 * h * h * self.settings.accel_sigma
-        var = float(P[i, i] + 2.0 * h * P[i, i + 1] + h * h * P[i + 1, i + 1]) + g0 * g0
+        var = float(P[0, 0] + 2.0 * h * P[0, 1] + h * h * P[1, 1]) + g0 * g0
         return HduEstimate(
             position=x0 + h * x1,
             velocity=x1,
@@ -283,8 +267,7 @@ class HduEstimator:
     @property
     def covariance(self) -> Array:
         """P at the filter's own time (a copy)."""
-        i = self._i
-        return self._kf.P[i : i + 2, i : i + 2].copy()
+        return self._kf.P[0:2, 0:2].copy()
 
 
 @dataclass(frozen=True)
@@ -312,16 +295,19 @@ class LegEstimate:
 
 
 class LegEstimator:
-    """Three :class:`HduEstimator` (hip, knee, ankle) stepped together once per control cycle.
+    """The three HDUs (hip, knee, ankle) stepped together once per control cycle.
 
     Their states are the blocks of one 6-state filterpy filter, so a cycle costs one predict and one update for the
     leg instead of three of each. F, Q, H and R are block diagonal, so P stays block diagonal (its off-block entries
-    are exact zeros) and the result is the three independent 2-state filters'.
+    are exact zeros) and the result is the three independent 2-state filters'. The rules around the filter run
+    compiled, on the three HDUs at once (:mod:`hil.service.estimator_kernels`).
     """
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
+        self.settings = settings
         self._kf = _filter(3, dim_x=6)
-        self.hdus = tuple(HduEstimator(settings, shared=self._kf, block=i) for i in range(3))
+        self._blocks = FilterBlocks(3)
+        self.hdus = tuple(HduStatus(self._blocks, i) for i in range(3))
         self._F = np.eye(6)
         self._Q = np.zeros((6, 6))
         self._H = np.zeros((3, 6))
@@ -329,8 +315,16 @@ class LegEstimator:
         self._R0 = settings.measurement_variance
         self._R = np.eye(3) * self._R0
         self._z = np.zeros((3, 1))
+        self._accel_var = settings.accel_sigma * settings.accel_sigma
+        self._v_var0 = settings.v_sigma0**2
+        self._g = 0.5 * settings.accel_sigma
+        # the kernels' argument types, fixed (an int from a TOML file would compile another specialisation)
+        self._gate, self._reinit_after = float(settings.gate), int(settings.reinit_after)
+        self._max_age = float(settings.max_age_s)
+        self._all = np.ones(3, dtype=np.bool_)
+        self._nothing = np.zeros(3)
+        self._verdict = np.zeros(3, dtype=np.int64)
         self.jitter = ArrivalJitter()
-        self._accel_sigma, self._max_age = settings.accel_sigma, settings.max_age_s
 
     def step(
         self, t_now: float, t_meas: float | None, displacements: Array | None, valid: NDArray[np.bool_] | None = None,
@@ -344,84 +338,55 @@ class LegEstimator:
         frame arrived, given when ``t_meas`` is its sampling time from the sender's schedule
         (:mod:`hil.service.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
         ``t_meas`` is the arrival and R grows by the scatter."""
-        if t_meas is None or displacements is None:
-            measuring, z = [False, False, False], [0.0, 0.0, 0.0]
-        else:
-            measuring = [True, True, True] if valid is None else [bool(m) for m in valid]
-            z = [float(d) for d in displacements]
-            for i in range(3):
-                if measuring[i] and not math.isfinite(z[i]):
-                    raise ValueError(f"displacement {z[i]!r} is not finite; the codec must reject such a frame")
-        # one predict, of every HDU to the measurement time (none without a measurement: the estimate is
-        # extrapolated to now below, read-only, so a later frame sampled before now is still in the filter's future)
-        F, Q = self._F, self._Q
-        stepped = False
-        if any(measuring):
-            for hdu in self.hdus:
-                dt = hdu.advance(t_meas)  # type: ignore[arg-type]
-                hdu.fill_transition(F, Q, dt)
-                stepped |= dt > 0.0
-        if stepped:
-            self._kf.predict(F=F, Q=Q)
-        # gate each measurement against its own prediction, then one update with the accepted ones; R grows by the
-        # error the arrival jitter makes at each HDU's predicted speed
-        rejected = np.zeros(3, dtype=bool)
-        rows = []
-        if t_meas is not None and any(measuring):
-            self.jitter.add(t_meas if arrival is None else arrival, periods)
-        jitter_var = self.jitter.variance if arrival is None else 0.0
-        for i, hdu in enumerate(self.hdus):
-            if measuring[i]:
-                v = hdu.predicted_velocity
-                extra = jitter_var * v * v
-                self._R[i, i] = self._R0 + extra
-                verdict = hdu.begin_update(t_meas, z[i], extra)  # type: ignore[arg-type]
-                rejected[i] = verdict == "rejected"
-                if verdict == "update":
-                    rows.append(i)
-        if rows:
-            if len(rows) == 3:
-                H, R, zc = self._H, self._R, self._z
-                zc[:, 0] = z
-            else:
-                H, R = self._H[rows], self._R[np.ix_(rows, rows)]
-                zc = np.array([[z[i]] for i in rows])
-            self._kf.update(zc, R=R, H=H)
-            for i in rows:
-                self.hdus[i].accepted(t_meas)  # type: ignore[arg-type]
-        return self._extrapolated(t_now, rejected)
-
-    def _extrapolated(self, t: float, rejected: NDArray[np.bool_]) -> LegEstimate:
-        """Every HDU's state extrapolated to t, read-only (as :meth:`HduEstimator.estimate`, in plain floats: three
-        dataclasses and a dozen numpy scalars per cycle cost more than the arithmetic)."""
-        x = self._kf.x[:, 0].tolist()
-        P = self._kf.P.tolist()
-        g = 0.5 * self._accel_sigma
-        max_age = self._max_age
-        pos, vel, sig, age, stale = [], [], [], [], []
-        for i, hdu in enumerate(self.hdus):
-            a = t - hdu._t_accepted
-            if hdu._t is None:
-                pos.append(math.nan)
-                vel.append(math.nan)
-                sig.append(math.inf)
-                age.append(math.inf)
-                stale.append(True)
-                continue
-            j = 2 * i
-            h = max(t - hdu._t, 0.0)
-            gh = g * h * h
-            pos.append(x[j] + h * x[j + 1])
-            vel.append(x[j + 1])
-            sig.append(math.sqrt(P[j][j] + 2.0 * h * P[j][j + 1] + h * h * P[j + 1][j + 1] + gh * gh))
-            age.append(a)
-            stale.append(a > max_age)
-        return LegEstimate(positions=np.array(pos), velocities=np.array(vel), stale=np.array(stale),
-                           rejected=rejected, position_sigmas=tuple(sig), ages=tuple(age))  # type: ignore[arg-type]
+        kf, b, verdict = self._kf, self._blocks, self._verdict
+        rows = 0
+        t = math.nan
+        if t_meas is not None and displacements is not None:
+            t = float(t_meas)
+            z = np.asarray(displacements, dtype=np.float64)
+            measuring = self._all if valid is None else np.asarray(valid, dtype=np.bool_)
+            # one predict, of every HDU to the measurement time (none without a measurement: the estimate is
+            # extrapolated to now below, read-only, so a later frame sampled before now is still in the filter's
+            # future)
+            moved = kernels.advance_kernel(t, z, measuring, b.t, self._F, self._Q, self._accel_var)
+            if moved == kernels.NOT_FINITE:
+                bad = next(float(d) for d, m in zip(z, measuring, strict=True) if m and not math.isfinite(d))
+                raise ValueError(f"displacement {bad!r} is not finite; the codec must reject such a frame")
+            if moved == kernels.STEPPED:
+                kf.predict(F=self._F, Q=self._Q)
+            if moved != kernels.NO_MEASUREMENT:
+                # gate each measurement against its own prediction, then one update with the accepted ones; R grows
+                # by the error the arrival jitter makes at each HDU's predicted speed
+                self.jitter.add(t if arrival is None else arrival, periods)
+                jitter_var = self.jitter.variance if arrival is None else 0.0
+                rows = kernels.gate_kernel(t, z, measuring, kf.x, kf.P, b.t, b.t_accepted, b.counts, self._R0,
+                                     float(jitter_var), self._R, self._gate, self._reinit_after, self._v_var0,
+                                     verdict)  # fmt: skip
+        if rows == 3:
+            self._z[:, 0] = z
+            kf.update(self._z, R=self._R, H=self._H)
+        elif rows:
+            take = [i for i in range(3) if verdict[i] == kernels.UPDATE]
+            kf.update(np.array([[z[i]] for i in take]), R=self._R[np.ix_(take, take)], H=self._H[take])
+        out, stale, rejected = np.empty((4, 3)), np.empty(3, dtype=np.bool_), np.empty(3, dtype=np.bool_)
+        kernels.finish_kernel(float(t_now), t, verdict, kf.x, kf.P, b.t, b.t_accepted, b.counts, self._g, self._max_age,
+                              out, stale, rejected)  # fmt: skip
+        return LegEstimate(positions=out[0], velocities=out[1], stale=stale, rejected=rejected,
+                           position_sigmas=tuple(out[2].tolist()), ages=tuple(out[3].tolist()))  # type: ignore[arg-type]
 
     @property
     def counters(self) -> tuple[EstimatorCounters, EstimatorCounters, EstimatorCounters]:
         return tuple(h.counters for h in self.hdus)  # type: ignore[return-value]
+
+    @property
+    def initialised(self) -> bool:
+        """Every HDU has had a measurement."""
+        return not any(math.isnan(t) for t in self._blocks.t.tolist())
+
+    @property
+    def spikes_rejected(self) -> list[int]:
+        """Each HDU's measurements gated out as spikes so far (the /health record's, every cycle)."""
+        return self._blocks.counts[:, kernels.REJECTED].tolist()
 
 
 def measure(cycles: int = 20000, rate_hz: float = 1000.0) -> dict[str, float]:
