@@ -33,8 +33,9 @@ PAPER_MODEL = DEFAULT_MODEL.parent / "eiknn_paper.npz"  # the paper's 4-input ne
 # network (DEFAULT_MODEL, what `hil evaluate` scores as eiknn*) spends less and passes the start-up and load checks
 # once they solve the path with its preview, as the cycle does; but in the real-time demo (rig and service in one
 # interpreter, 200 Hz) the rig fell behind with it (6,000-8,000 feedback frames in 8 s against 10,900 with the paper
-# network, 83-115 deadline misses against 36) and the first demo of a fresh clone ended in stale_feedback. Until that
-# is understood it is selected with [model] path.
+# network, 83-115 deadline misses against 36) and the first demo of a fresh clone ended in stale_feedback. Minutes later
+# every tree faulted there, the paper's network included, on a machine that had become 2-3x slower: the comparison
+# is to be rerun on a machine of known speed. Until then the policy is selected with [model] path.
 SERVICE_MODEL = PAPER_MODEL
 MAX_OFFSETS = 16
 MAX_PREVIEW_S = 10.0
