@@ -28,6 +28,7 @@ from hil.eiknn.network import Eiknn, network_inputs, predict_kernel
 from hil.eiknn.policy import Mlp, PolicyNet
 from hil.leg.drive import drive_kernel
 from hil.leg.feasibility import (
+    band_edge_kernel,
     feasibility_args,
     hip_pose_kernel,
     nearest_feasible_hip_kernel,
@@ -48,6 +49,7 @@ _jacobian = numba.njit(cache=True)(jacobian_kernel)
 RATE_MARGIN = 0.8  # of the HDU speed limit that exact closure keeps to
 POLICY_SUBSTEP = 0.01  # s: the longest step over which the policy network's hip acceleration is integrated
 _EDGE_TOL = 1e-10  # rad: the band clamp's bisection stops here (the stroke is then met within 1e-11 m)
+_EDGE_STEPS = 64  # halvings at most: 2π reaches _EDGE_TOL in 36
 _SINGULAR = 1e-6  # m²: |det[J2 J3]| = l2 l3 |sin θ3| below this (θ3 ≈ 0.01°) the knee/ankle rates are not defined
 
 
@@ -102,14 +104,7 @@ def into_band_kernel(x, y, wanted, anchor, limits):
     if np.isfinite(wanted) and hip_pose_kernel(x, y, wanted, *limits)[1]:
         return wanted
     if np.isfinite(wanted) and np.isfinite(anchor) and hip_pose_kernel(x, y, anchor, *limits)[1]:
-        inside, outside = anchor, wanted
-        while abs(outside - inside) > _EDGE_TOL:
-            mid = 0.5 * (inside + outside)
-            if hip_pose_kernel(x, y, mid, *limits)[1]:
-                inside = mid
-            else:
-                outside = mid
-        return inside
+        return band_edge_kernel(x, y, anchor, wanted, _EDGE_STEPS, _EDGE_TOL, *limits)
     th1 = nearest_feasible_hip_kernel(x, y, wanted, 2048, *limits)
     if not np.isfinite(th1):
         th1 = nearest_feasible_hip_kernel(x, y, wanted, 32768, *limits)

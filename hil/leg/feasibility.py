@@ -72,8 +72,17 @@ def nearest_feasible_hip_kernel(x, y, th1, resolution, l1, l2, l3, a, b, kappa, 
             break
     if not np.isfinite(best) or d == 0:
         return best
-    inside = best
-    for _ in range(45):
+    return band_edge_kernel(x, y, best, outside, 45, 0.0, *args)
+
+
+@numba.njit(cache=True)
+def band_edge_kernel(x, y, inside, outside, steps, tol, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    """The feasible band's edge between a feasible hip angle ``inside`` and an infeasible ``outside``, by bisection:
+    at most ``steps`` halvings, fewer once the two are within ``tol`` rad. Returns the last feasible angle."""
+    args = (l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
+    for _ in range(steps):
+        if abs(outside - inside) <= tol:
+            break
         mid = 0.5 * (inside + outside)
         if hip_pose_kernel(x, y, mid, *args)[1]:
             inside = mid
