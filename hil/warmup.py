@@ -22,6 +22,7 @@ from typing import Any
 
 from numba.core import event
 
+from firmware_sim.plant import PlantConfig
 from hil.numba_cache import cache_dir
 
 log = logging.getLogger("hil.warmup")
@@ -29,6 +30,9 @@ log = logging.getLogger("hil.warmup")
 WARM_RATE_HZ = 25.0  # control rate of the warm-up run: few cycles, the same kernels as at 1 kHz
 WARM_SECONDS = 2.0  # simulated: the approach move and its settle, every stage of the cycle
 WARM_FEEDBACK_HZ = 100.0  # the rig's frame rate in it: each frame is a Python step of the lockstep rig
+# the rig's plant at the coarsest step it allows (100 µs, still RK4-stable): the warm-up needs the service's code
+# paths, not the rig's fidelity, and the plant at 20 µs was half of it (15 s of a `hil run` start in the VM guest)
+WARM_PLANT = PlantConfig(step=1e-4)
 
 
 class CompileWatch(event.Listener):
@@ -87,7 +91,7 @@ def warm_up(config: Any = None) -> WarmUp:
     with CompileWatch(warn=False) as watch:
         controller = build_controller(warm_config)
         run_lockstep(warm_config, WARM_SECONDS, firmware=FirmwareConfig(rate=WARM_FEEDBACK_HZ, command_timeout=0.5),
-                     controller=controller)  # fmt: skip
+                     controller=controller, plant=WARM_PLANT)  # fmt: skip
         _warm_load(controller)
     return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))
 

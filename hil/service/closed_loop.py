@@ -22,6 +22,7 @@ from firmware_sim.faults import FaultSchedule
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import run as run_rig_realtime
+from firmware_sim.plant import DEFAULT_PLANT, PlantConfig
 from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
@@ -179,14 +180,14 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
                  on_cycle: Callable[[int, float, CycleOutput, Rig], None] | None = None,
                  theta0: np.ndarray | None = None,
                  controller: Controller | None = None, late_wakes: Mapping[int, float] | None = None,
-                 overruns: Collection[int] = (),
-                 stop: threading.Event | None = None) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+                 overruns: Collection[int] = (), stop: threading.Event | None = None,
+                 plant: PlantConfig = DEFAULT_PLANT) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
     """Controller and rig on a virtual bus, advanced one control period at a time on a simulated clock.
     ``controller``: a fresh one built from ``config`` by the caller, who may then act on it from ``on_cycle``
     (re-arm it, say); None builds one here. ``late_wakes``: cycle index -> s that cycle wakes after its deadline (a
     loaded machine), the rig running on meanwhile; the cycle after it is on time again. ``overruns``: cycle indices
     whose deadline passes without a cycle (the one before overran), as the real-time loop skips ahead. ``stop``: set
-    it to end the run early (after the cycle in progress)."""
+    it to end the run early (after the cycle in progress). ``plant``: the rig's plant (its integration step)."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     bus_rig = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -194,7 +195,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     if controller.path_energy is not None:  # simulated time: waiting costs none, and every run then sees it alike
         controller.path_energy.wait(PATH_WAIT_S)
     theta0 = joint_angle(HOME_DISPLACEMENT + LEG.limits.L0) if theta0 is None else theta0
-    rig = Rig(theta0, firmware or FirmwareConfig(), faults=faults)
+    rig = Rig(theta0, firmware or FirmwareConfig(), plant, faults=faults)
     stepper = LockstepRig(rig, bus_rig)
     if arm:
         controller.arm()
