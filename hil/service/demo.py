@@ -28,6 +28,10 @@ from hil.warmup import CompileWatch, warm_up
 # The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
 # holds with few deadline misses where 1 kHz does not (the service alone, across processes: BENCHMARKS.md).
 DEMO_RATE = 200.0
+# The simulated sensors sample at twice the control rate here (at most the firmware's 1 kHz): at 1 kHz the 200 Hz
+# service filtered five frames a cycle, read and filter 2.0 of its 2.7 ms p50 on a slowed build machine, against
+# 1.0 of 1.6 ms at 400 Hz (hil/bench/stages.py with the rig's rate set), and the rig built five times the frames
+FEEDBACK_PER_CYCLE = 2.0
 GAIT_PERIOD = 4.0  # s per step of the swing gait (hil.trajectory.swing_gait's default, within the HDU limits)
 
 
@@ -79,13 +83,19 @@ def demo_config(args: argparse.Namespace) -> Config:
                    telemetry=telemetry)  # fmt: skip
 
 
-def main(args: argparse.Namespace) -> int:
+def demo_firmware(rate_hz: float) -> Any:
+    """The demo rig's firmware for a control rate: its frames at FEEDBACK_PER_CYCLE per cycle, and its command
+    timeout a few control periods, never below 50 ms: rig and service share one interpreter in the demo, so a long
+    pause of one (a collection, the machine's load) must not trip the other."""
     from firmware_sim.firmware import FirmwareConfig
 
+    frames_hz = min(FirmwareConfig().rate, max(FEEDBACK_PER_CYCLE * rate_hz, 5.0))
+    return FirmwareConfig(rate=frames_hz, command_timeout=max(0.05, 5.0 / rate_hz))
+
+
+def main(args: argparse.Namespace) -> int:
     config = demo_config(args)
-    # the rig's own command timeout: a few control periods, and never below 50 ms here: rig and service share one
-    # interpreter in the demo, so a long pause of one (a collection, the machine's load) must not trip the other
-    firmware = FirmwareConfig(command_timeout=max(0.05, 5.0 / config.control.rate_hz))
+    firmware = demo_firmware(config.control.rate_hz)
     # the rig's and the service's kernels compiled (first run after setup) or loaded before the leg is armed
     warm = warm_up(config)
     logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz})
