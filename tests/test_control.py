@@ -12,7 +12,7 @@ import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
 from firmware_sim.firmware import FirmwareConfig
-from hil.eiknn import DEFAULT_MODEL
+from hil.eiknn import PAPER_MODEL
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import load_config, parse_config
 from hil.service.control import schemas
@@ -133,7 +133,7 @@ def test_a_path_loaded_while_holding_at_its_end_is_staged_until_arm_starts_it() 
     assert staged.ok and staged.status["staged"] and staged.status["holding"], staged
     assert s.outcome("status@601").status["trajectory"] == "G" and s.states[610] == "active"
     assert s.phases[615] == "track"  # still holding the old path's end: nothing moves before arm
-    assert s.previews[615] == "not_used"  # the paper's network (the service's default) takes no preview
+    assert s.previews[615] == "path"  # the policy network (the service's default) sees the (held) path ahead
     start = s.outcome("arm@620")
     assert start.ok and start.status["state"] == "active" and start.status["trajectory"] == "G"
     assert not start.status["staged"] and s.phases[622] in ("approach", "settle")
@@ -224,10 +224,11 @@ def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_he
     assert any("rejected" in t for t in texts) and any("stream silent" in t for t in texts)
 
 
-def test_the_policy_network_says_what_it_saw_of_the_path_ahead() -> None:
-    """/health.preview: the path while it follows a trajectory, posture_only on streamed targets (no path ahead)."""
+def test_the_network_says_what_it_saw_of_the_path_ahead() -> None:
+    """/health.preview: the policy network (the default) sees the path while it follows a trajectory and only the
+    posture on streamed targets (no path ahead); the paper's network takes no preview."""
     config = _config()
-    config = replace(config, model=replace(config.model, path=DEFAULT_MODEL))
+    assert config.model.path is None  # the service's default model
     s = _run(config, 1.5, {2: [Command("arm", "tester")]})
     track = s.phases.index("track")
     assert set(s.previews[track:]) == {"path"}
@@ -235,3 +236,7 @@ def test_the_policy_network_says_what_it_saw_of_the_path_ahead() -> None:
              targets={200: [(0.12, -0.66)]})  # fmt: skip
     track = s.phases.index("track")
     assert set(s.previews[track:]) == {"posture_only"}
+    paper = replace(config, model=replace(config.model, path=PAPER_MODEL))
+    s = _run(paper, 1.5, {2: [Command("arm", "tester")]})
+    track = s.phases.index("track")
+    assert set(s.previews[track:]) == {"not_used"}

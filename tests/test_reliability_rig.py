@@ -217,7 +217,9 @@ def test_pressure_sensor_failure_degrades_accounting_and_says_so() -> None:
 
 
 def test_mild_valve_saturation_keeps_tracking_and_reports_the_following_error(baseline: Run) -> None:
-    run = run_fault([{"kind": "valve_saturation", "at_s": FAULT_AT, "params": {"limit_V": 0.5}}], 1.0)
+    # 0.3 V: the policy network's motion on this line needs less valve opening than the paper network's did (at 0.5 V
+    # it no longer saturates: following error as without the fault); here it lags 3.2x the baseline (0.59 mm)
+    run = run_fault([{"kind": "valve_saturation", "at_s": FAULT_AT, "params": {"limit_V": 0.3}}], 1.0)
     assert set(run.state[5:]) == {"active"}, run.events
     assert run.peak_pct(0.15) <= 3.0
     follow = max(h["following_error"] for h in run.health)
@@ -246,7 +248,10 @@ def test_firmware_reset_stops_commanding_until_rearmed_after_boot() -> None:
     assert any("rearm_refused" in text for t, text in run.events if 0.7 <= t < 0.75)
     assert run.health[-1]["rejected"]["sender_restarts"] == 1
     assert run.first(lambda i: run.state[i] == "active", after=reset + BOOT_TIME) <= reset + BOOT_TIME + 0.07
-    # the re-engagement under gravity load (integrator restarted from zero) costs a transient, then the 1 % bound
+    # the re-engagement under gravity load (integrator restarted from zero) costs a transient, then the 1 % bound.
+    # The transient is largest at the first tracking cycle, where the settle tolerance (0.5 mm per HDU) lets the
+    # motion begin: at the policy network's start pose that is up to 2.3 mm of foot error in y (2.3 % of the 100 mm
+    # travel; 1.9 % at the paper network's start pose)
     resumed = run.first(lambda i: run.true_error[i] is not None, after=reset + BOOT_TIME)
-    assert run.peak_pct(resumed) <= 2.0
+    assert run.peak_pct(resumed) <= 2.5
     assert run.peak_pct(1.6) <= 1.0
