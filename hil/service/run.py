@@ -64,11 +64,6 @@ def main(args: argparse.Namespace) -> int:
     if args.channel is not None:
         bus_settings = replace(bus_settings, channel=args.channel)
     config = replace(config, bus=bus_settings, control=replace(config.control, arm=config.control.arm or args.arm))
-    try:
-        controller = build_controller(config)
-    except (ModelFileError, TrajectoryError, ValueError) as exc:
-        raise UsageError(str(exc)) from None
-    check_reachable(controller)
     b = config.bus
 
     def bus_open() -> can.BusABC:
@@ -77,9 +72,15 @@ def main(args: argparse.Namespace) -> int:
         except BusOpenError as exc:
             raise UsageError(str(exc)) from None
 
-    # a wrong interface or channel is said now, not after the warm-up (a second here, a minute in the VM guest);
-    # closed again: frames must not queue up in the socket while the kernels load
+    # a wrong interface or channel is said first, before the controller is built (its model, its path checks, the
+    # energy comparison's child process) and the warm-up: a second here, minutes in the VM guest; closed again:
+    # frames must not queue up in the socket while the kernels load
     bus_open().shutdown()
+    try:
+        controller = build_controller(config)
+    except (ModelFileError, TrajectoryError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    check_reachable(controller)
     # every kernel compiled or loaded now, before READY and before any arm: a compile in the loop stalls it for
     # seconds (a stale-feedback fault on the first run after setup)
     warm = warm_up(config)
