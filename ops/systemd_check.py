@@ -44,9 +44,10 @@ RATE_HZ = 10.0  # control rate the emulated CPU sustains with the rig beside it 
 CAN0_DEVICE = "sys-subsystem-net-devices-can0.device"
 
 # The service's start under TCG: its imports (scipy.stats, via filterpy, alone takes 4 s of CPU on the host) take
-# 1-6 minutes in the guest (the longer when other VMs share the host). The unit's TimeoutStartSec (the manager's
-# default, 90 s, for a real PC) is raised in the drop-in. Measured: the figures' start_s and stall_to_ready_s.
-START_TIMEOUT_S = 400.0
+# 1-6 minutes in the guest (the longer when other VMs share the host; on a host that had slowed 5x, a start that
+# only failed its bus check took 6.5 min). The unit's TimeoutStartSec (the manager's default, 90 s, for a real PC)
+# is raised in the drop-in. Measured: the figures' start_s and stall_to_ready_s. A bound on liveness, not a figure.
+START_TIMEOUT_S = 900.0
 ARM_TRIES = 4  # hil ctl arm refused for stale feedback: tried again this often
 MOVE_WITHIN_S = 30.0  # arm -> a displacement change on the bus
 MOVED_M = 1e-3  # a displacement change that counts as motion (the rig's quantum is 1.25 µm)
