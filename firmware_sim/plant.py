@@ -50,6 +50,7 @@ N_PARAM = 29
 STEP = 20e-6
 """s, default RK4 step: 7× below the smallest RK4 stability limit of docs/model.md §4.3 (147 µs) and 1.6× below the
 end-stop contact of the bare piston (c_s/m_t = 8.8e4 s⁻¹ → 32 µs). See docs/firmware-sim.md for the figures."""
+MAX_STEP = 1e-4  # s, the coarsest step a PlantConfig accepts: below the stability limit of the full leg
 
 _jit = numba.njit(cache=True, fastmath=False)  # cached: a firmware-sim start costs seconds, not 10+ s of compiling
 _drive = _jit(drive_kernel)
@@ -71,7 +72,7 @@ class PlantConfig:
     step: float = STEP
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.step <= 1e-4:
+        if not 0.0 < self.step <= MAX_STEP:
             raise ValueError(f"plant step must be in (0, 100 µs] for RK4 stability (docs/model.md §4.3), "
                              f"got {self.step!r}")
 

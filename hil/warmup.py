@@ -22,7 +22,7 @@ from typing import Any
 
 from numba.core import event
 
-from firmware_sim.plant import PlantConfig
+from firmware_sim.plant import MAX_STEP, PlantConfig
 from hil.numba_cache import cache_dir
 
 log = logging.getLogger("hil.warmup")
@@ -32,7 +32,7 @@ WARM_SECONDS = 2.0  # simulated: the approach move and its settle, every stage o
 WARM_FEEDBACK_HZ = 100.0  # the rig's frame rate in it: each frame is a Python step of the lockstep rig
 # the rig's plant at the coarsest step it allows (100 µs, still RK4-stable): the warm-up needs the service's code
 # paths, not the rig's fidelity, and the plant at 20 µs was half of it (15 s of a `hil run` start in the VM guest)
-WARM_PLANT = PlantConfig(step=1e-4)
+WARM_PLANT = PlantConfig(step=MAX_STEP)
 
 
 class CompileWatch(event.Listener):

@@ -269,9 +269,10 @@ def _log(logger: McapLogger | None, telemetry: TelemetryPublisher | None, out: C
 
 
 def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None = None,
-                 logger: McapLogger | None = None, telemetry: TelemetryPublisher | None = None,
-                 arm: bool = True) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
-    """The rig in a thread (its own real-time loop) and the service in this one, on a virtual bus."""
+                 logger: McapLogger | None = None, telemetry: TelemetryPublisher | None = None, arm: bool = True,
+                 plant: PlantConfig = DEFAULT_PLANT) -> tuple[ClosedLoopResult, Controller, Rig]:  # fmt: skip
+    """The rig in a thread (its own real-time loop) and the service in this one, on a virtual bus. ``plant``: the
+    rig's plant (its integration step)."""
     channel = _unique_channel()
     bus_ctrl = can.Bus(interface="virtual", channel=channel)
     bus_rig = can.Bus(interface="virtual", channel=channel)
@@ -280,7 +281,7 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
         # rig and service share one interpreter here, and the comparison's child computes on the other core: while
         # the leg moved that cost following-error faults in 2 demos of 3 on the 2-core machine (3 of 3 without it)
         controller.path_energy.wait(PATH_WAIT_S)
-    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig())
+    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig(), plant)
     stop_rig = threading.Event()
     rig_thread = threading.Thread(target=run_rig_realtime, args=(rig, bus_rig, None, stop_rig), name="firmware-sim",
                                   daemon=True)  # fmt: skip

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from firmware_sim.plant import PlantConfig
 from hil.cli import UsageError
 from hil.dp.planner import PlanError, PlannedSolver
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
@@ -32,6 +33,10 @@ DEMO_RATE = 200.0
 # service filtered five frames a cycle, read and filter 2.0 of its 2.7 ms p50 on a slowed build machine, against
 # 1.0 of 1.6 ms at 400 Hz (hil/bench/stages.py with the rig's rate set), and the rig built five times the frames
 FEEDBACK_PER_CYCLE = 2.0
+# The rig's plant at 50 µs steps, not 20 µs: it took 0.41 ms of CPU per simulated ms on a slowed machine, and the
+# demo's figures are the same to the last digit shown (S1T1, lockstep: peak 0.217 / 0.427 % of travel, accounted
+# 9.560 J against 9.554 J of truth at 20, 50 and 100 µs); still 3x below the RK4 stability limit
+DEMO_PLANT = PlantConfig(step=5e-5)
 GAIT_PERIOD = 4.0  # s per step of the swing gait (hil.trajectory.swing_gait's default, within the HDU limits)
 
 
@@ -108,10 +113,11 @@ def main(args: argparse.Namespace) -> int:
                 result, ctl = _paced(config, args.seconds, firmware, logger, telemetry)
             elif args.lockstep:
                 result, ctl, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger,
-                                              telemetry=telemetry)  # fmt: skip
+                                              telemetry=telemetry, plant=DEMO_PLANT)  # fmt: skip
             else:
                 result, ctl, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger,
-                                              telemetry=telemetry, arm=config.control.arm)  # fmt: skip
+                                              telemetry=telemetry, arm=config.control.arm,
+                                              plant=DEMO_PLANT)  # fmt: skip
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1
@@ -140,7 +146,8 @@ def _paced(config: Config, seconds: float, firmware: Any, logger: McapLogger,
     old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         result, _, _ = run_lockstep(config, seconds, firmware=firmware, logger=logger, telemetry=telemetry,
-                                    arm=False, on_cycle=paced, controller=controller, stop=stop)  # fmt: skip
+                                    arm=False, on_cycle=paced, controller=controller, stop=stop,
+                                    plant=DEMO_PLANT)  # fmt: skip
     finally:
         paced.stop()
         for s, h in old.items():
