@@ -16,13 +16,13 @@ import numpy as np
 
 from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_model, load_paper_model
 from hil.eiknn.policy import path_preview
+from hil.offline.evaluate_cli import DEFAULT_HELDOUT_SEED
 from hil.trajectory.random_paths import random_set
 from hil.trajectory.table8 import table8_line
 
 # recorded on the 2-core build machine when the shipped model was made (hil/models/README.md)
 # (paths 12.4 s + guided paths 13.9 s + lines 14.2 s: the three `hil dp` runs of the recipe)
 LABEL_GENERATION = {"trajectories": 214, "samples": 38358, "seconds": 40.5, "workers": 2}
-HELDOUT_SEED = 403
 TEST_INPUT = (0.0, -0.6, 0.0005, -0.6002)  # (x_{k−1}, y_{k−1}, x_k, y_k), m: a point on S1T1
 
 
@@ -110,7 +110,8 @@ def measure(dp: bool = True) -> dict[str, Any]:
         # TEST_INPUT puts the policy's hip angle just outside the band: a step that clamps (the bisection)
         out["policy_step_exact_clamping"] = _latency(lambda s=solver: s.step(*TEST_INPUT, preview))
         out["policy_step_exact_no_preview"] = _latency(lambda s=solver: s.step(*TEST_INPUT))
-        for foot in (table8_line("S1T1"), random_set(HELDOUT_SEED, 1, heldout=True)[0]):
+        # the demo's line and `hil evaluate`'s first held-out path
+        for foot in (table8_line("S1T1"), random_set(DEFAULT_HELDOUT_SEED, 1, heldout=True)[0]):
             out[f"policy_step_exact_along_{foot.name}"] = _along(policy, foot)
     out["torch_eager"] = _latency(_torch_eager(net))
     out["numpy_predict"] = _latency(lambda: net.predict(x))
