@@ -202,6 +202,7 @@ class HduEstimator:
         self._z = np.zeros(1)
         self._measuring = np.ones(1, dtype=np.bool_)
         self._verdict = np.zeros(1, dtype=np.int64)
+        self._out, self._stale, self._rejected = np.empty((4, 1)), np.empty(1, dtype=np.bool_), np.empty(1, np.bool_)
 
     @property
     def initialised(self) -> bool:
@@ -239,30 +240,22 @@ class HduEstimator:
         verdict = int(self._verdict[0])
         if verdict == kernels.UPDATE:
             kf.update(z)
-            b.counts[0, kernels.CONSECUTIVE] = 0
-            b.counts[0, kernels.ACCEPTED] += 1
-            b.t_accepted[0] = max(b.t_accepted[0], t)
+        self._finish(t, t)  # the book-keeping of a measurement folded in, as the leg's
         return verdict != kernels.REJECT
 
     def estimate(self, t: float) -> HduEstimate:
         """The state extrapolated to time t (read-only: the filter itself stays at its last step)."""
-        b = self._blocks
-        if not b.initialised(0):
-            return HduEstimate(math.nan, math.nan, math.inf, False, True, math.inf)
-        age = t - float(b.t_accepted[0])
-        x, P = self._kf.x, self._kf.P
-        h = max(t - float(b.t[0]), 0.0)
-        x0, x1 = float(x[0, 0]), float(x[1, 0])
-        g0 = 0.5 * h * h * self.settings.accel_sigma
-        var = float(P[0, 0] + 2.0 * h * P[0, 1] + h * h * P[1, 1]) + g0 * g0
-        return HduEstimate(
-            position=x0 + h * x1,
-            velocity=x1,
-            position_sigma=math.sqrt(var),
-            initialised=True,
-            stale=age > self.settings.max_age_s,
-            age_s=age,
-        )
+        self._finish(t, math.nan)  # no verdict pending: extrapolation only
+        position, velocity, sigma, age = self._out[:, 0].tolist()
+        return HduEstimate(position=position, velocity=velocity, position_sigma=sigma,
+                           initialised=self._blocks.initialised(0), stale=bool(self._stale[0]), age_s=age)
+
+    def _finish(self, t_now: float, t_meas: float) -> None:
+        """The leg's finish_kernel on this one block: the pending verdict's book-keeping, then the state at t_now."""
+        s, kf, b = self.settings, self._kf, self._blocks
+        kernels.finish_kernel(float(t_now), float(t_meas), self._verdict, kf.x, kf.P, b.t, b.t_accepted, b.counts,
+                              0.5 * s.accel_sigma, float(s.max_age_s), self._out, self._stale,
+                              self._rejected)  # fmt: skip
 
     @property
     def covariance(self) -> Array:
