@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from hil.dp.lattice import LatticeSettings
 from hil.offline.policy_dagger import DaggerSettings, optimum_labels, solve_policies
 from hil.trajectory.random_paths import random_set
 
@@ -29,9 +28,15 @@ def _timed(call: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - started
 
 
+def _same_labels(a: list[Any], b: list[Any]) -> bool:
+    """Path by path, the same DP policy (or the same reason it was skipped)."""
+    return all((isinstance(p, str) and p == q) or (not isinstance(p, str) and np.array_equal(p.policy, q.policy))
+               for p, q in zip(a, b, strict=True))  # fmt: skip
+
+
 def measure(paths: int = 4, lines: int = 8, n_theta: int = 1024) -> dict[str, Any]:
     settings = DaggerSettings(n_theta=n_theta)
-    lattice = LatticeSettings(n_theta=n_theta, margin=settings.stroke_margin, accel_margin=settings.accel_margin)
+    lattice = settings.lattice
     trajectories = random_set(1, paths) + random_set(11, lines, n_points=2)
     seconds = sum(f.duration for f in trajectories)
     cores = os.cpu_count() or 1
@@ -48,12 +53,8 @@ def measure(paths: int = 4, lines: int = 8, n_theta: int = 1024) -> dict[str, An
                                       dashboard_address=None) as cluster:  # fmt: skip
             remote, out["cluster_s"] = _timed(
                 lambda: solve_policies(trajectories, lattice, scheduler=cluster.scheduler_address))
-        out["cluster_same_labels"] = all(
-            (isinstance(a, str) and a == b) or (not isinstance(a, str) and np.array_equal(a.policy, b.policy))
-            for a, b in zip(serial, remote, strict=True))  # fmt: skip
-    out["pool_same_labels"] = all(
-        (isinstance(a, str) and a == b) or (not isinstance(a, str) and np.array_equal(a.policy, b.policy))
-        for a, b in zip(serial, pooled, strict=True))  # fmt: skip
+        out["cluster_same_labels"] = _same_labels(serial, remote)
+    out["pool_same_labels"] = _same_labels(serial, pooled)
     from hil.eiknn.policy_train import fit_mlp
 
     rng = np.random.default_rng(settings.seed)

@@ -59,6 +59,11 @@ class DaggerSettings:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    @property
+    def lattice(self) -> LatticeSettings:
+        """The DP the labels come from: its grid and the stroke and acceleration margins it keeps."""
+        return LatticeSettings(n_theta=self.n_theta, margin=self.stroke_margin, accel_margin=self.accel_margin)
+
 
 @dataclass
 class DaggerReport:
@@ -188,10 +193,8 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
     say = log or (lambda _: None)
     report = DaggerReport()
     started = time.perf_counter()
-    lattice = LatticeSettings(n_theta=settings.n_theta, margin=settings.stroke_margin,
-                              accel_margin=settings.accel_margin)
     if policies is None:
-        policies = solve_policies(trajectories, lattice, workers, scheduler, leg)
+        policies = solve_policies(trajectories, settings.lattice, workers, scheduler, leg)
     report.dp_seconds = time.perf_counter() - started
     pairs = []
     for foot, pol in zip(trajectories, policies, strict=True):
@@ -239,6 +242,6 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
         say(f"round {r}: +{added} visited-state labels ({len(data)} in all), fit rmse {fit['rmse']:.2f} rad/s², "
             f"{fit['seconds']:.1f} s")
     provenance = {"recipe": "dp-policy-dagger", "settings": settings.as_dict(),
-                  "dp_settings": lattice.as_dict(), "node_step": NODE_STEP,
+                  "dp_settings": settings.lattice.as_dict(), "node_step": NODE_STEP,
                   "trajectories": [str(foot.name) for foot, _ in pairs], "report": asdict(report)}  # fmt: skip
     return PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets), provenance=provenance), report
