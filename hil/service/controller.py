@@ -395,7 +395,7 @@ class Controller:
 
     def _preview(self) -> str:
         """/health.preview: what the IK network saw of the path ahead (schemas)."""
-        if not getattr(self.solver, "offsets", ()):
+        if not self.solver.offsets:  # the paper's network and the DP planner take no preview
             return "not_used"
         return "path" if self.solver.preview_active else "posture_only"
 

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.plant import PlantConfig
 from hil.cli import UsageError
 from hil.dp.planner import PlanError, PlannedSolver
@@ -88,12 +89,10 @@ def demo_config(args: argparse.Namespace) -> Config:
                    telemetry=telemetry)  # fmt: skip
 
 
-def demo_firmware(rate_hz: float) -> Any:
+def demo_firmware(rate_hz: float) -> FirmwareConfig:
     """The demo rig's firmware for a control rate: its frames at FEEDBACK_PER_CYCLE per cycle, and its command
     timeout a few control periods, never below 50 ms: rig and service share one interpreter in the demo, so a long
     pause of one (a collection, the machine's load) must not trip the other."""
-    from firmware_sim.firmware import FirmwareConfig
-
     frames_hz = min(FirmwareConfig().rate, max(FEEDBACK_PER_CYCLE * rate_hz, 5.0))
     return FirmwareConfig(rate=frames_hz, command_timeout=max(0.05, 5.0 / rate_hz))
 
@@ -134,7 +133,7 @@ def main(args: argparse.Namespace) -> int:
     return 0 if result.fault is None else 1
 
 
-def _paced(config: Config, seconds: float, firmware: Any, logger: McapLogger,
+def _paced(config: Config, seconds: float, firmware: FirmwareConfig, logger: McapLogger,
            telemetry: TelemetryPublisher | None) -> tuple[ClosedLoopResult, Controller]:  # fmt: skip
     from hil.service.closed_loop import build_controller
     from hil.service.control.paced import PacedControl
