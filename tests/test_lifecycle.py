@@ -70,6 +70,30 @@ def test_stale_feedback_beyond_n_periods_faults() -> None:
     assert lc.fault is FaultReason.STALE_FEEDBACK and not lc.commands_allowed
 
 
+def test_stale_feedback_while_inactive_is_reported_and_holds_an_arm_request_instead_of_faulting() -> None:
+    """Inactive, the valves are null whatever the feedback does: a starved rig is said, not latched (a latched fault
+    there needed rearm before the first arm of a service that started on a busy host)."""
+    lc, c = Lifecycle(LifecycleSettings(stale_periods=3)), Clock()
+    lc.update(c.obs())
+    lc.drain_events()
+    for _ in range(50):
+        assert lc.update(c.obs(stale=True)) is State.INACTIVE
+    assert [e["event"] for e in lc.drain_events()] == ["feedback_stale"]
+    lc.arm()
+    for _ in range(5):  # the request waits while the feedback is stale ...
+        assert lc.update(c.obs(stale=True)) is State.INACTIVE and not lc.commands_allowed
+    assert lc.update(c.obs()) is State.ACTIVE  # ... and is honoured on the first fresh cycle
+    assert [(e["event"], e.get("to")) for e in lc.drain_events()] == [("feedback_fresh", None),
+                                                                       ("transition", "active")]
+    for _ in range(3):
+        assert lc.update(c.obs(stale=True)) is State.ACTIVE
+    assert lc.update(c.obs(stale=True)) is State.FAULT and lc.fault is FaultReason.STALE_FEEDBACK
+    lc.rearm()  # in fault the staleness is a cause still present: rearm waits for it to clear
+    assert lc.update(c.obs(stale=True)) is State.FAULT and lc.events[-1]["event"] == "rearm_refused"
+    lc.rearm()
+    assert lc.update(c.obs()) is State.INACTIVE
+
+
 def test_intermittent_staleness_does_not_accumulate() -> None:
     lc, c = active(LifecycleSettings(stale_periods=3))
     for _ in range(20):

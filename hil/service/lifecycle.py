@@ -12,7 +12,9 @@
   also drops the arm request, so leaving fault never re-activates by itself.
 - *stopping*: shutdown; valves null; terminal.
 
-A fault is raised by stale feedback for more than ``stale_periods`` consecutive cycles, a burst of at least
+A fault is raised by stale feedback for more than ``stale_periods`` consecutive cycles while commanding (in
+*inactive* the valves are already null: stale feedback there is a ``feedback_stale`` event, ``feedback_fresh`` when it
+returns, and an arm request waits until the feedback is fresh again), a burst of at least
 ``invalid_count`` invalid frames within ``invalid_window_s``, the firmware's fault flag, a firmware restart (its
 Booting flag rose again: the rig's state is unknown until an operator re-arms), a motion mismatch (a displacement
 reading unchanged while the commanded flow should have moved the piston by many quanta: a stuck sensor, a blocked or
@@ -98,6 +100,7 @@ class Lifecycle:
         self._armed = False
         self._rearm_requested = False
         self._stale_cycles = 0
+        self._stale_reported = False  # a feedback_stale event was recorded in inactive and no feedback_fresh since
         self._invalid: collections.deque[tuple[float, int]] = collections.deque()
         self._invalid_in_window = 0
         self._t = 0.0
@@ -162,6 +165,10 @@ class Lifecycle:
         # before the first feedback none is expected: staleness only counts from inactive on
         starting = self.state is State.STARTING
         self._stale_cycles = self._stale_cycles + 1 if obs.stale and not starting else 0
+        # inactive, the valves are null whatever the feedback does: a slow rig or a busy host starving it is
+        # reported (an event, health's staleness), not latched as a fault that needs rearm before any arm; in fault it
+        # is still a cause present, so rearm waits for it to clear
+        stale_is_fault = self.state is not State.INACTIVE
         reasons = []
         if not obs.can_ok:
             reasons.append(FaultReason.CAN_ERROR)
@@ -171,7 +178,7 @@ class Lifecycle:
             reasons.append(FaultReason.FIRMWARE_RESTART)
         if invalid >= self.settings.invalid_count:
             reasons.append(FaultReason.INVALID_FRAMES)
-        if self._stale_cycles > self.settings.stale_periods:
+        if self._stale_cycles > self.settings.stale_periods and stale_is_fault:
             reasons.append(FaultReason.STALE_FEEDBACK)
         if not obs.output_ok and not starting:
             reasons.append(FaultReason.OUTPUT_INVALID)
@@ -180,6 +187,12 @@ class Lifecycle:
         if obs.following_error > self.settings.following_error_m or obs.unsettled:
             reasons.append(FaultReason.FOLLOWING_ERROR)
         return reasons
+
+    def _report_staleness(self) -> None:
+        stale = self._stale_cycles > self.settings.stale_periods
+        if stale != self._stale_reported:
+            self._record("feedback_stale" if stale else "feedback_fresh", cycles=self._stale_cycles)
+            self._stale_reported = stale
 
     def update(self, obs: Observations) -> State:
         """Advance by one cycle and return the state the cycle must act on."""
@@ -211,7 +224,8 @@ class Lifecycle:
             if obs.sensors_ready:
                 self._transition(State.INACTIVE, reason="sensors ready")
         elif self.state is State.INACTIVE:
-            if self._armed:
+            self._report_staleness()
+            if self._armed and not obs.stale:  # an arm request waits for fresh feedback
                 self._transition(State.ACTIVE, reason="armed")
         elif self.state is State.ACTIVE and not self._armed:
             self._transition(State.INACTIVE, reason="disarmed")
