@@ -29,6 +29,7 @@ from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service import schemas
 from hil.service.closed_loop import run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, load_config
+from hil.service.demo import DEMO_PAUSE_S
 from hil.service.mcap_log import is_finished, read_log
 from hil.service.path_energy import PATH_METHODS
 from hil.service.trajectory_source import build_trajectory
@@ -91,16 +92,18 @@ def check_path_energy(energy: dict, mcap: Path) -> None:
 
 
 def test_a_cycle_started_by_the_feedback_frame() -> None:
-    base = Config()
-    config = replace(base, control=replace(base.control, rate_hz=200.0, trigger="feedback"), trajectory=LINE,
-                     estimator=replace(base.estimator, max_age_s=0.05))  # fmt: skip
-    result, _, _ = run_realtime(config, 3.0, firmware=FirmwareConfig(command_timeout=0.05))
+    # rig and service in one interpreter, as in the demo: the demo's allowances for a pause of either (DEMO_PAUSE_S)
+    base, rate = Config(), 100.0
+    control = replace(base.control, rate_hz=rate, trigger="feedback", following_error=LEG.limits.v_max * DEMO_PAUSE_S)
+    config = replace(base, control=control, trajectory=LINE,
+                     estimator=replace(base.estimator, max_age_s=DEMO_PAUSE_S))  # fmt: skip
+    result, _, _ = run_realtime(config, 3.0, firmware=FirmwareConfig(rate=5 * rate, command_timeout=DEMO_PAUSE_S))
     assert result.state == "active", result.fault
-    # nearly every cycle was started by a displacement frame (the rig sends one every 1 ms): the others timed out
+    # nearly every cycle was started by a displacement frame (the rig sends one every 2 ms): the others timed out
     # half a period after their deadline and predicted only
     assert result.timing["triggered"] >= 0.8 * result.cycles, (result.timing["triggered"], result.cycles)
     # the rig sends 5 frames a period: the cycle keeps its rate rather than starting on every early frame
-    assert 0.9 * 200.0 <= result.achieved_hz <= 1.05 * 200.0, result.achieved_hz
+    assert 0.9 * rate <= result.achieved_hz <= 1.05 * rate, result.achieved_hz
     assert max(result.peak_error_pct.values()) <= 3.0, result.peak_error_pct
 
 

@@ -283,8 +283,11 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
         controller.path_energy.wait(PATH_WAIT_S)
     rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig(), plant)
     stop_rig = threading.Event()
-    rig_thread = threading.Thread(target=run_rig_realtime, args=(rig, bus_rig, None, stop_rig), name="firmware-sim",
-                                  daemon=True)  # fmt: skip
+    # the rig wakes once per frame period, not every millisecond: each wake-up is the service waiting for the
+    # interpreter (it still handles each command on arrival; at 100 Hz: 0 misses in 4 demos against 0-1). The ticks
+    # fall on the feedback slots counted from boot; after a simulated reboot a frame may leave up to a period late
+    rig_thread = threading.Thread(target=run_rig_realtime, args=(rig, bus_rig, None, stop_rig),
+                                  kwargs={"tick": rig.frame_period}, name="firmware-sim", daemon=True)  # fmt: skip
     service = Service(controller, bus_ctrl, logger, telemetry)
     tracking = Tracking(controller.trajectory.travel)
     window = _Window(controller, rig)

@@ -19,6 +19,7 @@ from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.plant import PlantConfig
 from hil.cli import UsageError
 from hil.dp.planner import PlanError, PlannedSolver
+from hil.leg.params import LEG
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from hil.service.controller import Controller
@@ -27,9 +28,16 @@ from hil.service.path_energy import energy_line
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
 from hil.warmup import CompileWatch, warm_up
 
-# The rig's plant and the service share one interpreter in the demo; measured on the 2-core build machine, 200 Hz
-# holds with few deadline misses where 1 kHz does not (the service alone, across processes: BENCHMARKS.md).
-DEMO_RATE = 200.0
+# The rig's plant and the service share one interpreter in the demo (the service alone, across processes:
+# BENCHMARKS.md). Measured on the 2-core build machine with telemetry on, 4 s runs: 100 Hz missed 0 deadlines of 400
+# in 4 runs of 4; 200 Hz missed 18-89 of about 760 (2-12 %), its cycles started late by the other threads' turns
+DEMO_RATE = 100.0
+# The longest pause of rig or service the demo rides through: they share one interpreter, so either can be held up
+# for tens of milliseconds by the other, a collection or the machine's load. Feedback may be this old before it is
+# stale, the rig's firmware waits this long for a command, and the following-error limit is at least what such a
+# pause builds at the HDU speed limit (0.1 m/s x 50 ms = 5 mm; quiet demos peak at 0.2-0.6 mm). A lab rig keeps the
+# configured limits: `hil run` has no such allowance.
+DEMO_PAUSE_S = 0.05
 # The simulated sensors sample at twice the control rate here (at most the firmware's 1 kHz): at 1 kHz the 200 Hz
 # service filtered five frames a cycle, read and filter 2.0 of its 2.7 ms p50 on a slowed build machine, against
 # 1.0 of 1.6 ms at 400 Hz (hil/bench/stages.py with the rig's rate set), and the rig built five times the frames
@@ -71,10 +79,10 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry")
     control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate,
                       planner=args.planner or config.control.planner)  # fmt: skip
-    # Rig and service share one interpreter here (the virtual bus does not cross processes), so either can be held
-    # up for tens of milliseconds by the other or by the machine's load: the demo tolerates 50 ms without feedback
-    # (a lab rig keeps the configured 5 ms; `hil run` has no such allowance).
-    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, 0.05, 2.5 / control.rate_hz))
+    # rig and service share one interpreter here (the virtual bus does not cross processes): DEMO_PAUSE_S
+    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, DEMO_PAUSE_S,
+                                                        2.5 / control.rate_hz))  # fmt: skip
+    control = replace(control, following_error=max(control.following_error, LEG.limits.v_max * DEMO_PAUSE_S))
     trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
     if args.trajectory == "gait":
         trajectory = replace(trajectory, duration=GAIT_PERIOD)
@@ -91,10 +99,9 @@ def demo_config(args: argparse.Namespace) -> Config:
 
 def demo_firmware(rate_hz: float) -> FirmwareConfig:
     """The demo rig's firmware for a control rate: its frames at FEEDBACK_PER_CYCLE per cycle, and its command
-    timeout a few control periods, never below 50 ms: rig and service share one interpreter in the demo, so a long
-    pause of one (a collection, the machine's load) must not trip the other."""
+    timeout a few control periods, never below DEMO_PAUSE_S."""
     frames_hz = min(FirmwareConfig().rate, max(FEEDBACK_PER_CYCLE * rate_hz, 5.0))
-    return FirmwareConfig(rate=frames_hz, command_timeout=max(0.05, 5.0 / rate_hz))
+    return FirmwareConfig(rate=frames_hz, command_timeout=max(DEMO_PAUSE_S, 5.0 / rate_hz))
 
 
 def main(args: argparse.Namespace) -> int:
