@@ -190,3 +190,26 @@ def test_labels_on_a_local_two_worker_cluster_equal_a_serial_run():
         for other in (b, c):
             assert np.array_equal(a.policy, other.policy) and np.array_equal(a.j, other.j)
             assert a.cost == other.cost
+
+
+@pytest.mark.parametrize("argv", [["--n-theta", "8"], ["--paths", "0", "--lines", "0"], ["--paths", "-1"]])
+def test_label_bench_refuses_bad_arguments_with_exit_2(argv, monkeypatch, capsys):
+    from hil.offline import label_bench
+
+    monkeypatch.setattr("sys.argv", ["label_bench", *argv])
+    with pytest.raises(SystemExit) as exited:
+        label_bench.main()
+    assert exited.value.code == 2
+    assert argv[1] in capsys.readouterr().err
+
+
+def test_label_bench_says_when_no_path_gave_labels(monkeypatch, capsys):
+    """Every path skipped by the DP (a grid too coarse for them): one line and exit 2, not a crash in the fit."""
+    from hil.offline import label_bench
+
+    skipped = "no feasible node sequence (N_θ=16): the feasible band moves too fast or closes"
+    monkeypatch.setattr(label_bench, "solve_policies", lambda trajectories, *a, **k: [skipped] * len(trajectories))
+    monkeypatch.setattr("sys.argv", ["label_bench", "--paths", "1", "--lines", "0", "--n-theta", "16"])
+    assert label_bench.main() == 2
+    err = capsys.readouterr().err
+    assert "no path feasible at N_θ 16" in err and "the feasible band moves too fast" in err

@@ -37,6 +37,8 @@ DP_ACCEL_MARGIN = 0.15
 # graze back put a kink in θ1 (heldout-404-0: 1.06 m/s² on the hip HDU). 16 µm is the expansion's own reach.
 DP_STROKE_MARGIN = 1e-4
 
+MIN_N_THETA = 16  # the smallest hip grid the lattice accepts (LatticeSettings.n_theta)
+
 
 @dataclass(frozen=True)
 class LatticeSettings:
@@ -60,8 +62,8 @@ class LatticeSettings:
     accel_margin: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.n_theta < 16:
-            raise ValueError(f"n_theta must be ≥ 16, got {self.n_theta}")
+        if self.n_theta < MIN_N_THETA:
+            raise ValueError(f"n_theta must be ≥ {MIN_N_THETA}, got {self.n_theta}")
         if self.n_nodes < 3:
             raise ValueError(f"n_nodes must be ≥ 3, got {self.n_nodes}")
         if not 0.0 <= self.accel_margin < 0.5:

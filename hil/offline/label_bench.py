@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from hil.dp.lattice import MIN_N_THETA
 from hil.offline.policy_dagger import DaggerSettings, optimum_labels, solve_policies
 from hil.trajectory.random_paths import random_set
+
+
+class NoLabelsError(ValueError):
+    """Every path was skipped by the DP: no labels to fit."""
 
 
 def _timed(call: Any) -> tuple[Any, float]:
@@ -60,6 +66,10 @@ def measure(paths: int = 4, lines: int = 8, n_theta: int = 1024) -> dict[str, An
     rng = np.random.default_rng(settings.seed)
     data = [optimum_labels(f, p, settings, rng) for f, p in zip(trajectories, serial, strict=True)
             if not isinstance(p, str)]  # fmt: skip
+    if not data:  # every path skipped: nothing to train round 0 on
+        reasons = sorted({p for p in serial if isinstance(p, str)})
+        raise NoLabelsError(f"the DP found no path feasible at N_θ {n_theta} ({'; '.join(reasons)}); use a finer "
+                       "--n-theta (the recipe's 1024)")  # fmt: skip
     x, y = np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data])
     _, fit = fit_mlp(x, y, settings.policy)
     out["labels"] = len(y)
@@ -68,13 +78,21 @@ def measure(paths: int = 4, lines: int = 8, n_theta: int = 1024) -> dict[str, An
     return out
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.offline.label_bench", description=__doc__.split("\n")[0])
     parser.add_argument("--paths", type=int, default=4, help="random 8-point paths")
     parser.add_argument("--lines", type=int, default=8, help="random rest-to-rest lines")
     parser.add_argument("--n-theta", type=int, default=1024, help="DP hip grid")
     args = parser.parse_args()
-    m = measure(args.paths, args.lines, args.n_theta)
+    if args.paths < 0 or args.lines < 0 or args.paths + args.lines == 0:
+        parser.error(f"--paths {args.paths} --lines {args.lines}: at least one path, neither negative")
+    if args.n_theta < MIN_N_THETA:
+        parser.error(f"--n-theta {args.n_theta}: the DP's hip grid needs at least {MIN_N_THETA} points")
+    try:
+        m = measure(args.paths, args.lines, args.n_theta)
+    except NoLabelsError as exc:
+        print(f"label_bench: {exc}", file=sys.stderr)
+        return 2
     per = 1.0 / m["path_seconds"]
     print(f"{m['paths']} paths ({m['path_seconds']:.1f} s of path), N_θ {m['n_theta']}, {m['cores']} cores, "
           f"load average {m['load_average']:.1f} at the start")
@@ -87,7 +105,8 @@ def main() -> None:
         print(f"| dask LocalCluster, 2 worker processes | {m['cluster_s']:.1f} | {m['cluster_s'] * per:.3f} | "
               f"{m['serial_s'] / m['cluster_s']:.2f}x | {m['cluster_same_labels']} |")
     print(f"training round 0: {m['round0_steps']} Adam steps on {m['labels']} labels in {m['round0_fit_s']:.1f} s")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
