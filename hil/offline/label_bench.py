@@ -69,7 +69,7 @@ def measure(paths: int = 4, lines: int = 8, n_theta: int = 1024) -> dict[str, An
     if not data:  # every path skipped: nothing to train round 0 on
         reasons = sorted({p for p in serial if isinstance(p, str)})
         raise NoLabelsError(f"the DP found no path feasible at N_θ {n_theta} ({'; '.join(reasons)}); use a finer "
-                       "--n-theta (the recipe's 1024)")  # fmt: skip
+                            "--n-theta (the recipe's 1024)")  # fmt: skip
     x, y = np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data])
     _, fit = fit_mlp(x, y, settings.policy)
     out["labels"] = len(y)

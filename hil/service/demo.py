@@ -30,7 +30,7 @@ from hil.warmup import CompileWatch, warm_up
 
 # The rig's plant and the service share one interpreter in the demo (the service alone, across processes:
 # BENCHMARKS.md). Measured on the 2-core build machine with telemetry on, 4 s runs: 100 Hz missed 0 deadlines of 400
-# in 4 runs of 4; 200 Hz missed 18-89 of about 760 (2-12 %), its cycles started late by the other threads' turns
+# in 4 runs of 4; 200 Hz missed 11-89 of about 760 (1.5-12 %), its cycles started late by the other threads' turns
 DEMO_RATE = 100.0
 # The longest pause of rig or service the demo rides through: they share one interpreter, so either can be held up
 # for tens of milliseconds by the other, a collection or the machine's load. Feedback may be this old before it is
