@@ -73,8 +73,8 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.step <= MAX_STEP:
-            raise ValueError(f"plant step must be in (0, 100 µs] for RK4 stability (docs/model.md §4.3), "
-                             f"got {self.step!r}")
+            raise ValueError(f"plant step must be in (0, {MAX_STEP * 1e6:g} µs] for RK4 stability "
+                             f"(docs/model.md §4.3), got {self.step!r}")
 
     @property
     def effective_leg(self) -> Leg:

@@ -29,7 +29,7 @@ from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service import schemas
 from hil.service.closed_loop import run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, load_config
-from hil.service.demo import DEMO_PAUSE_S
+from hil.service.demo import DEMO_PAUSE_S, ride_through_pauses
 from hil.service.mcap_log import is_finished, read_log
 from hil.service.path_energy import PATH_METHODS
 from hil.service.trajectory_source import build_trajectory
@@ -94,9 +94,8 @@ def check_path_energy(energy: dict, mcap: Path) -> None:
 def test_a_cycle_started_by_the_feedback_frame() -> None:
     # rig and service in one interpreter, as in the demo: the demo's allowances for a pause of either (DEMO_PAUSE_S)
     base, rate = Config(), 100.0
-    control = replace(base.control, rate_hz=rate, trigger="feedback", following_error=LEG.limits.v_max * DEMO_PAUSE_S)
-    config = replace(base, control=control, trajectory=LINE,
-                     estimator=replace(base.estimator, max_age_s=DEMO_PAUSE_S))  # fmt: skip
+    config = ride_through_pauses(replace(base, control=replace(base.control, rate_hz=rate, trigger="feedback"),
+                                         trajectory=LINE))  # fmt: skip
     result, _, _ = run_realtime(config, 3.0, firmware=FirmwareConfig(rate=5 * rate, command_timeout=DEMO_PAUSE_S))
     assert result.state == "active", result.fault
     # nearly every cycle was started by a displacement frame (the rig sends one every 2 ms): the others timed out

@@ -79,10 +79,6 @@ def demo_config(args: argparse.Namespace) -> Config:
         raise UsageError("--wait-arm takes its arm from hil ctl over Zenoh: not with --no-telemetry")
     control = replace(config.control, arm=not args.wait_arm, rate_hz=args.rate,
                       planner=args.planner or config.control.planner)  # fmt: skip
-    # rig and service share one interpreter here (the virtual bus does not cross processes): DEMO_PAUSE_S
-    estimator = replace(config.estimator, max_age_s=max(config.estimator.max_age_s, DEMO_PAUSE_S,
-                                                        2.5 / control.rate_hz))  # fmt: skip
-    control = replace(control, following_error=max(control.following_error, LEG.limits.v_max * DEMO_PAUSE_S))
     trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
     if args.trajectory == "gait":
         trajectory = replace(trajectory, duration=GAIT_PERIOD)
@@ -93,8 +89,18 @@ def demo_config(args: argparse.Namespace) -> Config:
             raise UsageError(f"--port {args.port}: allowed 1..65535")
         telemetry = replace(telemetry, listen=(f"tcp/127.0.0.1:{args.port}",))
     telemetry = replace(telemetry, enabled=telemetry.enabled and not args.no_telemetry)
-    return replace(config, control=control, estimator=estimator, trajectory=trajectory, logging=logging,
-                   telemetry=telemetry)  # fmt: skip
+    return ride_through_pauses(replace(config, control=control, trajectory=trajectory, logging=logging,
+                                       telemetry=telemetry))  # fmt: skip
+
+
+def ride_through_pauses(config: Config) -> Config:
+    """The service's limits for a rig in the same interpreter (the virtual bus does not cross processes): feedback
+    may be DEMO_PAUSE_S old before it is stale, and the following-error limit is what such a pause builds at the HDU
+    speed limit, each at least as configured."""
+    c, e = config.control, config.estimator
+    estimator = replace(e, max_age_s=max(e.max_age_s, DEMO_PAUSE_S, 2.5 / c.rate_hz))
+    control = replace(c, following_error=max(c.following_error, LEG.limits.v_max * DEMO_PAUSE_S))
+    return replace(config, control=control, estimator=estimator)
 
 
 def demo_firmware(rate_hz: float) -> FirmwareConfig:

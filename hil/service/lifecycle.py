@@ -178,7 +178,7 @@ class Lifecycle:
             reasons.append(FaultReason.FIRMWARE_RESTART)
         if invalid >= self.settings.invalid_count:
             reasons.append(FaultReason.INVALID_FRAMES)
-        if self._stale_cycles > self.settings.stale_periods and stale_is_fault:
+        if self._stale_beyond_limit and stale_is_fault:
             reasons.append(FaultReason.STALE_FEEDBACK)
         if not obs.output_ok and not starting:
             reasons.append(FaultReason.OUTPUT_INVALID)
@@ -188,8 +188,12 @@ class Lifecycle:
             reasons.append(FaultReason.FOLLOWING_ERROR)
         return reasons
 
+    @property
+    def _stale_beyond_limit(self) -> bool:
+        return self._stale_cycles > self.settings.stale_periods
+
     def _report_staleness(self) -> None:
-        stale = self._stale_cycles > self.settings.stale_periods
+        stale = self._stale_beyond_limit
         if stale != self._stale_reported:
             self._record("feedback_stale" if stale else "feedback_fresh", cycles=self._stale_cycles)
             self._stale_reported = stale
