@@ -3,6 +3,7 @@ expansion, label jobs on a dask cluster."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 from dataclasses import replace
@@ -15,9 +16,10 @@ from hil.dp.lattice import LatticeSettings, clamp_into_band, interpolate_hip, so
 from hil.dp.policy import solve_policy
 from hil.eiknn import EiknnSolver, ModelFileError, PolicyNet, load_model, load_paper_model, save_model
 from hil.eiknn.network import Eiknn
-from hil.eiknn.policy import path_preview
+from hil.eiknn.policy import Mlp, feature_names, features, path_preview, start_feature_names
 from hil.eiknn.policy_train import MlpSettings
 from hil.leg import kinematics
+from hil.leg.band_map import band_map
 from hil.offline.policy_dagger import DaggerSettings, preview_offsets, solve_policies, train_policy
 from hil.trajectory import quintic_line, random_set
 
@@ -213,3 +215,88 @@ def test_label_bench_says_when_no_path_gave_labels(monkeypatch, capsys):
     assert label_bench.main() == 2
     err = capsys.readouterr().err
     assert "no path feasible at N_θ 16" in err and "the feasible band moves too fast" in err
+
+
+def _random_band_net(start_angle: float = -0.6, offsets: tuple[float, ...] = (0.1, 0.2)) -> PolicyNet:
+    """Random weights; the start network answers start_angle ± 1 mrad (inside the band, so that the pose exists)."""
+    rng = np.random.default_rng(3)
+
+    def mlp(n_in: int, out: tuple[float, float]) -> Mlp:
+        sizes = [n_in, 5, 5, 1]
+        return Mlp(weights=tuple(rng.normal(0, 0.5, (b, a)) for a, b in itertools.pairwise(sizes)),
+                   biases=tuple(rng.normal(0, 0.1, b) for b in sizes[1:]), in_lo=-np.ones(n_in),
+                   in_hi=np.ones(n_in), out_lo=out[0], out_hi=out[1])  # fmt: skip
+
+    return PolicyNet(policy=mlp(len(feature_names(offsets, band=True)), (-5.0, 5.0)),
+                     start=mlp(len(start_feature_names(offsets)), (start_angle - 1e-3, start_angle + 1e-3)),
+                     offsets=offsets, band=True)  # fmt: skip
+
+
+def test_the_band_map_reads_the_band_of_the_numpy_scan():
+    m = band_map()
+    X = np.concatenate([f.X[::97] for f in random_set(403, 2, heldout=True)])
+    lo, hi = m.at(X)
+    ref_lo, ref_hi = kinematics.hip_band(X)
+    assert np.isfinite(lo).all() and np.isfinite(ref_lo).all()
+    # interpolated between grid points 10 mm apart: within a degree almost everywhere, a few where an edge kinks
+    assert np.median(np.abs(lo - ref_lo)) < 1e-3 and np.max(np.abs(lo - ref_lo)) < np.radians(5)
+    assert np.median(np.abs(hi - ref_hi)) < 1e-3 and np.max(np.abs(hi - ref_hi)) < np.radians(5)
+    assert np.isnan(m.at(np.array([[5.0, 5.0], [0.0, 0.0]]))[0]).all()  # off the grid / unreachable: no band
+
+
+def test_the_compiled_step_sees_the_band_distances_of_the_offline_features():
+    foot = random_set(11, 1, n_points=2)[0]
+    lo, hi = band_map().at(foot.X[0])
+    net = _random_band_net(float(0.5 * (lo + hi)))
+    solver = EiknnSolver(net, "network", period=1e-3)
+    X0 = foot.X[0]
+    theta0, _, _ = solver.step(*X0, *X0, path_preview(foot, np.zeros(1), net.offsets)[0])
+    X1 = foot.position(np.array([1e-3]))[0]
+    p1 = path_preview(foot, np.array([1e-3]), net.offsets)[0]
+    theta1, _, _ = solver.step(*X0, *X1, p1)
+    feat = features(theta0[:1], np.zeros(1), X1[None], ((X1 - X0) / 1e-3)[None], (p1 - X1)[None], band_map())
+    assert feat.shape == (1, len(feature_names(net.offsets, band=True)))
+    assert np.all(feat[0, -6:] != 0.0)  # the band is there at the target and the preview points
+    assert theta1[0] == pytest.approx(theta0[0] + 1e-6 * net.policy(feat[0]), abs=1e-12)
+    without = replace(net, band=False, policy=replace(net.policy, weights=(net.policy.weights[0][:, :-6],
+                                                                            *net.policy.weights[1:]),
+                                                      in_lo=net.policy.in_lo[:-6], in_hi=net.policy.in_hi[:-6]))
+    other = EiknnSolver(without, "network", period=1e-3)
+    other.step(*X0, *X0, path_preview(foot, np.zeros(1), net.offsets)[0])
+    assert other.step(*X0, *X1, p1)[0][0] != pytest.approx(theta1[0], abs=1e-12)  # the band inputs count
+
+
+def test_a_band_policy_file_round_trips_and_its_flag_is_checked(tmp_path):
+    net = _random_band_net()
+    path = save_model(tmp_path / "band.npz", net)
+    back = load_model(path)
+    assert isinstance(back, PolicyNet) and back.band and back.policy.n_in == net.policy.n_in
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    for change, match in (({"band_inputs": "yes"}, "band_inputs"), ({"band_inputs": False}, "inputs")):
+        bad = {**arrays, "meta": np.frombuffer(json.dumps({**meta, **change}).encode(), dtype=np.uint8)}
+        np.savez(tmp_path / "bad.npz", **bad)
+        with pytest.raises(ModelFileError, match=match):
+            load_model(tmp_path / "bad.npz")
+
+
+def test_hil_policy_band_inputs_trains_a_network_that_sees_the_band(tmp_path, monkeypatch):
+    import hil.offline.policy_dagger as dagger
+
+    small = replace(DaggerSettings(), n_theta=128, perturbed=1, policy=MlpSettings(hidden=(6, 6), steps=30),
+                    refit_steps=10, start=MlpSettings(hidden=(3, 3), steps=20), rollout_dt=4e-3)
+    made = []
+
+    def settings(**kw):  # the CLI's settings on a small lattice and short fits, so that the test runs in seconds
+        made.append(replace(small, **{k: v for k, v in kw.items() if k != "n_theta"}))
+        return made[-1]
+
+    monkeypatch.setattr(dagger, "DaggerSettings", settings)
+    out = tmp_path / "band.npz"
+    argv = ["policy", "--out", str(out), "--trajectories", "0", "--lines", "4", "--preview", "0.25", "--rounds", "1",
+            "--workers", "1", "--band-inputs"]
+    assert cli.main(argv) == 0
+    net = load_model(out)
+    assert made[0].band and isinstance(net, PolicyNet) and net.band
+    assert net.policy.n_in == len(feature_names(net.offsets, band=True)) == 6 + 2 * 4 + 2 + 2 * 4

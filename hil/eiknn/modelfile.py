@@ -135,7 +135,8 @@ def _save_policy(path: Path, net: PolicyNet, leg: Leg) -> Path:
             arrays[f"{name}_W{i + 1}"], arrays[f"{name}_b{i + 1}"] = np.asarray(W, float), np.asarray(b, float)
         arrays[f"{name}_in_lo"], arrays[f"{name}_in_hi"] = np.asarray(mlp.in_lo, float), np.asarray(mlp.in_hi, float)
     meta = {"format": POLICY_FORMAT, "kind": "policy", "params_digest": leg.digest(), "limits": _limits(leg),
-            "inputs": feature_names(net.offsets), "start_inputs": start_feature_names(net.offsets),
+            "inputs": feature_names(net.offsets, net.band), "start_inputs": start_feature_names(net.offsets),
+            "band_inputs": net.band,
             "preview_offsets_s": list(net.offsets),
             "hidden": {name: getattr(net, name).hidden for name in _MLPS},
             "output_range": {name: [getattr(net, name).out_lo, getattr(net, name).out_hi] for name in _MLPS},
@@ -155,7 +156,10 @@ def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str
         raise ModelFileError(f"{where}: preview_offsets_s must be up to {MAX_OFFSETS} increasing offsets in "
                              f"(0, {MAX_PREVIEW_S:g}] s, got {offsets!r}")  # fmt: skip
     offsets_t = tuple(float(o) for o in offsets)
-    expected = {"policy": feature_names(offsets_t), "start": start_feature_names(offsets_t)}
+    band = meta.get("band_inputs", False)  # absent in the files written before the band inputs
+    if not isinstance(band, bool):
+        raise ModelFileError(f"{where}: band_inputs must be true or false, got {band!r}")
+    expected = {"policy": feature_names(offsets_t, band), "start": start_feature_names(offsets_t)}
     if meta.get("inputs") != expected["policy"] or meta.get("start_inputs") != expected["start"]:
         raise ModelFileError(f"{where}: its inputs {meta.get('inputs')!r} are not this version's policy inputs "
                              f"{expected['policy']!r}; retrain it with `hil policy`")  # fmt: skip
@@ -190,7 +194,7 @@ def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str
         mlps[name] = Mlp(weights=tuple(arrays[f"{name}_W{i}"] for i in (1, 2, 3)),
                          biases=tuple(arrays[f"{name}_b{i}"] for i in (1, 2, 3)), in_lo=arrays[f"{name}_in_lo"],
                          in_hi=arrays[f"{name}_in_hi"], out_lo=float(out[0]), out_hi=float(out[1]))  # fmt: skip
-    return PolicyNet(policy=mlps["policy"], start=mlps["start"], offsets=offsets_t,
+    return PolicyNet(policy=mlps["policy"], start=mlps["start"], offsets=offsets_t, band=band,
                      provenance=dict(meta.get("provenance", {})))
 
 

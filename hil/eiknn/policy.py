@@ -26,14 +26,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hil.leg.band_map import BandMap
+
 Array = NDArray[np.float64]
 
 POSTURE = ("theta1", "theta1_rate")
 TARGET = ("x", "y", "vx", "vy")
 
 
-def feature_names(offsets: tuple[float, ...]) -> list[str]:
-    return [*POSTURE, *TARGET] + [f"{axis}{o * 1e3:+.0f}ms" for o in offsets for axis in ("dx", "dy")]
+def feature_names(offsets: tuple[float, ...], band: bool = False) -> list[str]:
+    names = [*POSTURE, *TARGET] + [f"{axis}{o * 1e3:+.0f}ms" for o in offsets for axis in ("dx", "dy")]
+    if band:
+        names += [f"{edge}{o * 1e3:+.0f}ms" for o in (0.0, *offsets) for edge in ("above_lo", "below_hi")]
+    return names
 
 
 def start_feature_names(offsets: tuple[float, ...]) -> list[str]:
@@ -76,6 +81,7 @@ class PolicyNet:
     policy: Mlp  # features (feature_names) → θ̈1 rad/s²
     start: Mlp  # start features (start_feature_names) → θ1_0 rad
     offsets: tuple[float, ...]
+    band: bool = False  # the policy also sees θ1's distance to the feasible band's edges (band_distances)
     provenance: dict[str, Any] = field(default_factory=dict)
 
     kind = "policy"
@@ -97,10 +103,23 @@ def preview_displacements(X: Array, V: Array, preview: Array | None, offsets: tu
     return np.asarray(preview, dtype=float) - X[:, None, :]
 
 
-def features(theta1: Array, rate: Array, X: Array, V: Array, ahead: Array) -> Array:
-    """Policy inputs (n, 6 + 2m) from θ1 (n,), θ̇1 (n,), X (n, 2), Ẋ (n, 2) and preview displacements (n, m, 2)."""
+def features(theta1: Array, rate: Array, X: Array, V: Array, ahead: Array, band: BandMap | None = None) -> Array:
+    """Policy inputs (n, 6 + 2m [+ 2 + 2m]) from θ1 (n,), θ̇1 (n,), X (n, 2), Ẋ (n, 2) and preview displacements
+    (n, m, 2), and with a band map the band distances."""
     n = len(theta1)
-    return np.concatenate([np.stack([theta1, rate], axis=1), X, V, ahead.reshape(n, -1)], axis=1)
+    parts = [np.stack([theta1, rate], axis=1), X, V, ahead.reshape(n, -1)]
+    if band is not None:
+        parts.append(band_distances(band, theta1, X, ahead))
+    return np.concatenate(parts, axis=1)
+
+
+def band_distances(band: BandMap, theta1: Array, X: Array, ahead: Array) -> Array:
+    """θ1 − lo and hi − θ1 (n, 2 + 2m) of the feasible band at X_k and at each preview point X_k + ahead_i; 0 where
+    the map has no band there (off the workspace), as the compiled step does."""
+    points = np.concatenate([X[:, None, :], X[:, None, :] + ahead], axis=1)
+    lo, hi = band.at(points)
+    d = np.stack([theta1[:, None] - lo, hi - theta1[:, None]], axis=2).reshape(len(theta1), -1)
+    return np.where(np.isfinite(d), d, 0.0)
 
 
 def start_features(X: Array, ahead: Array) -> Array:

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hil.eiknn.network import Eiknn, network_inputs, predict_kernel
 from hil.eiknn.policy import Mlp, PolicyNet
+from hil.leg.band_map import BandMap, band_at_kernel, band_map
 from hil.leg.drive import drive_kernel
 from hil.leg.feasibility import (
     band_edge_kernel,
@@ -153,14 +154,15 @@ def _mlp2(x, flat, h1, h2):
 
 
 @numba.njit(cache=True)
-def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, hidden, exact, limits, prev, period,
-                 v_lim):  # fmt: skip
+def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, hidden, band, exact, limits, prev,
+                 period, v_lim):  # fmt: skip
     """The policy network's step (hil.eiknn.policy): its features from (X_{k−1}, X_k), the preview (m, 2) or its
     extrapolation and the posture; θ1 from the start network when there is no previous pose, else
     θ1_prev + T·(θ̇1 + T·θ̈1); then as _online_step: speed projection, band clamp, IK case 1 (exact), or IK alone."""
     x, y = xin[2], xin[3]
     m = offsets.shape[0]
-    feat = np.empty(6 + 2 * m)
+    band_lo, band_hi, band_grid, use_band = band
+    feat = np.empty(6 + 2 * m + (2 + 2 * m if use_band else 0))
     start_feat = np.empty(2 + 2 * m)
     feat[0], feat[1], feat[2], feat[3] = prev[0], rate_prev, x, y
     feat[4], feat[5] = (x - xin[0]) / period, (y - xin[1]) / period
@@ -172,6 +174,13 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
             dx, dy = offsets[i] * feat[4], offsets[i] * feat[5]
         feat[6 + 2 * i], feat[7 + 2 * i] = dx, dy
         start_feat[2 + 2 * i], start_feat[3 + 2 * i] = dx, dy
+    if use_band:  # hil.eiknn.policy.band_distances, point by point
+        for p in range(m + 1):
+            px, py = (x, y) if p == 0 else (x + feat[4 + 2 * p], y + feat[5 + 2 * p])
+            lo, hi = band_at_kernel(band_lo, band_hi, band_grid[0], band_grid[1], band_grid[2], px, py)
+            d_lo, d_hi = prev[0] - lo, hi - prev[0]
+            feat[6 + 2 * m + 2 * p] = d_lo if np.isfinite(d_lo) else 0.0
+            feat[7 + 2 * m + 2 * p] = d_hi if np.isfinite(d_hi) else 0.0
     if np.all(np.isfinite(prev)):
         rate = rate_prev + period * _mlp2(feat, policy, hidden[0], hidden[1])
         if exact:
@@ -190,8 +199,8 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
 
 
 @numba.njit(cache=True)
-def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, policy, start, hidden, exact, limits,
-                    period, v_lim, substep):  # fmt: skip
+def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, policy, start, hidden, band, exact,
+                    limits, period, v_lim, substep):  # fmt: skip
     """One control period of the policy network, in place on ``state`` = [θ1, θ2, θ3, θ̇1] (NaN pose: no posture
     yet). The network's acceleration is integrated at most ``substep`` at a time (EiknnSolver._policy_step says why),
     the target interpolated linearly between the two samples and the preview held. (θ, ok, clamped in any substep)."""
@@ -205,8 +214,8 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
         f0, f1 = (i - 1) / n, i / n
         xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
         xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
-        theta, ok, clamped = _policy_step(xin, preview, has_preview, offsets, state[3], policy, start, hidden, exact,
-                                          limits, state[:3].copy(), T, v_lim)  # fmt: skip
+        theta, ok, clamped = _policy_step(xin, preview, has_preview, offsets, state[3], policy, start, hidden, band,
+                                          exact, limits, state[:3].copy(), T, v_lim)  # fmt: skip
         clamped_any = clamped_any or clamped
         # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
         if ok or (not exact and np.isfinite(theta[0]) and np.isfinite(theta[1]) and np.isfinite(theta[2])):
@@ -217,6 +226,15 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
             state[3] = 0.0
             break
     return theta, ok, clamped_any
+
+
+def _band_args(band: BandMap | None) -> tuple[Array, Array, Array, bool]:
+    """What _policy_step reads of a band map: lo, hi, (x0, y0, step) and whether the network sees it (None: an
+    unused placeholder of the same types, so that one compiled step serves both kinds of policy network)."""
+    if band is None:
+        empty = np.full((2, 2), np.nan)
+        return empty, empty, np.array([0.0, 0.0, 1.0]), False
+    return band.lo, band.hi, np.array([band.x0, band.y0, band.step]), True
 
 
 def _mlp_args(net: Mlp) -> NDArray[np.float64]:
@@ -262,6 +280,7 @@ class EiknnSolver:
             self._o = np.asarray(self.offsets, dtype=float)
             self._no_preview = np.zeros((len(self.offsets), 2))
             self._state = np.array([np.nan, np.nan, np.nan, 0.0])  # the posture it integrates: θ (3,), θ̇1
+            self._band = _band_args(band_map(leg) if net.band else None)
         else:
             self.offsets = ()
             self._weights = tuple(np.ascontiguousarray(getattr(net, k)) for k in
@@ -325,5 +344,6 @@ class EiknnSolver:
         # The network's acceleration is integrated at most POLICY_SUBSTEP at a time: at the paper's 5 Hz a single
         # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %).
         return _policy_advance(x_prev, y_prev, x, y, ahead, self.preview_active, self._o, self._state, self._policy,
-                               self._start, self._hidden, self.mode == "exact", self._limits, self._period,
+                               self._start, self._hidden, self._band, self.mode == "exact", self._limits,
+                               self._period,
                                self._v_lim, POLICY_SUBSTEP)  # fmt: skip

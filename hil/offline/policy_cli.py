@@ -1,7 +1,7 @@
 """`hil policy`: train the policy network (the shipped default) on the DP's policy with DAgger.
 
     hil policy --out model.npz [--trajectories 16 --seed 1] [--lines 60 --lines-seed 11] [--preview 0.5]
-               [--rounds 3] [--workers N | --scheduler tcp://HOST:PORT]
+               [--rounds 3] [--band-inputs] [--workers N | --scheduler tcp://HOST:PORT]
 
 The DP runs on every path (all cores by default; ``--scheduler``: a dask.distributed cluster), then round 0 and the
 DAgger rounds label and fit (hil.offline.policy_dagger). The recipe of the shipped model: hil/models/README.md.
@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preview", type=float, default=0.5, metavar="S",
                         help="preview horizon in s (offsets S/8, S/4, S/2, S); 0: posture only")
     parser.add_argument("--rounds", type=int, default=3, help="DAgger rounds after round 0")
+    parser.add_argument("--band-inputs", action="store_true",
+                        help="the network also sees θ1's distance to the feasible band's edges at the target and the "
+                             "preview points (docs/offline.md: not the shipped recipe)")
     parser.add_argument("--n-theta", type=int, default=1024, help="DP hip grid N_θ")
     parser.add_argument("--workers", type=int, default=None, help="DP processes (default: all cores)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -50,7 +53,8 @@ def main(args: argparse.Namespace) -> int:
         trajectories += random_set(args.lines_seed, args.lines, n_points=2) if args.lines else []
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    settings = DaggerSettings(offsets=preview_offsets(args.preview), rounds=args.rounds, n_theta=args.n_theta)
+    settings = DaggerSettings(offsets=preview_offsets(args.preview), rounds=args.rounds, n_theta=args.n_theta,
+                              band=args.band_inputs)
     started = time.perf_counter()
 
     def log(line: str) -> None:

@@ -26,6 +26,7 @@ from hil.dp.policy import DpPolicy, solve_policy
 from hil.eiknn.policy import PolicyNet, features, path_preview, preview_displacements, realised_rate, start_features
 from hil.eiknn.policy_train import MlpSettings, fit_mlp
 from hil.eiknn.solver import EiknnSolver
+from hil.leg.band_map import BandMap, band_map
 from hil.leg.params import LEG, Leg
 from hil.offline.dataset import NODE_STEP, node_count
 from hil.offline.evaluate import DP_STROKE_MARGIN
@@ -43,6 +44,7 @@ def preview_offsets(horizon: float, count: int = 4) -> tuple[float, ...]:
 @dataclass(frozen=True)
 class DaggerSettings:
     offsets: tuple[float, ...] = preview_offsets(0.5)
+    band: bool = False  # the policy sees the band's edges at X_k and the preview points (hil.leg.band_map)
     rounds: int = 3  # DAgger rounds after round 0
     perturbed: int = 3  # states scattered around the DP optimum per node in round 0
     perturb_theta: float = 0.1  # rad (σ)
@@ -144,6 +146,10 @@ def _node_context(foot: Any, policy: DpPolicy, offsets: tuple[float, ...]) -> tu
     return X, V, preview_displacements(X, V, path_preview(foot, t, offsets), offsets)
 
 
+def _band(settings: DaggerSettings, leg: Leg = LEG) -> BandMap | None:
+    return band_map(leg) if settings.band else None
+
+
 def optimum_labels(foot: Any, policy: DpPolicy, settings: DaggerSettings,
                    rng: np.random.Generator) -> tuple[Array, Array]:  # fmt: skip
     """Round 0: features and DP rates along the optimum and at perturbed states around it."""
@@ -158,7 +164,7 @@ def optimum_labels(foot: Any, policy: DpPolicy, settings: DaggerSettings,
     lo, hi = policy.grid[0], policy.grid[-1]
     tt = np.clip(tt, lo, hi)
     labels = policy.next_accel(kk, tt, rr)
-    return features(tt, rr, X[kk], V[kk], ahead[kk]), labels
+    return features(tt, rr, X[kk], V[kk], ahead[kk], _band(settings)), labels
 
 
 def rollout(net: PolicyNet, foot: Any, dt: float, leg: Leg = LEG) -> tuple[Array, Array]:
@@ -182,7 +188,7 @@ def visited_labels(net: PolicyNet, foot: Any, policy: DpPolicy, settings: Dagger
     ok = np.isfinite(state) & np.isfinite(rate)
     k = np.arange(len(n))[ok]
     labels = policy.next_accel(k, state[ok], rate[ok])
-    return features(state[ok], rate[ok], X[k], V[k], ahead[k]), labels
+    return features(state[ok], rate[ok], X[k], V[k], ahead[k], _band(settings, leg)), labels
 
 
 def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerSettings(),
@@ -219,7 +225,7 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
                                out_range=(float(lo), float(hi)))  # fmt: skip
     policy, fit = fit_mlp(*data.arrays(), settings.policy)
     report.train_seconds += time.perf_counter() - t0
-    net = PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets))
+    net = PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets), band=settings.band)
     report.rounds.append({"round": 0, "labels": len(data), **{f"fit_{k}": v for k, v in fit.items()},
                           "start_rmse_deg": math.degrees(start_fit["rmse"])})
     say(f"round 0: {len(data)} labels, fit rmse {fit['rmse']:.2f} rad/s², start rmse "
@@ -236,7 +242,7 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
         t2 = time.perf_counter()
         policy, fit = fit_mlp(*data.arrays(), refit, start=net.policy)
         report.train_seconds += time.perf_counter() - t2
-        net = PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets))
+        net = PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets), band=settings.band)
         report.rounds.append({"round": r, "labels": len(data), "added": added,
                               **{f"fit_{k}": v for k, v in fit.items()}})  # fmt: skip
         say(f"round {r}: +{added} visited-state labels ({len(data)} in all), fit rmse {fit['rmse']:.2f} rad/s², "
@@ -244,4 +250,5 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
     provenance = {"recipe": "dp-policy-dagger", "settings": settings.as_dict(),
                   "dp_settings": settings.lattice.as_dict(), "node_step": NODE_STEP,
                   "trajectories": [str(foot.name) for foot, _ in pairs], "report": asdict(report)}  # fmt: skip
-    return PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets), provenance=provenance), report
+    return PolicyNet(policy=policy, start=start, offsets=tuple(settings.offsets), band=settings.band,
+                     provenance=provenance), report
