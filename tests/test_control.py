@@ -116,6 +116,35 @@ def test_arm_is_refused_before_any_feedback() -> None:
     assert not core.controller.lifecycle.armed
 
 
+def test_an_arm_refused_because_the_feedback_went_stale_does_not_activate_later() -> None:
+    # the bus falls silent; arm is sent at the last boundary at which the feedback is still fresh, so the request is
+    # accepted and the next cycle finds the feedback stale: the reply is a refusal, and when the frames come back
+    # the leg must stay inactive until someone arms it again (it used to activate on its own)
+    config = _config()
+    controller = build_controller(config)
+    core = ControlCore(controller)
+    limit = core._max_age()
+    sent: list[float] = []
+    outcomes: list[Any] = []
+    states: list[str] = []
+
+    def on_cycle(k: int, t: float, out: Any, rig: Any) -> None:
+        states.append(out.state.value)
+        commands = []
+        if not sent and t > 0.5 and limit - controller.period < core._feedback_age(t) <= limit:
+            commands, _ = [(Command("arm", "late"), "arm")], sent.append(t)
+        outcomes.extend(o for _, o in core.boundary(t, commands))
+
+    faults = FaultSchedule([make_fault({"kind": "bus_silence", "at_s": 0.5, "until_s": 0.6})])
+    run_lockstep(config, 1.0, firmware=FirmwareConfig(command_timeout=5.0 / RATE), arm=False, controller=controller,
+                 on_cycle=on_cycle, faults=faults)  # fmt: skip
+    (arm,) = outcomes
+    assert not arm.ok and arm.status["state"] == "inactive"
+    assert states[-1] == "inactive" and "active" not in states  # the frames came back at 0.6 s; nobody armed again
+    assert not controller.lifecycle.armed
+    assert "stale" in arm.reason and "arm again" in arm.reason  # and the reply says what to do
+
+
 def schemas_ok(event: dict[str, Any]) -> bool:
     from hil.service.schemas import problems
 

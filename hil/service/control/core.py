@@ -256,7 +256,12 @@ class ControlCore:
         state = lc.state
         if name == "arm" and state is not State.ACTIVE:
             self.armed_by = None
+            # withdraw the request too: an arm that waits for fresh feedback would otherwise activate later, on its
+            # own, after the client was told it was refused
+            self.controller.disarm()
             why = f"{lc.fault.value}" + (f" ({lc.fault_detail})" if lc.fault_detail else "") if lc.fault else ""
+            if not why and state is State.INACTIVE:
+                why = "the feedback went stale before it could activate; arm again once it is fresh"
             return self._answer(pending.command, False, f"not activated: the lifecycle went to {state.value}"
                                 + (f": {why}" if why else ""), now)  # fmt: skip
         if name == "rearm" and state is State.FAULT:
