@@ -142,7 +142,8 @@ def test_an_arm_refused_because_the_feedback_went_stale_does_not_activate_later(
     assert not arm.ok and arm.status["state"] == "inactive"
     assert states[-1] == "inactive" and "active" not in states  # the frames came back at 0.6 s; nobody armed again
     assert not controller.lifecycle.armed
-    assert "stale" in arm.reason and "arm again" in arm.reason  # and the reply says what to do
+    assert "stale" in arm.reason and "arm again" in arm.reason  # and the reply says what to do (the scenarios retry
+    assert "fresh feedback" in arm.reason  # an arm refused for "fresh feedback": ops/rig_check.py, systemd_check.py)
 
 
 def schemas_ok(event: dict[str, Any]) -> bool:

@@ -261,7 +261,7 @@ class ControlCore:
             self.controller.disarm()
             why = f"{lc.fault.value}" + (f" ({lc.fault_detail})" if lc.fault_detail else "") if lc.fault else ""
             if not why and state is State.INACTIVE:
-                why = "the feedback went stale before it could activate; arm again once it is fresh"
+                why = "the feedback went stale before it could activate; arm again once there is fresh feedback"
             return self._answer(pending.command, False, f"not activated: the lifecycle went to {state.value}"
                                 + (f": {why}" if why else ""), now)  # fmt: skip
         if name == "rearm" and state is State.FAULT:
