@@ -35,6 +35,9 @@ RECOVERY_WITHIN_S = 5.0  # link up → inactive, at most
 SERVICE_DOWN_LINE = "valves held at null until the interface is back"
 SERVICE_BACK_LINE = "returning to inactive"
 BROKEN_RUN_REASON = "no such CAN device"
+CTL_CLIENT = "hil ctl"  # how hil ctl names itself in a command's client (hil.service.ctl.client_name)
+HOLD_TOLERANCE_M = 1e-3  # the held setpoint is the first path's end, which is where the second path starts
+MIN_SECOND_PATH_PROGRESS = 0.5  # of the second path's length, before the link goes down (the scenario: ~0.9)
 
 
 def tracking_bound_pct(realtime_factor: float | None) -> float:
@@ -65,6 +68,7 @@ class Evidence:
     service_log: str = ""
     firmware_log: str = ""
     broken_log: str = ""
+    second_path: np.ndarray | None = None  # back.csv, (t, x, y) rows: the path the scenario loaded with hil ctl
 
 
 def _float(env: dict[str, str], key: str) -> float:
@@ -209,7 +213,51 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
         problems.append(f"the service log lacks the line '{SERVICE_DOWN_LINE}' or '{SERVICE_BACK_LINE}'")
     if "interface back" not in ev.firmware_log:
         problems.append("firmware-sim did not report the interface back (its log: firmware.log)")
+
+    problems += _operated(ev, fig, tracked, down_at)
     return fig, problems
+
+
+def _operated(ev: Evidence, fig: dict[str, Any], tracked: list[tuple[float, dict[str, Any]]],
+              down_at: float) -> list[str]:  # fmt: skip
+    """Operated with hil ctl: armed, the way back loaded while the leg held at the end of the first pass, and
+    started; each command an /events record from hil ctl, and the leg followed the loaded path."""
+    problems: list[str] = []
+    env = ev.env
+    rcs = {k: env.get(f"ctl_{k}_rc", "?") for k in ("arm", "load", "start")}
+    fig["hil_ctl_exit"] = rcs
+    if any(rc != "0" for rc in rcs.values()):
+        problems.append(f"hil ctl arm / load (while holding) / arm (start) exited {rcs}; expected 0 each (ctl.log)")
+    records = [r for _, r in ev.log.get("/events", []) if r.get("kind") == "command"]
+    commands = [(r.get("command"), r.get("ok"), r.get("to_state")) for r in records]
+    fig["commands_logged"] = commands
+    # the load is answered in the state it was accepted in: active means the leg held (a moving leg refuses it)
+    if commands[:3] != [("arm", True, "active"), ("load", True, "active"), ("arm", True, "active")]:
+        problems.append(f"the MCAP /events should hold arm, load (while active: holding), arm, each accepted with "
+                        f"state active after; got {commands}")  # fmt: skip
+    clients = sorted({str(r.get("client")) for r in records[:3]})
+    if not all(c.startswith(CTL_CLIENT) for c in clients):
+        problems.append(f"the commands' client should be '{CTL_CLIENT} ...'; got {clients}")
+
+    second = ev.second_path
+    if second is None or len(second) < 2:
+        problems.append("the second path (back.csv, given to hil ctl load) is missing or unreadable")
+        return problems
+    start, end = second[0, 1:], second[-1, 1:]
+    length = float(np.linalg.norm(end - start))
+    holding_at, loaded_at, started_at = (_float(env, k) for k in ("holding_at", "loaded_at", "second_path_at"))
+    held = np.array([r["desired"] for t, r in tracked if holding_at <= t <= loaded_at], dtype=float).reshape(-1, 2)
+    after = np.array([r["desired"] for t, r in tracked if started_at <= t < down_at], dtype=float).reshape(-1, 2)
+    fig["held_at_end_cycles"] = len(held)
+    if not len(held) or np.max(np.linalg.norm(held - start, axis=1)) > HOLD_TOLERANCE_M:
+        problems.append(f"no hold at the end of the first pass where the second path starts ({len(held)} tracked "
+                        f"cycles between holding_at and loaded_at, within {HOLD_TOLERANCE_M * 1e3:g} mm of {start})")
+    progress = (after - start) @ (end - start) / length**2 if len(after) else np.zeros(0)
+    fig["second_path_progress"] = round(float(progress.max()), 3) if len(progress) else None
+    if not len(progress) or progress.max() < MIN_SECOND_PATH_PROGRESS:
+        problems.append(f"the second path was not followed: its desired foot got {fig['second_path_progress']} of the "
+                        f"way along back.csv before the link went down (at least {MIN_SECOND_PATH_PROGRESS:g})")
+    return problems
 
 
 def _fmt(value: Any) -> str:
@@ -238,6 +286,9 @@ def format_figures(fig: dict[str, Any]) -> str:
         ("link up", f"inactive {fig.get('link_up_to_inactive_s')} s after; log: {fig.get('service_back_line')}"),
         ("broken run", str(fig.get("broken_run"))),
         ("mcap", str(fig.get("mcap"))),
+        ("hil ctl", f"exit {fig.get('hil_ctl_exit')}; /events {fig.get('commands_logged')}; held "
+                    f"{fig.get('held_at_end_cycles')} cycles at the first path's end; second path "
+                    f"{fig.get('second_path_progress')} of the way when the link went down"),
     ]
     return "\n".join(f"  {name:<16} {text}" for name, text in rows)
 
@@ -285,6 +336,10 @@ def gather(out: Path) -> Evidence:
     ev.service_log = _read_text(out / "service.log")
     ev.firmware_log = _read_text(out / "firmware.log")
     ev.broken_log = _read_text(out / "broken.log")
+    try:
+        ev.second_path = np.loadtxt(out / "back.csv", delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError):
+        ev.second_path = None
     return ev
 
 
