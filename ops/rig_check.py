@@ -35,9 +35,19 @@ RECOVERY_WITHIN_S = 5.0  # link up → inactive, at most
 SERVICE_DOWN_LINE = "valves held at null until the interface is back"
 SERVICE_BACK_LINE = "returning to inactive"
 BROKEN_RUN_REASON = "no such CAN device"
+# The operation (ops/rig-scenario step 4): hil ctl arm; one pass, then the hold at its end; hil ctl load back.csv
+# while holding (staged); hil ctl arm starts it.
 CTL_CLIENT = "hil ctl"  # how hil ctl names itself in a command's client (hil.service.ctl.client_name)
+CTL_STEPS = ("arm", "load", "start")  # the scenario's hil ctl calls (ctl-NAME.json, ctl_NAME_rc); start is an arm
+SECOND_PATH = "back"  # the loaded path's name in the service's replies: the CSV's file stem (back.csv)
+# what /events must hold, accepted, in this order: (command, state after); a load accepted while active means the
+# leg held at the end of the pass (a moving leg refuses it, hil/service/control/core.py)
+EXPECTED_COMMANDS = [("arm", "active"), ("load", "active"), ("arm", "active")]
+RETRIED_REFUSAL = "fresh feedback"  # the one refusal the scenario tries again (the first arm, on a starved rig)
 HOLD_TOLERANCE_M = 1e-3  # the held setpoint is the first path's end, which is where the second path starts
-MIN_SECOND_PATH_PROGRESS = 0.5  # of the second path's length, before the link goes down (the scenario: ~0.9)
+MIN_HOLD_CYCLES = 5  # held between the holding status and the start: at least this many cycles (the load is seconds)
+MIN_SECOND_PATH_PROGRESS = 0.5  # of the second path's length, its setpoint, before the link goes down (the scenario:
+# at least 7 of its 12 s tracked, 0.65 of the way with its quintic timing, more by the status poll's delay)
 
 
 def tracking_bound_pct(realtime_factor: float | None) -> float:
@@ -69,6 +79,7 @@ class Evidence:
     firmware_log: str = ""
     broken_log: str = ""
     second_path: np.ndarray | None = None  # back.csv, (t, x, y) rows: the path the scenario loaded with hil ctl
+    ctl: dict[str, dict[str, Any]] = field(default_factory=dict)  # CTL_STEPS → hil ctl's JSON reply (ctl-NAME.json)
 
 
 def _float(env: dict[str, str], key: str) -> float:
@@ -80,6 +91,33 @@ def _float(env: dict[str, str], key: str) -> float:
 
 def _first_after(records: list[tuple[float, dict[str, Any]]], t: float, state: str) -> float | None:
     return next((when for when, r in records if when >= t and r.get("state") == state), None)
+
+
+def _seconds(ev: Evidence, channel: str) -> list[tuple[float, dict[str, Any]]]:
+    return [(t / 1e9, r) for t, r in ev.log.get(channel, [])]
+
+
+def _state_by_cycle(ev: Evidence) -> dict[int, Any]:
+    return {r["cycle"]: r.get("state") for _, r in ev.log.get("/health", [])}
+
+
+def _tracked(ev: Evidence) -> list[tuple[float, dict[str, Any]]]:
+    """The /foot records of cycles that were active and following the trajectory, before the link went down."""
+    down_at, state_by_cycle = _float(ev.env, "link_down_at"), _state_by_cycle(ev)
+    return [(t, r) for t, r in _seconds(ev, "/foot")
+            if r.get("tracking") and state_by_cycle.get(r["cycle"]) == "active" and t < down_at]
+
+
+def _errors(tracked: list[tuple[float, dict[str, Any]]]) -> tuple[np.ndarray, np.ndarray]:
+    """Desired foot positions and |actual − desired| per axis, (n, 2) each (NaN where the measurement is missing)."""
+    desired = np.array([r["desired"] for _, r in tracked], dtype=float).reshape(-1, 2)
+    actual = np.array([[np.nan if v is None else v for v in r["actual"]] for _, r in tracked],
+                      dtype=float).reshape(-1, 2)  # fmt: skip
+    return desired, np.abs(actual - desired)
+
+
+def _realtime_factor(ev: Evidence) -> Any:
+    return ev.truth.get("loop", {}).get("realtime_factor")
 
 
 def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
@@ -130,14 +168,10 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
 
     # tracking: cycles that were active and following the trajectory, before the link went down
     down_at, up_at = _float(env, "link_down_at"), _float(env, "link_up_at")
-    state_by_cycle = {r["cycle"]: r.get("state") for _, r in health}
-    tracked = [(t / 1e9, r) for t, r in ev.log.get("/foot", [])
-               if r.get("tracking") and state_by_cycle.get(r["cycle"]) == "active" and t / 1e9 < down_at]
+    tracked = _tracked(ev)
     if tracked:
-        desired = np.array([r["desired"] for _, r in tracked], dtype=float)
-        actual = np.array([[np.nan if v is None else v for v in r["actual"]] for _, r in tracked], dtype=float)
+        desired, error = _errors(tracked)
         travel = np.ptp(desired, axis=0)  # the trajectory's peak-to-peak travel over the tracked passes
-        error = np.abs(actual - desired)
         peak = np.nanmax(error, axis=0)
         fig["tracked_s"] = tracked[-1][0] - tracked[0][0]
         fig["travel_mm"] = [round(float(v) * 1e3, 1) for v in travel]
@@ -147,12 +181,12 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
         fig["rms_error_mm"] = round(float(np.sqrt(np.nanmean(np.sum(error**2, axis=1)))) * 1e3, 2)
         if not fig["tracked_s"] >= MIN_TRACKED_S:
             problems.append(f"tracked only {fig['tracked_s']:.1f} s of the trajectory (at least {MIN_TRACKED_S:g} s)")
-        realtime_factor = ev.truth.get("loop", {}).get("realtime_factor")
+        realtime_factor = _realtime_factor(ev)
         fig["tracking_bound_pct"] = round(tracking_bound_pct(realtime_factor), 2)
         if not all(p <= fig["tracking_bound_pct"] for p in fig["peak_error_pct"]):
             problems.append(f"peak tracking error {fig['peak_error_pct']} % of travel exceeds "
                             f"{fig['tracking_bound_pct']:g} % (the bound at real-time factor {realtime_factor})")
-        if np.isnan(actual).any():
+        if np.isnan(error).any():
             problems.append("the measured foot position is missing in some tracked cycles")
     else:
         problems.append("no cycle was active and tracking the trajectory before the link went down")
@@ -214,49 +248,90 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
     if "interface back" not in ev.firmware_log:
         problems.append("firmware-sim did not report the interface back (its log: firmware.log)")
 
-    problems += _operated(ev, fig, tracked, down_at)
+    problems += operation_problems(ev, fig)
     return fig, problems
 
 
-def _operated(ev: Evidence, fig: dict[str, Any], tracked: list[tuple[float, dict[str, Any]]],
-              down_at: float) -> list[str]:  # fmt: skip
-    """Operated with hil ctl: armed, the way back loaded while the leg held at the end of the first pass, and
-    started; each command an /events record from hil ctl, and the leg followed the loaded path."""
+def operation_problems(ev: Evidence, fig: dict[str, Any]) -> list[str]:
+    """The operation with hil ctl (ops/rig-scenario step 4): every call accepted, its reply and its /events record
+    as the service's rules say (the load staged while the leg held, the start running the loaded path), the hold at
+    the first path's end, and the second path followed within the tracking bound. Adds its figures to ``fig``."""
     problems: list[str] = []
     env = ev.env
-    rcs = {k: env.get(f"ctl_{k}_rc", "?") for k in ("arm", "load", "start")}
+    # the calls: exit status and reply
+    rcs = {step: env.get(f"ctl_{step}_rc", "?") for step in CTL_STEPS}
     fig["hil_ctl_exit"] = rcs
-    if any(rc != "0" for rc in rcs.values()):
-        problems.append(f"hil ctl arm / load (while holding) / arm (start) exited {rcs}; expected 0 each (ctl.log)")
+    fig["arm_tries"] = env.get("ctl_arm_tries")
+    expect = {"arm": ("active", "table8", False), "load": ("active", SECOND_PATH, True),
+              "start": ("active", SECOND_PATH, False)}  # state after, path named, staged
+    for step in CTL_STEPS:
+        reply = ev.ctl.get(step, {})
+        status = reply.get("status", {})
+        got = (reply.get("state"), status.get("trajectory"), status.get("staged"))
+        if rcs[step] != "0" or not reply.get("ok") or got != expect[step]:
+            problems.append(f"hil ctl {step}: exit {rcs[step]}, ok {reply.get('ok')}, (state, path, staged) {got}; "
+                            f"expected exit 0, ok, {expect[step]} (reason: {reply.get('reason')}; ctl.log)")
+    if not ev.ctl.get("load", {}).get("status", {}).get("holding"):
+        problems.append("hil ctl load's reply does not say the leg was holding (status.holding)")
+
+    # the /events records of the commands, from hil ctl
     records = [r for _, r in ev.log.get("/events", []) if r.get("kind") == "command"]
-    commands = [(r.get("command"), r.get("ok"), r.get("to_state")) for r in records]
-    fig["commands_logged"] = commands
-    # the load is answered in the state it was accepted in: active means the leg held (a moving leg refuses it)
-    if commands[:3] != [("arm", True, "active"), ("load", True, "active"), ("arm", True, "active")]:
-        problems.append(f"the MCAP /events should hold arm, load (while active: holding), arm, each accepted with "
-                        f"state active after; got {commands}")  # fmt: skip
-    clients = sorted({str(r.get("client")) for r in records[:3]})
-    if not all(c.startswith(CTL_CLIENT) for c in clients):
+    accepted = [(r.get("command"), r.get("to_state")) for r in records if r.get("ok")]
+    refused = [(r.get("command"), r.get("reason")) for r in records if not r.get("ok")]
+    fig["commands_logged"] = accepted
+    fig["commands_refused"] = refused
+    if accepted != EXPECTED_COMMANDS:
+        problems.append(f"the MCAP /events should hold the accepted commands {EXPECTED_COMMANDS} (command, state "
+                        f"after); got {accepted}")  # fmt: skip
+    first_accepted = next((i for i, r in enumerate(records) if r.get("ok")), len(records))
+    retried = [(r.get("command"), r.get("reason")) for r in records[:first_accepted]
+               if r.get("command") == "arm" and RETRIED_REFUSAL in str(r.get("reason"))]
+    if len(retried) != len(refused):
+        problems.append(f"refused commands other than the first arm's '{RETRIED_REFUSAL}' retries: {refused}")
+    clients = sorted({str(r.get("client")) for r in records})
+    if not clients or not all(c.startswith(CTL_CLIENT) for c in clients):
         problems.append(f"the commands' client should be '{CTL_CLIENT} ...'; got {clients}")
 
+    # the hold at the end of the first pass, which is where the second path starts
     second = ev.second_path
     if second is None or len(second) < 2:
-        problems.append("the second path (back.csv, given to hil ctl load) is missing or unreadable")
+        problems.append(f"the second path ({SECOND_PATH}.csv, given to hil ctl load) is missing or unreadable")
         return problems
     start, end = second[0, 1:], second[-1, 1:]
+    holding_at, start_sent_at, started_at = (_float(env, k) for k in ("holding_at", "start_sent_at", "second_path_at"))
+    state_by_cycle = _state_by_cycle(ev)
+    window = [r for t, r in _seconds(ev, "/foot") if holding_at <= t <= start_sent_at]
+    held = np.array([r["desired"] for r in window], dtype=float).reshape(-1, 2)
+    off = float(np.max(np.linalg.norm(held - start, axis=1))) if len(held) else float("nan")
+    fig["held_at_end_cycles"] = len(window)
+    fig["held_off_mm"] = round(off * 1e3, 3)
+    if (len(window) < MIN_HOLD_CYCLES or not off <= HOLD_TOLERANCE_M
+            or not all(r.get("tracking") and state_by_cycle.get(r["cycle"]) == "active" for r in window)):
+        problems.append(f"no hold at the end of the first pass: {len(window)} cycles between the holding status and "
+                        f"the start (at least {MIN_HOLD_CYCLES}, each active and tracking), the setpoint up to "
+                        f"{off * 1e3:.3g} mm from {SECOND_PATH}.csv's start (at most {HOLD_TOLERANCE_M * 1e3:g} mm)")
+
+    # the second path: its setpoint went along it, and the leg followed within the tracking bound
+    tracked = _tracked(ev)
+    after = [(t, r) for t, r in tracked if t >= started_at]
+    desired, error = _errors(after)
     length = float(np.linalg.norm(end - start))
-    holding_at, loaded_at, started_at = (_float(env, k) for k in ("holding_at", "loaded_at", "second_path_at"))
-    held = np.array([r["desired"] for t, r in tracked if holding_at <= t <= loaded_at], dtype=float).reshape(-1, 2)
-    after = np.array([r["desired"] for t, r in tracked if started_at <= t < down_at], dtype=float).reshape(-1, 2)
-    fig["held_at_end_cycles"] = len(held)
-    if not len(held) or np.max(np.linalg.norm(held - start, axis=1)) > HOLD_TOLERANCE_M:
-        problems.append(f"no hold at the end of the first pass where the second path starts ({len(held)} tracked "
-                        f"cycles between holding_at and loaded_at, within {HOLD_TOLERANCE_M * 1e3:g} mm of {start})")
-    progress = (after - start) @ (end - start) / length**2 if len(after) else np.zeros(0)
+    progress = (desired - start) @ (end - start) / length**2 if len(after) and length > 0 else np.zeros(0)
     fig["second_path_progress"] = round(float(progress.max()), 3) if len(progress) else None
     if not len(progress) or progress.max() < MIN_SECOND_PATH_PROGRESS:
-        problems.append(f"the second path was not followed: its desired foot got {fig['second_path_progress']} of the "
-                        f"way along back.csv before the link went down (at least {MIN_SECOND_PATH_PROGRESS:g})")
+        problems.append(f"the second path was not followed: its setpoint got {fig['second_path_progress']} of the "
+                        f"way along {SECOND_PATH}.csv before the link went down (at least "
+                        f"{MIN_SECOND_PATH_PROGRESS:g})")  # fmt: skip
+        return problems
+    travel = np.ptp(_errors(tracked)[0], axis=0)  # as the whole run's tracking figure: both passes' travel
+    peak = np.nanmax(error, axis=0)
+    fig["second_path_tracked_s"] = round(after[-1][0] - after[0][0], 2)
+    fig["second_path_peak_error_pct"] = [round(float(100 * p / t), 2) if t > 0 else float("nan")
+                                         for p, t in zip(peak, travel, strict=True)]  # fmt: skip
+    bound = tracking_bound_pct(_realtime_factor(ev))
+    if not all(p <= bound for p in fig["second_path_peak_error_pct"]):
+        problems.append(f"on the second path the peak tracking error {fig['second_path_peak_error_pct']} % of travel "
+                        f"exceeds {bound:g} %")
     return problems
 
 
@@ -286,9 +361,12 @@ def format_figures(fig: dict[str, Any]) -> str:
         ("link up", f"inactive {fig.get('link_up_to_inactive_s')} s after; log: {fig.get('service_back_line')}"),
         ("broken run", str(fig.get("broken_run"))),
         ("mcap", str(fig.get("mcap"))),
-        ("hil ctl", f"exit {fig.get('hil_ctl_exit')}; /events {fig.get('commands_logged')}; held "
-                    f"{fig.get('held_at_end_cycles')} cycles at the first path's end; second path "
-                    f"{fig.get('second_path_progress')} of the way when the link went down"),
+        ("hil ctl", f"exit {fig.get('hil_ctl_exit')} (arm tries {fig.get('arm_tries')}); /events accepted "
+                    f"{fig.get('commands_logged')}, refused {fig.get('commands_refused')}"),
+        ("hold, 2nd path", f"held {fig.get('held_at_end_cycles')} cycles at the first path's end (setpoint within "
+                           f"{fig.get('held_off_mm')} mm); second path {fig.get('second_path_progress')} of the way "
+                           f"when the link went down, {fig.get('second_path_tracked_s')} s tracked, peak error "
+                           f"{fig.get('second_path_peak_error_pct')} % of travel"),
     ]
     return "\n".join(f"  {name:<16} {text}" for name, text in rows)
 
@@ -337,9 +415,10 @@ def gather(out: Path) -> Evidence:
     ev.firmware_log = _read_text(out / "firmware.log")
     ev.broken_log = _read_text(out / "broken.log")
     try:
-        ev.second_path = np.loadtxt(out / "back.csv", delimiter=",", skiprows=1, ndmin=2)
+        ev.second_path = np.loadtxt(out / f"{SECOND_PATH}.csv", delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError):
         ev.second_path = None
+    ev.ctl = {step: _read_json(out / f"ctl-{step}.json") for step in CTL_STEPS}
     return ev
 
 

@@ -1,57 +1,210 @@
-"""ops/rig_check.py's verdict on how the rig scenario operated the service (hil ctl arm, a load while holding, arm
-to start it): the evidence of a good run passes, and each way the operation can go wrong is caught. The scenario
-itself runs in the VM (.ci/run); these are its assessment's rules on evidence built here."""
+"""ops/rig_check.py's verdict on how the rig scenario operated the service with hil ctl (arm; one pass and the hold at
+its end; load back.csv while holding; arm to start it). The scenario itself runs in the VM (.ci/run); here the
+evidence is made the same way on the simulated rig: the service's controller and its control core
+(hil.service.control.core) in lockstep, driven as ops/rig-scenario drives them, with the scenario's rate, servo
+gains and allowances (shorter passes, the shipped approach speed and a 0.35 s staleness limit: a short run). The
+records go into an MCAP file and the replies into ctl-NAME.json as `hil ctl --json` prints them, and
+rig_check.gather reads the folder back. A good run passes; each way the operation can go wrong is caught, on a
+real run (the load sent while the leg moves) or on the good run's evidence with one thing changed."""
 
 from __future__ import annotations
 
+import copy
+import json
 import sys
+import threading
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
+
+from firmware_sim.faults import FaultSchedule, make_fault
+from firmware_sim.firmware import FirmwareConfig
+from firmware_sim.plant import PlantConfig
+from hil.service.closed_loop import build_controller, run_lockstep
+from hil.service.config import load_config
+from hil.service.control.core import Command, ControlCore
+from hil.service.control.paths import loaded_source
+from hil.service.mcap_log import LogSettings, McapLogger
+from hil.service.schemas import encode
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "ops"))
 import rig_check  # noqa: E402
 
-START, END = np.array([0.178, -0.708]), np.array([0.278, -0.758])  # the second path: back along the line
+RATE = 10.0  # Hz, as the scenario
+START, END = (0.278, -0.758), (0.178, -0.708)  # the scenario's line; the second path goes back along it
+PASS_S = 2.5  # s per pass (the scenario: 12 s; shorter here, the rig's simulation costs CPU)
+SILENCE = (0.5, 1.5)  # s: the rig sends nothing, so the first arm is refused for stale feedback and tried again
+CLIENT = "hil ctl lab@rig pid 7"
 
 
-Tracked = list[tuple[float, Any]]
+def back_csv() -> str:
+    """The way back, END to START, with the first pass's rest-to-rest quintic timing (what the scenario writes)."""
+    u = np.linspace(0.0, 1.0, 31)
+    s = u**3 * (10 - 15 * u + 6 * u**2)
+    x, y = END[0] + (START[0] - END[0]) * s, END[1] + (START[1] - END[1]) * s
+    return "t,x,y\n" + "".join(f"{t:.3f},{a:.6f},{b:.6f}\n" for t, a, b in zip(PASS_S * u, x, y, strict=True))
 
 
-def evidence(progress: float = 0.8, held_off: float = 0.0, load_state: str = "active",
-             client: str = "hil ctl root@vcan-vm pid 7") -> tuple[rig_check.Evidence, Tracked]:  # fmt: skip
-    """A run: held at the second path's start from t = 20 s (holding_at; loaded at 23), started at 24, followed to
-    ``progress`` of its length by the link down at 30 s."""
-    env = {"ctl_arm_rc": "0", "ctl_load_rc": "0", "ctl_start_rc": "0", "holding_at": "20", "loaded_at": "23",
-           "second_path_at": "24.5"}  # fmt: skip
-    ev = rig_check.Evidence(env=env, second_path=np.array([[0.0, *START], [6.0, *(START + END) / 2], [12.0, *END]]))
-    events = [("arm", True, "active"), ("load", True, load_state), ("arm", True, "active")]
-    ev.log["/events"] = [(0, {"kind": "command", "command": c, "ok": ok, "to_state": s, "client": client})
-                         for c, ok, s in events]  # fmt: skip
-    tracked = [(t, {"desired": (START + np.array([held_off, 0.0])).tolist()}) for t in np.arange(20.0, 24.0, 0.1)]
-    tracked += [(t, {"desired": (START + (END - START) * progress * (t - 24.0) / 6.0).tolist()})
-                for t in np.arange(24.0, 30.0, 0.1)]  # fmt: skip
-    return ev, tracked
+def _config() -> Any:
+    """rig.toml's settings, but for the approach speed (shipped: 0.5) and the staleness limit (3.5 periods, not the
+    scenario's 1 s floor: the silence refuses the first arm sooner), and without the energy comparison's child."""
+    c = load_config()
+    return replace(c,
+                   control=replace(c.control, rate_hz=RATE, stale_periods=3, following_error=0.05,
+                                   stuck_sensor_quanta=0, energy_comparison=False),
+                   servo=replace(c.servo, kp=4.0, ki=10.0),
+                   estimator=replace(c.estimator, max_age_s=3.5 / RATE, noise_sigma=1e-4),
+                   trajectory=replace(c.trajectory, kind="table8", start=START, end=END, duration=PASS_S,
+                                      loop=False))  # fmt: skip
 
 
-def problems(ev: rig_check.Evidence, tracked: Tracked) -> list[str]:
-    return rig_check._operated(ev, {}, tracked, down_at=30.0)
+class Operator:
+    """ops/rig-scenario's step 4 at cycle boundaries: arm (tried again after a stale-feedback refusal); once the
+    status says holding (or, with ``load_while_moving``, once the pass is under way), load back.csv, and a second
+    later arm to start it; once the status says it tracks, the link goes down 7/12 of a pass later (the scenario:
+    --track 7 of 12 s). Keeps what the scenario would leave: scenario.env's entries, the replies, the records with
+    their log times."""
+
+    def __init__(self, config: Any, load_while_moving: bool) -> None:
+        self.controller = build_controller(config)
+        probe = build_controller(config)  # validation uses its own solver, as the server does
+        self.load = Command("load", CLIENT, source=loaded_source({"csv": back_csv(), "name": "back"}, config,
+                                                                 probe.solver))  # fmt: skip
+        self.core = ControlCore(self.controller)
+        self.moving = load_while_moving
+        self.step, self.since = "arm", 0.0
+        self.env: dict[str, str] = {}
+        self.replies: dict[str, Any] = {}
+        self.records: list[tuple[str, float, dict[str, Any]]] = []
+        self.stop = threading.Event()
+
+    def __call__(self, k: int, t: float, out: Any, rig: Any) -> None:
+        self.records += [(ch, t, out.records[ch]) for ch in ("/foot", "/health", "/command")]
+        self.records += [("/events", t, e) for e in out.events]
+        commands: list[tuple[Command, str]] = []
+        status = self.core.status(t)
+        if self.step == "arm" and t >= SILENCE[0] + 0.5 * (SILENCE[1] - SILENCE[0]) and not self.env:
+            commands = [(Command("arm", CLIENT), "arm")]  # inside the silence: refused, no fresh feedback
+        elif self.step == "arm" and t >= SILENCE[1] + 0.5:
+            commands = [(Command("arm", CLIENT), "arm")]
+        elif self.step == "armed" and (status["holding"] or (self.moving and status["phase"] == "track")):
+            self.env["holding_at"], self.step, self.since = f"{t}", "hold", t
+        elif self.step == "hold" and t >= self.since + 1.0:
+            commands, self.step, self.since = [(self.load, "load")], "loaded", t
+        elif self.step == "loaded" and t >= self.since + 1.0:
+            self.env["start_sent_at"] = f"{t}"
+            commands = [(Command("arm", CLIENT), "start")]
+        elif self.step == "started" and status["phase"] == "track":  # after the start's approach and settle
+            self.env["second_tracking_at"], self.step, self.since = f"{t}", "tracking", t
+        elif self.step == "tracking" and t >= self.since + 7 / 12 * PASS_S:
+            self.env["link_down_at"] = f"{t}"
+            self.stop.set()
+        if commands:
+            self.step = {"arm": "arming", "load": self.step, "start": "starting"}[commands[0][1]]
+        for name, outcome in self.core.boundary(t, commands):
+            self.replies[name] = json.loads(encode(outcome.reply()))  # as the server sends it, hil ctl prints it
+            rc = 0 if outcome.ok else 2 if outcome.invalid else 1
+            self.env[f"ctl_{name}_rc"] = f"{rc}"
+            if name == "arm":
+                self.env["ctl_arm_tries"] = f"{int(self.env.get('ctl_arm_tries', '0')) + 1}"
+                self.step = "armed" if outcome.ok else "arm"
+            if name == "start":
+                self.env["second_path_at"], self.step, self.since = f"{t}", "started", t
 
 
-def test_a_run_operated_as_the_scenario_says_passes() -> None:
-    assert problems(*evidence()) == []
+def operated_run(folder: Path, load_while_moving: bool = False) -> Path:
+    config = _config()
+    op = Operator(config, load_while_moving)
+    silence = FaultSchedule([make_fault({"kind": "bus_silence", "at_s": SILENCE[0], "until_s": SILENCE[1]})])
+    run_lockstep(config, 30.0, firmware=FirmwareConfig(command_timeout=5.0 / RATE), faults=silence, arm=False,
+                 controller=op.controller, on_cycle=op, stop=op.stop, plant=PlantConfig(step=1e-4))  # fmt: skip
+    assert op.stop.is_set(), f"the operation did not get to the link-down point: {op.step}, {op.env}"
+    logger = McapLogger(LogSettings(dir=folder / "logs"), run_id="rig")
+    logger.start()
+    for channel, t, record in op.records:
+        assert logger.submit(channel, round(t * 1e9), record)
+    assert logger.stop()
+    (folder / "scenario.env").write_text("".join(f"{k}={v}\n" for k, v in op.env.items()))
+    for name, reply in op.replies.items():
+        (folder / f"ctl-{name}.json").write_text(json.dumps(reply) + "\n")
+    (folder / "back.csv").write_text(back_csv())
+    return folder
 
 
-def test_each_way_the_operation_goes_wrong_is_a_problem() -> None:
-    ev, tracked = evidence()
-    ev.env["ctl_load_rc"] = "1"  # the load refused
-    assert any("hil ctl arm / load" in p for p in problems(ev, tracked))
-    assert any("arm, load" in p for p in problems(*evidence(load_state="inactive")))  # not loaded while holding
-    assert any("client" in p for p in problems(*evidence(client="unknown")))
-    assert any("no hold" in p for p in problems(*evidence(held_off=0.005)))  # held 5 mm off the path's start
-    assert any("not followed" in p for p in problems(*evidence(progress=0.3)))
-    ev, tracked = evidence()
+@pytest.fixture(scope="module")
+def good(tmp_path_factory: pytest.TempPathFactory) -> rig_check.Evidence:
+    return rig_check.gather(operated_run(tmp_path_factory.mktemp("rig")))
+
+
+def problems(ev: rig_check.Evidence) -> tuple[dict[str, Any], list[str]]:
+    fig: dict[str, Any] = {}
+    return fig, rig_check.operation_problems(ev, fig)
+
+
+def test_the_operation_as_the_scenario_does_it_passes(good: rig_check.Evidence) -> None:
+    fig, found = problems(good)
+    assert found == [], found
+    assert fig["hil_ctl_exit"] == {"arm": "0", "load": "0", "start": "0"} and fig["arm_tries"] == "2"
+    assert fig["commands_logged"] == rig_check.EXPECTED_COMMANDS
+    assert [c for c, _ in fig["commands_refused"]] == ["arm"]  # the stale-feedback refusal, tried again
+    assert fig["held_at_end_cycles"] >= 10 and fig["held_off_mm"] < 0.01  # 2 s at 10 Hz, at the end exactly
+    assert 0.6 < fig["second_path_progress"] < 1.0  # the link went down while the leg was on its way back
+    assert max(fig["second_path_peak_error_pct"]) < rig_check.TRACKING_BOUND_PCT
+
+
+def test_a_load_sent_while_the_leg_moves_is_caught(tmp_path: Path) -> None:
+    ev = rig_check.gather(operated_run(tmp_path, load_while_moving=True))
+    assert ev.ctl["load"]["ok"] is False and "moving" in ev.ctl["load"]["reason"]  # the service refused it
+    _, found = problems(ev)
+    assert any(p.startswith("hil ctl load: exit 1") for p in found), found
+    assert any(p.startswith("hil ctl start: exit 1") for p in found), found  # arm while moving: refused too
+    assert any("accepted commands" in p for p in found) and any("refused commands" in p for p in found), found
+    assert any("no hold" in p for p in found), found
+
+
+def changed(ev: rig_check.Evidence, **env: float | str) -> rig_check.Evidence:
+    ev = copy.deepcopy(ev)
+    ev.env.update({k: str(v) for k, v in env.items()})
+    return ev
+
+
+def test_each_other_way_the_operation_goes_wrong_is_a_problem(good: rig_check.Evidence) -> None:
+    def caught(ev: rig_check.Evidence, text: str) -> bool:
+        found = problems(ev)[1]
+        return any(text in p for p in found)
+
+    ev = changed(good, ctl_start_rc=124)  # the start's hil ctl call timed out (the scenario's bound)
+    assert caught(ev, "hil ctl start: exit 124")
+    ev = changed(good)
+    ev.ctl["load"] = {}  # no reply written
+    assert caught(ev, "hil ctl load: exit 0, ok None")
+    ev = changed(good)
+    ev.ctl["start"]["status"]["trajectory"] = "table8"  # the start ran the first path again, not the loaded one
+    assert caught(ev, "hil ctl start")
+    ev = changed(good)
+    for _, record in ev.log["/events"]:
+        if record.get("kind") == "command":
+            record["client"] = "a script"
+    assert caught(ev, "client")
+    ev = changed(good)  # a refusal the scenario does not try again
+    first = next(r for _, r in ev.log["/events"] if r.get("kind") == "command")
+    first["reason"] = "starting: no feedback from the rig yet"
+    assert caught(ev, "refused commands other than")
+    ev = changed(good)
+    ev.second_path = ev.second_path + np.array([0.0, 0.005, 0.0])  # held 5 mm away from where the second path starts
+    assert caught(ev, "no hold")
+    ev = changed(good)
     ev.second_path = None
-    assert any("back.csv" in p for p in problems(ev, tracked))
+    assert caught(ev, "back.csv")
+    started = float(good.env["second_path_at"])
+    assert caught(changed(good, link_down_at=started + 0.5), "not followed")  # the link down before it got far
+    assert caught(changed(good, holding_at=float(good.env["start_sent_at"]) - 0.2), "no hold")  # 2 cycles held
+    ev = changed(good)
+    for t, record in ev.log["/foot"]:
+        if t / 1e9 > started + 1.0:
+            record["actual"] = [record["actual"][0] + 0.03, record["actual"][1]]  # 30 mm off on the way back
+    assert caught(ev, "on the second path the peak tracking error")
