@@ -96,8 +96,9 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     for a plant in slow motion (docs/rig.md has the reasons)."""
     config = tomllib.loads(shipped.read_text())
     config["bus"]["channel"] = CHANNEL
-    # the staleness limits are wider than the rig scenario's (0.35 s, 2 periods): the guest shares the host with
-    # the checks' own processes (hil ctl, systemctl), and a stale_feedback fault came 9 s after start at host load 7-9
+    # the staleness limits are wider than the rig scenario's were (0.35 s, 2 periods; it has these now): the guest
+    # shares the host with the checks' own processes (hil ctl, systemctl), and a stale_feedback fault came 9 s after
+    # start at host load 7-9
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
                              stuck_sensor_quanta=0)  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
