@@ -54,7 +54,7 @@ def hip_band_kernel(x, y, scan, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_l
     return edge_lo, edge_hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)  # built off the cycle (a solver's construction); the cycle need not wait
 def _fill(xs, ys, scan, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
     out = np.empty((2, xs.shape[0], ys.shape[0]))
     for i in range(xs.shape[0]):

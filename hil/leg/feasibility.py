@@ -36,11 +36,26 @@ def pose_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_h
     return True
 
 
-@numba.njit(cache=True)
+# nogil: hil ctl load checks a path with this (hip_band: ~10^5 poses, 33 ms here, seconds on an emulated CPU) on a
+# Zenoh thread, and the control cycle must not wait for it (the VM rig scenario faulted on a 1.6 s stall)
+@numba.njit(cache=True, nogil=True)
 def poses_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
     out = np.empty(theta.shape[0], dtype=np.bool_)
     for n in range(theta.shape[0]):
         out[n] = pose_within_limits_kernel(theta[n], a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)  # nogil: off the cycle, as poses_within_limits_kernel
+def hip_grid_within_limits_kernel(X, grid, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
+    """(n, m): is the IK case 1 pose at foot position X[i] (n, 2) with hip angle grid[j] within the limits."""
+    out = np.empty((X.shape[0], grid.shape[0]), dtype=np.bool_)
+    theta = np.empty(3)
+    for i in range(X.shape[0]):
+        for j in range(grid.shape[0]):
+            th2, th3 = _ik_hip(X[i, 0], X[i, 1], grid[j], l1, l2, l3, 1.0)
+            theta[0], theta[1], theta[2] = grid[j], th2, th3
+            out[i, j] = pose_within_limits_kernel(theta, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
     return out
 
 

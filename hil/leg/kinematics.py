@@ -156,6 +156,15 @@ def within_limits(theta: ArrayLike, margin: float = 0.0, leg: Leg = LEG) -> NDAr
     return poses_within_limits_kernel(flat, *feasibility_args(margin, leg)[3:]).reshape(th.shape[:-1])
 
 
+def _grid_within_limits(X: Array, grid: Array, margin: float, leg: Leg) -> NDArray[np.bool_]:
+    """within_limits(ik_hip(X[:, None], grid[None, :])) in one compiled pass that lets other threads run (the scan
+    of hip_band, ~10^5 poses for a loaded path, is checked on a Zenoh thread beside the control cycle)."""
+    from hil.leg.feasibility import feasibility_args, hip_grid_within_limits_kernel
+
+    return hip_grid_within_limits_kernel(np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(grid, dtype=float),
+                                         *feasibility_args(margin, leg))  # fmt: skip
+
+
 def _hip_grid(leg: Leg, resolution: int) -> Array:
     lo, hi = joint_limits(leg)
     return np.linspace(lo[0], hi[0], resolution)
@@ -179,7 +188,7 @@ def hip_band(X: ArrayLike, margin: float = 0.0, resolution: int = 2048, leg: Leg
     X = np.asarray(X, dtype=float)
     flat = X.reshape(-1, 2)
     grid = _hip_grid(leg, resolution)
-    ok = within_limits(ik_hip(flat[:, None, :], grid[None, :], leg=leg), margin, leg)
+    ok = _grid_within_limits(flat, grid, margin, leg)
     first = np.zeros(len(flat), dtype=int)
     last = np.zeros(len(flat), dtype=int)
     for row, mask in enumerate(ok):
