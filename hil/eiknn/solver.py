@@ -345,5 +345,4 @@ class EiknnSolver:
         # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %).
         return _policy_advance(x_prev, y_prev, x, y, ahead, self.preview_active, self._o, self._state, self._policy,
                                self._start, self._hidden, self._band, self.mode == "exact", self._limits,
-                               self._period,
-                               self._v_lim, POLICY_SUBSTEP)  # fmt: skip
+                               self._period, self._v_lim, POLICY_SUBSTEP)  # fmt: skip

@@ -23,7 +23,7 @@ from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
 
-MAP_STEP = 0.01  # m between grid points: the band's edges move by at most ~0.1 rad over it
+MAP_STEP = 0.01  # m between grid points: read within 0.004° of hip_band at the median, 4° where an edge kinks
 MAP_SCAN = 64  # hip angles scanned per grid point (0.8° apart: the narrowest band of the workspace is ~2°)
 _EDGE_STEPS = 20  # halvings of one scan step: the edge to ~1e-8 rad
 
