@@ -100,8 +100,9 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     # shares the host with the checks' own processes (hil ctl, systemctl), and a stale_feedback fault came 9 s after
     # start at host load 7-9
     # energy_comparison off: its child processes (the geometric, DLS and DP energies of the path) compete with the
-    # start-up's warm-up for the guest's two emulated CPUs, about 60 s of each READY (the first and the one after
-    # the watchdog's restart); the comparison itself is tested by the suite and shown by hil demo
+    # start-up's warm-up for the guest's two emulated CPUs (an earlier run's journal: ~66 s between the bus check
+    # and the warm-up), at each READY (the first and the one after the watchdog's restart); the comparison itself
+    # is tested by the suite and shown by hil demo
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
                              stuck_sensor_quanta=0, energy_comparison=False)  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
