@@ -132,7 +132,8 @@ def test_an_arm_refused_because_the_feedback_went_stale_does_not_activate_later(
         states.append(out.state.value)
         commands = []
         if not sent and t > 0.5 and limit - controller.period < core._feedback_age(t) <= limit:
-            commands, _ = [(Command("arm", "late"), "arm")], sent.append(t)
+            commands = [(Command("arm", "late"), "arm")]
+            sent.append(t)
         outcomes.extend(o for _, o in core.boundary(t, commands))
 
     faults = FaultSchedule([make_fault({"kind": "bus_silence", "at_s": 0.5, "until_s": 0.6})])

@@ -3,8 +3,8 @@
 The policy network steers clear of the band's edges only if it can see them (docs/offline.md: on heldout-403-1 it
 drifted 6° towards the knee's limit, which the DP's lattice knows and preview positions alone do not show). The band
 at the preview points is wanted every control cycle; bisecting it there would cost ~100 µs, a lookup in this map
-costs nanoseconds. The map is a fact of the leg, computed once per process (about a second) from the same compiled
-feasibility test the band clamp uses, on a grid over the workspace's bounding box.
+costs nanoseconds. The map is a fact of the leg: :func:`hil.leg.kinematics.hip_band` on a grid over the workspace's
+bounding box, computed once per process (about 1.5 s).
 """
 
 from __future__ import annotations
@@ -17,51 +17,13 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hil.leg.feasibility import band_edge_kernel, feasibility_args, hip_pose_kernel
-from hil.leg.kinematics import foot_position, joint_limits
+from hil.leg.kinematics import foot_position, hip_band, joint_limits
 from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
 
 MAP_STEP = 0.01  # m between grid points: read within 0.004° of hip_band at the median, 4° where an edge kinks
-MAP_SCAN = 64  # hip angles scanned per grid point (0.8° apart: the narrowest band of the workspace is ~2°)
-_EDGE_STEPS = 20  # halvings of one scan step: the edge to ~1e-8 rad
-
-
-@numba.njit(cache=True)
-def hip_band_kernel(x, y, scan, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
-    """The widest feasible θ1 interval at (x, y) on a ``scan``-point grid of the hip's range, its edges bisected;
-    (NaN, NaN) where no hip angle is feasible."""
-    args = (l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi)
-    lo, hi = th_lo[0], th_hi[0]
-    step = (hi - lo) / (scan - 1)
-    best_first, best_last, first = -1, -1, -1
-    for i in range(scan + 1):
-        ok = i < scan and hip_pose_kernel(x, y, lo + i * step, *args)[1]
-        if ok and first < 0:
-            first = i
-        elif not ok and first >= 0:
-            if best_first < 0 or i - 1 - first > best_last - best_first:
-                best_first, best_last = first, i - 1
-            first = -1
-    if best_first < 0:
-        return np.nan, np.nan
-    inside_lo, inside_hi = lo + best_first * step, lo + best_last * step
-    edge_lo = band_edge_kernel(x, y, inside_lo, inside_lo - step, _EDGE_STEPS, 0.0, *args) if best_first > 0 \
-        else inside_lo
-    edge_hi = band_edge_kernel(x, y, inside_hi, inside_hi + step, _EDGE_STEPS, 0.0, *args) if best_last < scan - 1 \
-        else inside_hi
-    return edge_lo, edge_hi
-
-
-@numba.njit(cache=True, nogil=True)  # built off the cycle (a solver's construction); the cycle need not wait
-def _fill(xs, ys, scan, l1, l2, l3, a, b, kappa, sigma, s_lo, s_hi, th_lo, th_hi):
-    out = np.empty((2, xs.shape[0], ys.shape[0]))
-    for i in range(xs.shape[0]):
-        for j in range(ys.shape[0]):
-            out[0, i, j], out[1, i, j] = hip_band_kernel(xs[i], ys[j], scan, l1, l2, l3, a, b, kappa, sigma, s_lo,
-                                                         s_hi, th_lo, th_hi)  # fmt: skip
-    return out
+MAP_SCAN = 64  # hip_band's scan per grid point (0.8° apart: the narrowest band of the workspace is ~2°)
 
 
 @numba.njit(cache=True)
@@ -118,5 +80,5 @@ def band_map(leg: Leg = LEG) -> BandMap:
     box_lo, box_hi = _workspace_box(leg)
     xs = box_lo[0] + MAP_STEP * np.arange(math.ceil((box_hi[0] - box_lo[0]) / MAP_STEP) + 1)
     ys = box_lo[1] + MAP_STEP * np.arange(math.ceil((box_hi[1] - box_lo[1]) / MAP_STEP) + 1)
-    out = _fill(xs, ys, MAP_SCAN, *feasibility_args(0.0, leg))
-    return BandMap(lo=out[0], hi=out[1], x0=float(xs[0]), y0=float(ys[0]), step=MAP_STEP)
+    lo, hi = hip_band(np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1), resolution=MAP_SCAN, leg=leg)
+    return BandMap(lo=lo, hi=hi, x0=float(xs[0]), y0=float(ys[0]), step=MAP_STEP)
