@@ -202,3 +202,15 @@ def test_hil_run_says_a_bus_it_cannot_open_before_the_warm_up(caplog: pytest.Log
         assert cli_main(["run", "--interface", "socketcan", "--channel", "vcan9", "--seconds", "1"]) == 2
     assert "interface vcan9:" in capsys.readouterr().err
     assert not [r for r in caplog.records if "numba kernels ready" in r.getMessage()]
+
+
+def test_hil_run_opens_the_bus_before_it_imports_the_service_stack() -> None:
+    """What `hil run` needs up to its bus check (the command, its configuration, python-can) imports neither the
+    compiler nor the filter nor the model (Zenoh, light, comes with the telemetry settings): in the VM guest those
+    imports are most of a minute, and the rig scenario's broken run waited that long for its one line. A fresh
+    interpreter, as the command starts."""
+    heavy = ("numba", "filterpy", "scipy", "torch", "hil.service.controller")
+    probe = ("import sys, hil.cli, hil.service.run; "
+             f"print(','.join(m for m in {heavy!r} if m in sys.modules))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "", f"imported before the bus check: {out.stdout.strip()}"

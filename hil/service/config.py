@@ -21,12 +21,11 @@ from typing import Any
 import can
 
 from hil.leg.params import LEG
-from hil.service.estimator import EstimatorSettings
 from hil.service.lifecycle import LifecycleSettings
 from hil.service.mcap_log import LogSettings
 from hil.service.realtime import RealtimeSettings
-from hil.service.servo import ServoGains
 from hil.service.telemetry import TelemetrySettings
+from hil.service.tuning import EstimatorSettings, ServoGains
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 

@@ -42,32 +42,10 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from hil.leg.params import LEG
 from hil.service import estimator_kernels as kernels
+from hil.service.tuning import EstimatorSettings
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class EstimatorSettings:
-    """Tuning of one HDU filter. Units: m, m/s, m/s², s."""
-
-    quantum: float = 1.25e-6  # displacement LSB; the lead passes the CAN database's scale (one source)
-    noise_sigma: float = 2.0e-6  # sensor noise on top of quantisation
-    accel_sigma: float = LEG.limits.a_max  # process noise: expected acceleration
-    gate: float = 25.0  # NIS threshold (5 σ): false rejections ~6e-7 per sample
-    reinit_after: int = 5  # consecutive rejections that mean "a real jump"
-    max_age_s: float = 0.005  # older accepted measurement -> stale
-    v_sigma0: float = LEG.limits.v_max  # initial velocity uncertainty
-    # "counter": each displacement frame at its sampling time, from its counter and the sender's learnt schedule
-    # (hil.service.frame_clock; by arrival until that is learnt or when the sender keeps no schedule); "arrival":
-    # always by arrival
-    timing: str = "counter"
-
-    @property
-    def measurement_variance(self) -> float:
-        """R = q²/12 + σ_n²: uniform quantisation error plus white sensor noise."""
-        return self.quantum**2 / 12.0 + self.noise_sigma**2
 
 
 @dataclass(frozen=True)

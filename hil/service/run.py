@@ -9,21 +9,16 @@ import logging
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 
 from hil.bus import BusOpenError, open_bus
 from hil.cli import UsageError
-from hil.eiknn import ModelFileError
-from hil.service.closed_loop import build_controller
 from hil.service.config import ConfigError, load_config
-from hil.service.control.paths import check_commanded
-from hil.service.controller import Controller
-from hil.service.mcap_log import LogSetupError, McapLogger
-from hil.service.runner import Service
-from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
-from hil.trajectory import TrajectoryError
-from hil.warmup import CompileWatch, warm_up
+
+if TYPE_CHECKING:
+    from hil.service.controller import Controller
 
 log = logging.getLogger("hil.service")
 
@@ -43,6 +38,9 @@ def check_reachable(controller: Controller) -> None:
     its limits (the cycle would start and fault, output_invalid, there) or HDU speeds and accelerations beyond the
     limits at the control rate (a following-error fault). The same check as ``hil ctl load``, with the cycle's
     solver and the preview it gives it."""
+    from hil.service.control.paths import check_commanded
+    from hil.trajectory import TrajectoryError
+
     try:
         check_commanded(controller.trajectory, controller.solver, controller.leg)
     except TrajectoryError as exc:
@@ -76,6 +74,16 @@ def main(args: argparse.Namespace) -> int:
     # energy comparison's child process) and the warm-up: a second here, minutes in the VM guest; closed again:
     # frames must not queue up in the socket while the kernels load
     bus_open().shutdown()
+    # the service's stack (numba, filterpy, the model, Zenoh) only now: its imports are the start's longest part
+    # (40 s of the VM guest's 63, docs/rig.md), and none of it is needed to say that the bus is wrong
+    from hil.eiknn import ModelFileError
+    from hil.service.closed_loop import build_controller
+    from hil.service.mcap_log import LogSetupError, McapLogger
+    from hil.service.runner import Service
+    from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
+    from hil.trajectory import TrajectoryError
+    from hil.warmup import CompileWatch, warm_up
+
     try:
         controller = build_controller(config)
     except (ModelFileError, TrajectoryError, ValueError) as exc:

@@ -39,21 +39,9 @@ from numpy.typing import NDArray
 from hil.leg.params import LEG, Hdu, Leg, Limits, Oil
 from hil.leg.valve import flow_gain, valve_command_for_flow
 from hil.service.cycle_kernels import servo_kernel
+from hil.service.tuning import ServoGains
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class ServoGains:
-    """Gains of the servo law (same for the three HDUs). See the module docstring for the defaults."""
-
-    kp: float = 8.0  # 1/s position error → velocity demand
-    kv: float = 0.0  # velocity error gain (dimensionless)
-    ki: float = 100.0  # 1/s² integral of position error
-    ff: float = 1.0  # velocity feed-forward weight
-    dp_floor: float = 5.0e5  # Pa smallest drop the valve inversion divides by
-    i_max: float = 0.01  # m/s largest integrator contribution (anti-windup clamp)
-    position_margin: float = 0.5e-3  # m kept clear of each stroke end
 
 
 @dataclass(frozen=True)
