@@ -18,6 +18,8 @@ from hil.leg import kinematics
 from hil.leg.params import DEG, LEG
 from hil.trajectory import JointTrajectory, table8_line, table8_lines
 
+# untimed, yet run by the timed worker: it balances the two workers' shares (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def s1t1():

@@ -2,6 +2,8 @@ import pytest
 
 from hil.codec.crc import crc8_sae_j1850, frame_crc
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def bitwise_crc8(data: bytes) -> int:
     # Reference written from the definition (shift register, one bit at a time), independent of the table.

@@ -8,6 +8,8 @@ from hil.codec import CODEC, FrameCodec, FrameEncodeError, RejectedFrameError, R
 from hil.codec.crc import frame_crc
 from hil.codec.layout import SignalLayout
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 SLOW = FrameCodec(CODEC.database, fast=False)
 FRAME_IDS = sorted(CODEC.layouts)
 

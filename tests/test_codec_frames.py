@@ -8,6 +8,8 @@ import pytest
 from hil.codec import CODEC, DBC_PATH, FRAME_TYPES, FrameCodec, FrameEncodeError, ValveCommand
 from hil.codec.layout import MessageLayout, SignalLayout
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 CODECS = {"fast": CODEC, "cantools": FrameCodec(CODEC.database, fast=False)}
 
 

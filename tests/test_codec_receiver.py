@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +22,8 @@ from hil.codec import (
     ValveCommand,
 )
 from hil.codec.crc import frame_crc
+
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 
 DT = 0.001
 DISPLACEMENT = HduDisplacement(dx=(0.0, 0.035, 0.07), sensor_fault=(False, False, False), valves_active=True, counter=0)

@@ -12,6 +12,8 @@ from hil.service.mcap_log import LogSettings
 from hil.service.servo import ServoGains
 from hil.service.telemetry import TelemetrySettings
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "service.toml"

@@ -21,6 +21,8 @@ from hil.service.control.paths import check_commanded, loaded_source
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import TrajectoryError
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 REPO = Path(__file__).resolve().parents[1]
 RATE = 200.0
 F_CSV = "t,x,y\n0,0.10,-0.65\n1.5,0.16,-0.65\n"

@@ -16,6 +16,8 @@ from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config
 from hil.service.servo import LegServo, ServoGains, Setpoint, limit_setpoint, servo_law
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 RNG = np.random.default_rng(7)
 
 

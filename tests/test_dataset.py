@@ -24,6 +24,8 @@ from hil.offline.dataset import (
 from hil.trajectory import quintic_line, table8_line
 from hil.trajectory.csvfile import write_trajectory_csv
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 FAST = LatticeSettings(n_theta=256)
 
 

@@ -14,6 +14,8 @@ from hil.energy.losses import StagePower, trajectory_energy
 from hil.leg.params import DEG, LEG
 from hil.trajectory import quintic_line, quintic_path, table8_line
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 S1T1 = table8_line("S1T1")  # (0, −0.6) → (0.4, −0.7), 2 s quintic: the §5.6 example
 
 

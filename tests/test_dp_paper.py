@@ -11,6 +11,8 @@ from hil.energy.losses import trajectory_energy
 from hil.leg.params import LEG
 from hil.trajectory import table8_line
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 @pytest.mark.slow
 def test_paper_form_on_the_example_line():

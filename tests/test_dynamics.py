@@ -20,6 +20,8 @@ from hil.leg.dynamics import (
 from hil.leg.kinematics import foot_position, sample_joint_box
 from hil.leg.params import DEG, GRAVITY, LEG
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 TEST_POSE = np.array([-30.0, -90.0, 45.0]) * DEG
 GC_START = np.array([-21.07, -133.49, 64.56]) * DEG  # geometric method at (0, −0.6)
 

@@ -11,6 +11,8 @@ from hil.eiknn.train import TrainSettings, train
 from hil.leg.kinematics import foot_position, hip_band, ik_hip, sample_workspace, within_limits
 from hil.leg.params import LEG
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def synthetic() -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,8 @@ from hil.leg.kinematics import foot_position, ik_hip, within_limits
 from hil.offline.dataset import load_dataset
 from hil.trajectory import random_set, table8_line
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 NET = load_paper_model()  # the field is of the paper's 4-input network
 LINES = [table8_line("S1T2"), table8_line("S2T3")]
 

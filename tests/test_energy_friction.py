@@ -14,6 +14,8 @@ from hil.energy.friction import (
 )
 from hil.leg.params import LUGRE_PLAUSIBLE, LUGRE_PRINTED
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def test_steady_state_friction_plausible_set() -> None:
     f = LUGRE_PLAUSIBLE

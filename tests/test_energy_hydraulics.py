@@ -12,6 +12,8 @@ from hil.energy.hydraulics import (
 )
 from hil.leg.params import LEG, Oil, Pipe
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def test_one_hdu_at_20_mm_per_s_matches_reference() -> None:
     paths = flow_paths(0.02)

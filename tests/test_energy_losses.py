@@ -6,6 +6,8 @@ import pytest
 from hil.energy.losses import StagePower, model_p_power, model_s_power
 from hil.leg.params import LUGRE_PLAUSIBLE, LUGRE_PRINTED
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def test_model_p_reference_values() -> None:
     p = model_p_power(0.02, friction=LUGRE_PLAUSIBLE)

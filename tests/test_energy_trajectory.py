@@ -11,6 +11,8 @@ from hil.leg.kinematics import foot_position, within_limits
 from hil.leg.params import GRAVITY, LEG, LUGRE_PLAUSIBLE, LUGRE_PRINTED
 from hil.trajectory.quintic import quintic_line
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def example_line() -> tuple[np.ndarray, np.ndarray]:
     """(0, −0.6) → (0.4, −0.7) in 2 s, quintic rest-to-rest timing, 1 ms grid (docs/model.md §5.6)."""

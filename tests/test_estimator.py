@@ -11,6 +11,8 @@ from scipy.linalg import solve_discrete_are
 
 from hil.service.estimator import ArrivalJitter, EstimatorSettings, HduEstimator, LegEstimator, fill_process_noise
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 DT = 1e-3
 SETTINGS = EstimatorSettings()
 

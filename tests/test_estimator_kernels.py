@@ -11,6 +11,8 @@ import pytest
 
 from hil.service.estimator import EstimatorSettings, HduEstimator, LegEstimator
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 SETTINGS = EstimatorSettings(max_age_s=0.02)
 
 

@@ -16,6 +16,8 @@ from hil.offline.evaluate import METHODS, EvaluateSettings, evaluate
 from hil.trajectory import random_set, table8_line, write_trajectory_csv
 from hil.trajectory.table8 import TABLE8_LINES
 
+# untimed, yet run by the timed worker: it balances the two workers' shares (tests/conftest.py)
+
 COARSE = EvaluateSettings(n_theta=512)
 # The shipped model does not meet these acceptance bounds yet (figures in docs/offline.md). The bounds stay as the
 # brief sets them; strict, so a model that meets them turns the marks into failures to be removed.

@@ -27,6 +27,8 @@ from hil.codec import (
 )
 from hil.leg.drive import joint_angle
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 PERIOD = 1e-3
 CMD_ID = CODEC.layout(ValveCommand).frame_id
 

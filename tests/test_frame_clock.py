@@ -7,6 +7,8 @@ import pytest
 
 from hil.service.frame_clock import ClockSettings, SenderClock
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 MODULUS = 16
 
 

@@ -7,6 +7,8 @@ from hil.leg import drive
 from hil.leg import kinematics as kin
 from hil.leg.params import DEG, LEG
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 POSE = np.array([-30.0, -90.0, 45.0]) * DEG
 
 

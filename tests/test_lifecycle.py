@@ -6,6 +6,8 @@ import pytest
 
 from hil.service.lifecycle import FaultReason, Lifecycle, LifecycleSettings, Observations, State
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 PERIOD = 1e-3
 
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "model.md"
 # "docs/model.md §3.2" (the shared spec's numbering, which docs/model.md keeps) or "docs/model.md §3.2"

@@ -20,6 +20,8 @@ from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import Config, ConfigError, parse_config
 from hil.service.controller import STUCK_FRAMES, CycleOutput
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 RATE_HZ = 100.0
 FIRMWARE = FirmwareConfig(command_timeout=5 / RATE_HZ)  # a few periods, as the 1 kHz default is
 LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=False)

@@ -23,6 +23,8 @@ from hil.service.path_energy import (
 from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, swing_gait
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 @pytest.mark.parametrize("loop", [False, True])
 @pytest.mark.parametrize("period", [1e-3, 0.005, 0.003])  # 3 ms does not divide the 2 s line

@@ -24,6 +24,8 @@ from hil.service.path_energy import sample_times, service_path
 from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, swing_gait
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 S1T1 = quintic_line((0.0, -0.6), (0.4, -0.7), 2.0)
 DP_S1T1_J = 7.898  # model P of the lattice DP (N_θ 1024, free start) on this line, docs/model.md §5.6
 

@@ -24,6 +24,8 @@ from hil.leg.drive import hdu_displacement, joint_angle
 from hil.leg.params import LEG, LuGre
 from hil.leg.valve import no_load_speeds
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 # The valve-only bench: no viscous damping, friction or leakage, so docs/model.md's +0.408 / −0.326 m/s apply.
 NO_LOSS = replace(LEG, hdu=replace(LEG.hdu, B_p=0.0, C_ip=0.0), friction=LuGre(0.0103, 0.0, 0.0, 0.0, 0.0, 0.0))
 MID = LEG.limits.L0 + 0.035

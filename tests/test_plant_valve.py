@@ -17,6 +17,8 @@ from hil.leg.valve import (
     valve_flows,
 )
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 H = LEG.hdu
 
 

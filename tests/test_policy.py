@@ -23,6 +23,8 @@ from hil.leg.band_map import band_map
 from hil.offline.policy_dagger import DaggerSettings, preview_offsets, solve_policies, train_policy
 from hil.trajectory import quintic_line, random_set
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 SMALL = LatticeSettings(n_theta=256)
 
 

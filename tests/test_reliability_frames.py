@@ -16,6 +16,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -33,6 +34,8 @@ from hil.codec import (
 )
 from hil.service.closed_loop import build_controller
 from hil.service.config import Config
+
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 
 N_FRAMES = 120_000
 FEEDBACK = (HduDisplacement, CapPressures, RodPressures, FirmwareStatus)

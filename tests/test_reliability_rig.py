@@ -25,6 +25,8 @@ from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=True)
 CONFIG = replace(Config(), trajectory=LINE)
 T = CONFIG.control.period

@@ -109,6 +109,7 @@ def block(condition: str, endpoints: dict[str, str]) -> tuple[list[float], int]:
                 f"at 1 kHz (p99 needs {MIN_CYCLES})")
 
 
+@pytest.mark.quiet  # p99 ratios: the machine to itself (tests/conftest.py)
 def test_absent_slow_or_unreachable_subscribers_leave_the_cycle_p99_unchanged(subscribers: dict[str, str]) -> None:
     conditions = ("reference", "absent", "reference again", "slow", "unreachable")
     rounds: list[dict[str, float]] = []

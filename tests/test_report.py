@@ -14,6 +14,8 @@ from hil.service import schemas
 from hil.service.mcap_log import LogSettings, McapLogger, is_finished
 from hil.service.report import load, summarise
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 MS = 1_000_000
 CYCLES = 2000
 

@@ -30,6 +30,8 @@ from hil.service.control.paths import loaded_source
 from hil.service.mcap_log import LogSettings, McapLogger
 from hil.service.schemas import encode
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "ops"))
 import rig_check  # noqa: E402

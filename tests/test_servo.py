@@ -20,6 +20,8 @@ from hil.service.servo import (
     servo_law,
 )
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 HDU = LEG.hdu
 OK = np.ones(3, dtype=bool)
 ZERO = np.zeros(3)

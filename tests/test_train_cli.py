@@ -14,6 +14,8 @@ from hil.offline.dataset import generate_labels, save_dataset
 from hil.offline.train_cli import hidden_sizes
 from hil.trajectory import table8_line
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def labels(tmp_path_factory):

@@ -21,6 +21,8 @@ from hil.trajectory.joint import JointTrajectory
 from hil.trajectory.quintic import QUINTIC_PEAK_CURVATURE, QUINTIC_PEAK_RATE, quintic_scaling
 from hil.trajectory.reference import band_reference, foot_speed_bound
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 
 def test_quintic_scaling_is_rest_to_rest_with_known_peaks() -> None:
     tau = np.linspace(0.0, 1.0, 100001)

@@ -15,6 +15,8 @@ from hil.trajectory import (
     write_trajectory_csv,
 )
 
+pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
+
 GOOD = "t,x,y\n0.0,0.0,-0.7\n0.5,0.05,-0.7\n1.0,0.1,-0.7\n"
 
 

@@ -1,0 +1,97 @@
+"""The suite on two cores: the tests timed by the wall clock and the tests that only compute run side by side.
+
+pytest-xdist runs two workers (pyproject's addopts: ``-n 2 --dist loadgroup``), and every test is in one of two
+groups, each run by one worker in file order:
+
+- ``timed`` (the default): real-time loops, processes that talk over buses and Zenoh, figures of wall time. They run
+  one at a time at normal priority, as the whole suite did before.
+- ``compute``: the files marked ``pytestmark = pytest.mark.compute`` (lockstep runs, offline tools, codec, model:
+  nothing in them depends on when it runs). Their worker runs at idle priority (SCHED_IDLE, in its own session and
+  so its own autogroup, which is set to nice 19 where the kernel has autogroups): it takes the second core while
+  the timed tests leave it idle and gives it back at once when they want it.
+
+Not every untimed file is marked: the timed worker also runs a few (test_evaluate, test_baselines), so that the
+two workers finish together.
+
+A test marked ``quiet`` (a comparison of p99 cycle times) runs at the end of the timed group and only once the
+compute worker has finished: an idle-priority neighbour still shares the caches and the memory bus, and that
+comparison is noisy enough alone (it skips when two identical conditions differ by more than 5 %; 13-32 % in some
+runs here, with and without a neighbour). Without xdist (``-n 0`` or ``-p no:xdist``) every test runs in
+one process in file order, as before. On the 2-core build machine the suite took 408 s in one process and 268 s
+on the two workers (README, "Setup").
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections.abc import Generator
+from pathlib import Path
+
+import pytest
+
+COMPUTE, TIMED = "compute", "timed"
+QUIET_WAIT_S = 900.0  # longest wait of a quiet test for the compute worker (it takes ~5 min on 2 cores)
+_DONE = "compute-worker-done"
+
+_state: dict[str, object] = {"compute_tests": 0, "yielded": False, "run_dir": None}
+
+
+def _worker(config: pytest.Config) -> bool:
+    return hasattr(config, "workerinput")
+
+
+def _is_compute(item: pytest.Item) -> bool:
+    return item.get_closest_marker("compute") is not None
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook reads the groups
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: item.get_closest_marker("quiet") is not None)  # stable: file order otherwise
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(COMPUTE if _is_compute(item) else TIMED))
+    _state["compute_tests"] = sum(map(_is_compute, items))
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if _worker(config):  # xdist gives each worker the folder <the run's temporary folder>/popen-gwN
+        _state["run_dir"] = Path(config.getoption("basetemp")).parent
+
+
+def _yield_the_cpu() -> None:
+    """This worker (and every process it starts) runs only when the timed worker leaves a core idle."""
+    with contextlib.suppress(OSError):
+        os.setsid()  # a session of its own: an autogroup of its own, where the kernel groups by session
+    with contextlib.suppress(OSError):
+        Path("/proc/self/autogroup").write_text("19")  # that group's weight against the timed worker's
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if _worker(item.config) and _is_compute(item) and not _state["yielded"]:
+        _yield_the_cpu()
+        _state["yielded"] = True
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)  # outside pytest-timeout's timer: the wait is not the test's time
+def pytest_runtest_protocol(item: pytest.Item) -> Generator[None, None, None]:
+    if item.get_closest_marker("quiet") and _worker(item.config) and _state["compute_tests"]:
+        _wait_for_the_compute_worker(item)
+    yield
+
+
+def _wait_for_the_compute_worker(item: pytest.Item) -> None:
+    run_dir = _state["run_dir"]
+    assert isinstance(run_dir, Path)
+    done = run_dir / _DONE
+    deadline = time.monotonic() + QUIET_WAIT_S
+    while not done.exists() and time.monotonic() < deadline:
+        time.sleep(0.5)  # polling a file another process writes; no event to wait on across workers
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    run_dir = _state["run_dir"]
+    if _state["yielded"] and isinstance(run_dir, Path):
+        (run_dir / _DONE).write_text(str(os.getpid()))
