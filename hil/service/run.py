@@ -74,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
     # energy comparison's child process) and the warm-up: a second here, minutes in the VM guest; closed again:
     # frames must not queue up in the socket while the kernels load
     bus_open().shutdown()
-    # the service's stack (numba, filterpy, the model, Zenoh) only now: its imports are the start's longest part
+    # the service's stack (numba, filterpy, the model, MCAP) only now: its imports are the start's longest part
     # (40 s of the VM guest's 63, docs/rig.md), and none of it is needed to say that the bus is wrong
     from hil.eiknn import ModelFileError
     from hil.service.closed_loop import build_controller

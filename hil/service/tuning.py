@@ -37,7 +37,7 @@ class EstimatorSettings:
 
 @dataclass(frozen=True)
 class ServoGains:
-    """Gains of the servo law (same for the three HDUs). See the module docstring for the defaults."""
+    """Gains of the servo law (same for the three HDUs); :mod:`hil.service.servo` gives the reasons for the defaults."""
 
     kp: float = 8.0  # 1/s position error → velocity demand
     kv: float = 0.0  # velocity error gain (dimensionless)
