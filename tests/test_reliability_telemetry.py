@@ -3,12 +3,16 @@
 The service runs in real time (1 kHz, virtual bus) with its Zenoh publisher in four conditions: a subscriber that
 keeps up (the reference), no subscriber at all, a subscriber whose callback is slow (another process, 50 ms per
 sample), and a configured peer that is unreachable (a closed port). The conditions are measured in interleaved
-blocks (one round = one block of each condition), so load changes on the machine hit all of them alike. The figure
-is, per round, the ratio of each condition's p99 compute time (drain + step + send + publish) to the reference's
-in the same round; its median over the rounds must stay within 10 % (the median, because on a shared 2-core CI
-machine a burst of foreign load can land on any single block and move its p99 by a factor of 3). A second
-reference block per round (an A/A comparison) measures the noise floor: when the machine is so loaded that two
-identical conditions differ by more than 5 %, a 10 % bound cannot be resolved and the test skips, saying so.
+blocks (one round = one block of each condition, the order rotated from round to round so that no condition always
+comes first: without it the reference, first in every round, read up to 30 % slower than its repeat), so load
+changes on the machine hit all of them alike. The figure is, per round, the ratio of each condition's p99 compute
+time (drain + step + send + publish) to the reference's in the same round; its median over the rounds (the median,
+because a burst of foreign load can land on any single block and move its p99 by a factor of 3) must stay within
+10 % plus the noise floor. A second reference block per round (an A/A comparison) measures that floor: two identical
+conditions differed by 1-29 % here even on an idle machine (a p99 of ~750 cycles rests on ~8 of them), so the bound
+is 1.10 plus that difference, and the test skips only when the difference passes 25 % (nothing useful can be
+resolved then). The conditions measured 0.55-0.8 of the reference (a subscriber that keeps up costs the publisher
+most); a publisher that blocked the cycle would read several times it.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ ROUNDS = 7
 BLOCK_S = 0.8  # s at 1 kHz: ~750 cycles, so a p99 rests on ~8 samples rather than ~2
 MIN_CYCLES = 500  # per condition and round, after the start-up transient: a p99 of fewer says little
 MAX_BLOCKS = 4
+MAX_NOISE = 0.25  # A/A difference of the median p99 ratio beyond which the test skips
 
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, time, zenoh
@@ -114,9 +119,9 @@ def test_absent_slow_or_unreachable_subscribers_leave_the_cycle_p99_unchanged(su
     conditions = ("reference", "absent", "reference again", "slow", "unreachable")
     rounds: list[dict[str, float]] = []
     published: dict[str, int] = dict.fromkeys(conditions, 0)
-    for _ in range(ROUNDS):
+    for r in range(ROUNDS):
         p99 = {}
-        for condition in conditions:
+        for condition in conditions[r % len(conditions) :] + conditions[: r % len(conditions)]:
             times, n = block(condition, subscribers)
             p99[condition] = float(np.percentile(times, 99))
             published[condition] += n
@@ -127,8 +132,8 @@ def test_absent_slow_or_unreachable_subscribers_leave_the_cycle_p99_unchanged(su
           "median ratio:", {c: round(v, 3) for c, v in ratios.items()})  # fmt: skip
     assert all(published[c] > 0 for c in conditions)  # the publisher really ran in every condition
     noise = abs(ratios["reference again"] - 1.0)
-    if noise > 0.05:
-        pytest.skip(f"machine too loaded to resolve 10 %: two identical reference conditions differ by "
+    if noise > MAX_NOISE:
+        pytest.skip(f"machine too loaded to resolve anything: two identical reference conditions differ by "
                     f"{100 * noise:.0f} % (median p99 ratio {ratios['reference again']:.3f})")
     for condition in ("absent", "slow", "unreachable"):
-        assert ratios[condition] <= 1.10, (condition, ratios)
+        assert ratios[condition] <= 1.10 + noise, (condition, ratios)
