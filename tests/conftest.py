@@ -49,6 +49,8 @@ def _is_compute(item: pytest.Item) -> bool:
 @pytest.hookimpl(tryfirst=True)  # before xdist's own hook reads the groups
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     items.sort(key=lambda item: item.get_closest_marker("quiet") is not None)  # stable: file order otherwise
+    if not config.pluginmanager.hasplugin("xdist"):  # -p no:xdist: one process, no groups
+        return
     for item in items:
         item.add_marker(pytest.mark.xdist_group(COMPUTE if _is_compute(item) else TIMED))
     _state["compute_tests"] = sum(map(_is_compute, items))
@@ -77,12 +79,13 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)  # outside pytest-timeout's timer: the wait is not the test's time
 def pytest_runtest_protocol(item: pytest.Item) -> Generator[None, None, None]:
-    if item.get_closest_marker("quiet") and _worker(item.config) and _state["compute_tests"]:
-        _wait_for_the_compute_worker(item)
+    # (with one worker, -n 1, the quiet test's own worker ran the compute tests before it: nothing to wait for)
+    if item.get_closest_marker("quiet") and _worker(item.config) and _state["compute_tests"] and not _state["yielded"]:
+        _wait_for_the_compute_worker()
     yield
 
 
-def _wait_for_the_compute_worker(item: pytest.Item) -> None:
+def _wait_for_the_compute_worker() -> None:
     run_dir = _state["run_dir"]
     assert isinstance(run_dir, Path)
     done = run_dir / _DONE
