@@ -27,6 +27,7 @@ import contextlib
 import os
 import time
 from collections.abc import Generator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -35,7 +36,17 @@ COMPUTE, TIMED = "compute", "timed"
 QUIET_WAIT_S = 900.0  # longest wait of a quiet test for the compute worker (it takes ~5 min on 2 cores)
 _DONE = "compute-worker-done"
 
-_state: dict[str, object] = {"compute_tests": 0, "yielded": False, "run_dir": None}
+
+@dataclass
+class _Worker:
+    """What this process knows of the run (each xdist worker has its own)."""
+
+    has_compute_tests: bool = False  # the run has compute tests (every worker collects the whole run)
+    yielded: bool = False  # this worker runs them, at idle priority
+    run_dir: Path | None = None  # the folder the run's workers share (None outside xdist)
+
+
+_this = _Worker()
 
 
 def _worker(config: pytest.Config) -> bool:
@@ -53,12 +64,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         return
     for item in items:
         item.add_marker(pytest.mark.xdist_group(COMPUTE if _is_compute(item) else TIMED))
-    _state["compute_tests"] = sum(map(_is_compute, items))
+    _this.has_compute_tests = any(map(_is_compute, items))
 
 
 def pytest_configure(config: pytest.Config) -> None:
     if _worker(config):  # xdist gives each worker the folder <the run's temporary folder>/popen-gwN
-        _state["run_dir"] = Path(config.getoption("basetemp")).parent
+        _this.run_dir = Path(config.getoption("basetemp")).parent
 
 
 def _yield_the_cpu() -> None:
@@ -72,22 +83,20 @@ def _yield_the_cpu() -> None:
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
-    if _worker(item.config) and _is_compute(item) and not _state["yielded"]:
+    if _worker(item.config) and _is_compute(item) and not _this.yielded:
         _yield_the_cpu()
-        _state["yielded"] = True
+        _this.yielded = True
 
 
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)  # outside pytest-timeout's timer: the wait is not the test's time
 def pytest_runtest_protocol(item: pytest.Item) -> Generator[None, None, None]:
     # (with one worker, -n 1, the quiet test's own worker ran the compute tests before it: nothing to wait for)
-    if item.get_closest_marker("quiet") and _worker(item.config) and _state["compute_tests"] and not _state["yielded"]:
-        _wait_for_the_compute_worker()
+    if item.get_closest_marker("quiet") and _this.run_dir is not None and _this.has_compute_tests and not _this.yielded:
+        _wait_for_the_compute_worker(_this.run_dir)
     yield
 
 
-def _wait_for_the_compute_worker() -> None:
-    run_dir = _state["run_dir"]
-    assert isinstance(run_dir, Path)
+def _wait_for_the_compute_worker(run_dir: Path) -> None:
     done = run_dir / _DONE
     deadline = time.monotonic() + QUIET_WAIT_S
     while not done.exists() and time.monotonic() < deadline:
@@ -95,6 +104,5 @@ def _wait_for_the_compute_worker() -> None:
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
-    run_dir = _state["run_dir"]
-    if _state["yielded"] and isinstance(run_dir, Path):
-        (run_dir / _DONE).write_text(str(os.getpid()))
+    if _this.yielded and _this.run_dir is not None:
+        (_this.run_dir / _DONE).write_text(str(os.getpid()))
