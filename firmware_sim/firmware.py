@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import can
@@ -45,6 +46,10 @@ from hil.codec import (
 
 BOOT_TIME = 0.5  # s with Booting = 1 after a (re)start (DBC comment of FW_STATUS.Booting)
 TRUTH_PERIOD = 1e-3  # s, default: the rig never integrates longer than this between truth samples
+# Feedback samples the firmware holds for sending (a CAN controller's transmit FIFO with the firmware's ring in front
+# of it): a loop that stalls for fewer periods sends every slot's sample afterwards, in a burst, each with the next
+# counter value; a longer stall loses the oldest, and the counter then says fewer periods than passed (a slip).
+TX_FIFO_SAMPLES = 16
 
 
 @dataclass(frozen=True)
@@ -136,7 +141,8 @@ class Rig:
         self.timed_out_at: float | None = None  # rig time of the last command timeout
         self._next_feedback = t  # the sensor timer's next sampling slot: boot time + slot index · frame period
         self._slot = 0
-        self._sampled: tuple[PlantState, float] | None = None  # the newest sample not yet sent, with its slot
+        # samples taken at their slots and not yet sent, oldest first
+        self._sampled: deque[tuple[PlantState, float]] = deque(maxlen=TX_FIFO_SAMPLES)
         self._next_status = t
         self._set_valves(t)
 
@@ -191,12 +197,13 @@ class Rig:
 
     def _sample_due(self) -> None:
         """The sensor timer: sample the plant at each feedback slot it reaches (to within a plant step), whether or
-        not the loop sending the frames keeps up, so a frame's values are those of its slot. A sample still unsent
-        when the next one is taken is replaced; the counter counts frames sent (the DBC's rule), so after a stall
-        the next frame's counter says one period where several passed: the receiver's clock sees a slip."""
+        not the loop sending the frames keeps up, so a frame's values are those of its slot. Samples wait in the
+        transmit FIFO until the loop sends them (a stall of the loop is a burst of old samples afterwards, as from a
+        firmware whose sensor timer runs on while its CAN transmit waits); the counter counts frames sent (the DBC's
+        rule), so only a stall longer than the FIFO makes the counter say fewer periods than passed (a slip)."""
         if self.plant.steps < self._slot_steps():
             return
-        self._sampled = (self.plant.state(), self._next_feedback)
+        self._sampled.append((self.plant.state(), self._next_feedback))
         self._slot += 1
         self._next_feedback = self.boot_time + self._slot * self.frame_period
 
@@ -244,12 +251,11 @@ class Rig:
 
     # -- frames out --------------------------------------------------------------------------------------------
     def frames_due(self, t: float) -> list[can.Message]:
-        """The newest feedback sample (taken at its slot by :meth:`step_until`) and the status due by t (the plant
-        must have been stepped to t). After a stall one frame goes out, the newest, not a burst of old samples."""
+        """The feedback samples taken at their slots by :meth:`step_until` and not yet sent, oldest first, and the
+        status due by t (the plant must have been stepped to t)."""
         self._sample_due()  # a slot at the current time (the boot's first)
-        if self._sampled is not None:
-            self._queue_feedback(*self._sampled)
-            self._sampled = None
+        while self._sampled:
+            self._queue_feedback(*self._sampled.popleft())
         if t >= self._next_status - 1e-12:
             self._queue(self._status_frame(t), t)
             self._next_status = _next_tick(self._next_status, t, self._status_period)

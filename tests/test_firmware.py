@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
-from firmware_sim.firmware import FirmwareConfig, Rig
+from firmware_sim.firmware import TX_FIFO_SAMPLES, FirmwareConfig, Rig
 from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import HOME
 from hil.codec import (
@@ -114,12 +114,36 @@ def test_feedback_carries_noise_and_quantisation(buses: tuple[can.BusABC, can.Bu
     ctl.read(PERIOD)
     true = rig.plant.state()
     assert np.all(np.abs(np.array(ctl.x) - true.x) <= 5e-5 + 1e-9)  # 0.1 mm quantisation
-    p1 = next(f for f in ctl.frames if isinstance(f, CapPressures)).p1
+    p1 = [f for f in ctl.frames if isinstance(f, CapPressures)][-1].p1  # the sample at PERIOD (the boot's came first)
     np.testing.assert_allclose(p1, true.p1, atol=125.0 + 1e-6)  # the frame's own 250 Pa resolution
     noisy, ctl2 = _rig(noise_x=1e-4, seed=3), Controller(ctl_bus)
     LockstepRig(noisy, rig_bus).advance(PERIOD)
     ctl2.read(PERIOD)
     assert np.max(np.abs(np.array(ctl2.x) - true.x)) > 1e-5
+
+
+def test_a_stalled_loop_sends_every_slot_afterwards_with_consecutive_counters() -> None:
+    """The sensor timer runs on while the loop that sends is stalled: afterwards every slot's sample goes out, oldest
+    first, each with the next counter, so the receiver's clock sees a burst of old samples (as
+    from a relay's hold), not a slip; a stall longer than the transmit FIFO loses the oldest samples."""
+    def displacements(rig: Rig, t: float) -> list[tuple[int, tuple[float, ...]]]:
+        rx = [CODEC.decode(m.arbitration_id, bytes(m.data)) for m in rig.frames_due(t)]
+        return [(f.counter, f.dx) for f in rx if isinstance(f, HduDisplacement)]
+
+    rig = _rig(noise_x=0.0, resolution_x=0.0)
+    rig.step_until(0.0)
+    first = displacements(rig, 0.0)
+    rig.step_until(5 * PERIOD + 1e-9)  # the loop stalls for five periods: five samples wait
+    sampled = [rig.plant.state()]
+    burst = displacements(rig, 5 * PERIOD + 1e-9)
+    assert len(first) == 1 and len(burst) == 5
+    modulus = CODEC.layout(HduDisplacement).counter_modulus
+    assert [c for c, _ in burst] == [(first[0][0] + k) % modulus for k in range(1, 6)]
+    quantum = 1.25e-6  # m, the DBC's displacement resolution
+    assert burst[-1][1] == pytest.approx(tuple(sampled[0].x), abs=0.5 * quantum + 1e-12)  # the newest: the 5 ms slot
+    long_stall = 5 * PERIOD + (TX_FIFO_SAMPLES + 4) * PERIOD + 1e-9
+    rig.step_until(long_stall)
+    assert len(displacements(rig, long_stall)) == TX_FIFO_SAMPLES  # the 4 oldest are lost
 
 
 def test_frame_rate_is_configurable_down_to_5_hz(buses: tuple[can.BusABC, can.BusABC]) -> None:

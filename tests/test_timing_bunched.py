@@ -9,6 +9,7 @@ relay and service, :mod:`hil.bench.bunching`), at 100 and 500 Hz. Figures in REL
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 from dataclasses import replace
 from pathlib import Path
@@ -86,6 +87,6 @@ def test_bunched_frames_across_processes_barely_move_the_foot(rate_hz: float, tm
     print(f"{rate_hz:g} Hz across processes: peak {plain['peak_error_mm']:.2f} mm without holds, "
           f"{held['peak_error_mm']:.2f} mm with ({held['relay']}; spikes {held['spikes_rejected']})")
     assert plain["fault"] is None and held["fault"] is None, (plain["fault"], held["fault"])
-    assert "_held 0," not in held["relay"]  # the relay did hold frames
+    assert re.search(r"feedback_held [1-9]", held["relay"]), held["relay"]  # the relay did hold the rig's frames
     assert held["counter_timed_pct"] > 90.0
     assert r["rise_mm"] < 1.0

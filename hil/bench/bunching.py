@@ -26,17 +26,34 @@ from typing import Any
 
 import numpy as np
 
-from hil.bench.loop import GROUP, STARTUP_TIMEOUT_S, _in_netns, _stop, _wait_for, private_network
+from hil.bench.loop import (
+    GROUP,
+    REALTIME_PRIORITY,
+    RIG_PRIORITY,
+    STARTUP_TIMEOUT_S,
+    _in_netns,
+    _stop,
+    _wait_for,
+    claim_rig,
+    private_network,
+)
 from hil.leg.kinematics import foot_position
 from hil.service.mcap_log import read_log
 
 HOLD_S, EVERY_S = 0.04, 1.5
 SETTLE_S = 0.5  # s of tracking left out at the start (the motion starting from rest)
+# The rig and the relay stand in for hardware of their own (the leg's controller board, a USB-CAN adapter): as in
+# hil.bench.loop they run under SCHED_FIFO on the first CPU, the relay above the rig (it only forwards), and the
+# service's cycle thread on the last, so the figure is the filter's and not three processes' fight over two cores.
+# Without it, at 500 Hz on this 2-core machine, the run without holds already faulted (firmware_fault: the service's
+# cycles overran 11 % of their deadlines and the rig's command timeout expired).
+RELAY_PRIORITY = RIG_PRIORITY + 5
 
 
 def _config(rate_hz: float, log_dir: Path, timing: str) -> str:
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n\n"
+            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n"
+            f"cpu_affinity = [{max(os.sched_getaffinity(0))}]\nrealtime_priority = {REALTIME_PRIORITY}\n\n"
             # a 40 ms hold must not make the estimate stale (that would be a fault, not what is measured here)
             f'[estimator]\nmax_age_s = {HOLD_S + 0.02 + 5.0 / rate_hz:g}\ntiming = "{timing}"\n\n'
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n[telemetry]\nenabled = false\n')  # fmt: skip
@@ -66,8 +83,10 @@ def run_once(rate_hz: float, hold_s: float, seconds: float, workdir: Path, timin
                                   "--channel", GROUP, "--hold", f"{hold_s:g}", "--every", f"{EVERY_S:g}"],
                                  stdout=relay_log, stderr=subprocess.STDOUT)  # fmt: skip
         try:
+            claim_rig(rig.pid)
             _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
             _wait_for(relay, relay_log, b"relaying", STARTUP_TIMEOUT_S)
+            claim_rig(relay.pid, RELAY_PRIORITY)  # both forwarding threads are running by now
             argv = [py, "-m", "hil.cli", "run", "--config", str(config), "--arm", "--seconds", f"{seconds:g}",
                     "--summary-json", str(summary_path), "--log-level", "WARNING"]
             svc = subprocess.run(_in_netns(svc_ns, argv), stdout=svc_log, stderr=subprocess.STDOUT,

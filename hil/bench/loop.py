@@ -86,23 +86,30 @@ def _in_netns(netns: str, argv: list[str]) -> list[str]:
     return ["ip", "netns", "exec", netns, *argv]
 
 
-def claim_rig(pid: int) -> dict[str, Any]:
-    """The rig process on the first CPU under SCHED_FIFO (its threads started later inherit both); what it got."""
+def claim_rig(pid: int, priority: int = RIG_PRIORITY) -> dict[str, Any]:
+    """The rig process on the first CPU under SCHED_FIFO: every thread it has now, and those it starts later (they
+    inherit both); what it got. The relay of hil.bench.bunching, standing in for a USB-CAN adapter, is claimed the
+    same way."""
     cpu, refused = min(os.sched_getaffinity(0)), []
     try:
-        os.sched_setaffinity(pid, {cpu})
-    except OSError as exc:
-        refused.append(f"cpu {cpu}: {exc.strerror}")
-    try:
-        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(RIG_PRIORITY))
-    except OSError as exc:
-        refused.append(f"SCHED_FIFO {RIG_PRIORITY}: {exc.strerror}")
+        tasks = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:  # the rig already ended (its start-up failed: run_rate reports its log)
+        tasks = []
+    for tid in tasks:
+        try:
+            os.sched_setaffinity(tid, {cpu})
+        except OSError as exc:
+            refused.append(f"cpu {cpu}: {exc.strerror}")
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            refused.append(f"SCHED_FIFO {priority}: {exc.strerror}")
     try:
         fifo, cpus = os.sched_getscheduler(pid) == os.SCHED_FIFO, sorted(os.sched_getaffinity(pid))
-    except OSError:  # the rig already ended (its start-up failed: run_rate reports its log)
+    except OSError:
         fifo, cpus = False, []
-    return {"cpus": cpus, "policy": "fifo" if fifo else "other", "priority": RIG_PRIORITY if fifo else 0,
-            "refused": refused}  # fmt: skip
+    return {"cpus": cpus, "policy": "fifo" if fifo else "other", "priority": priority if fifo else 0,
+            "refused": sorted(set(refused))}  # fmt: skip
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
