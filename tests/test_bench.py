@@ -8,14 +8,19 @@ import copy
 import io
 import json
 import math
+import os
+import random
 import shutil
 import subprocess
+import threading
+import time
 
 import pytest
 
 from hil.bench import closing_note
 from hil.bench.anchors import can_budget
 from hil.bench.loop import holds, loop_entry, max_rate, median_entry, private_network
+from hil.bench.platform import gaps
 from hil.bench.report import markdown
 from hil.cli import main as cli_main
 
@@ -81,8 +86,33 @@ def test_markdown_and_note_with_a_loop_that_misses_the_aim(quick_bench: tuple[di
     result["loop_status"] = {}
     note = closing_note(result)
     assert "not reached" in note and "receive/decode 100" in note and "setpoint (network) 100" in note
+    assert f"on the cycle's CPU {result['platform'][-1]['cpu']} lost it" in note  # the machine's own gaps, measured
     text = markdown(result, "hil bench --quick", note)
     assert "| 1000 | 1,000.0 | 0.500" in text and "Where a cycle's time goes" in text
+    assert "## The machine's own interruptions" in text
+
+
+def test_the_platform_probe_sees_the_cpu_taken_away() -> None:
+    """A neighbour that holds the interpreter in one C call (sorting a long list) takes the CPU from the spinning
+    thread as an interrupt or the hypervisor would: the probe must see that gap, and count nothing while it spins
+    shorter than its threshold."""
+    values = [random.random() for _ in range(2_000_000)]
+    started = threading.Event()
+
+    def neighbour() -> None:
+        started.set()
+        time.sleep(0.05)
+        sorted(values)  # one C call, about 0.5 s here, that never lets the interpreter go
+
+    t = threading.Thread(target=neighbour)
+    t.start()
+    started.wait()
+    allowed = os.sched_getaffinity(0)
+    entry = gaps(max(allowed), 0.3)
+    t.join()
+    assert entry["cpu"] == max(allowed) and os.sched_getaffinity(0) == allowed  # the affinity is given back
+    assert entry["gaps_over_5ms"] >= 1 and entry["max_gap_ms"] > 5.0 and entry["lost_pct"] > 1.0
+    assert entry["gaps"] >= entry["gaps_over_1ms"] >= entry["gaps_over_5ms"]
 
 
 def test_bad_arguments_are_usage_errors(capsys) -> None:

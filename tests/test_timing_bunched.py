@@ -70,17 +70,19 @@ def _netns_ok() -> bool:
     return probe.returncode == 0
 
 
-# Three real-time processes need the CPU time they ask for: on a shared 2-core machine under other jobs' load the rig
-# and the relay stall past the staleness limit in the run *without* holds too (measured: stale_feedback 0.16 s after
-# arm, load average 9-12), so this runs on request, on a quiet machine; the lockstep test above runs always.
-CROSS_PROCESS = os.environ.get("EIKNN_CROSS_PROCESS_TIMING") == "1"
+# Across processes the rig and the relay run under SCHED_FIFO on the first CPU and the service's cycle thread on the
+# last (hil.bench.bunching). At 100 Hz that holds on this 2-core machine beside a busy neighbour (6 of 6 runs passed,
+# rise -0.3 .. +0.3 mm). At 500 Hz the period is 2 ms and the rig's command timeout 10 ms, and the machine itself
+# takes a CPU away for 1-7 ms a few to 40 times in 10 s (python -m hil.bench.platform: the host's steal): 3 of 8 runs
+# ended in a fault, with the holds or without (a cycle stalled past the rig's command timeout), so that rate runs on
+# request, on a quiet machine; its figures are in RELIABILITY.md.
+CROSS_PROCESS_500 = os.environ.get("EIKNN_CROSS_PROCESS_TIMING") == "1"
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not _netns_ok(), reason="needs `ip netns` (root) for udp_multicast across processes")
-@pytest.mark.skipif(not CROSS_PROCESS, reason="real-time across processes: set EIKNN_CROSS_PROCESS_TIMING=1 on a "
-                                              "quiet machine")
-@pytest.mark.parametrize("rate_hz", [100.0, 500.0])
+@pytest.mark.parametrize("rate_hz", [100.0, pytest.param(500.0, marks=pytest.mark.skipif(
+    not CROSS_PROCESS_500, reason="500 Hz across processes: set EIKNN_CROSS_PROCESS_TIMING=1 on a quiet machine"))])
 def test_bunched_frames_across_processes_barely_move_the_foot(rate_hz: float, tmp_path: Path) -> None:
     r = compare(rate_hz, 8.0, tmp_path)
     plain, held = r["plain"], r["held"]

@@ -20,13 +20,14 @@ from typing import Any
 from hil.bench.anchors import can_budget
 from hil.bench.components import measure_components
 from hil.bench.loop import NamespaceError, max_rate, measure_rates
-from hil.bench.report import AIM, feedback_pairs, kept_sections, machine, markdown, verdict
+from hil.bench.platform import measure as measure_platform
+from hil.bench.report import AIM, kept_sections, machine, markdown, verdict
 from hil.cli import UsageError
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
 FEEDBACK_RATES = (100.0, 500.0)  # also measured with control.trigger = "feedback", beside the clock
-QUICK = {"seconds": 3.0, "repeats": 1, "refinements": 0}
-FULL = {"seconds": 20.0, "repeats": 3, "refinements": 3}
+QUICK = {"seconds": 3.0, "repeats": 1, "refinements": 0, "platform_s": 1.0}
+FULL = {"seconds": 20.0, "repeats": 3, "refinements": 3, "platform_s": 10.0}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +41,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def closing_note(result: dict[str, Any]) -> str:
-    """Whether the aim is reached, and if not, where the time goes and what would reach it."""
+    """Whether the aim is reached, and if not, what stands in the way, from this run's own figures."""
     v = verdict(result)
     if not v["measured"]:
         return "The 1 kHz loop was not measured, so the aim (1 kHz, < 0.1 % misses, p99 ≤ 1 ms, compute p99 ≤ 300 µs) "\
@@ -51,20 +52,23 @@ def closing_note(result: dict[str, Any]) -> str:
     failed = [k for k, ok in v["checks"].items() if not ok]
     if v["reached"]:
         return f"The aim is reached at 1 kHz on this machine. Per stage (p50): {where}."
-    gains = ", ".join(f"{gain:.1f}x at {f['rate_hz']:g} Hz"
-                      for _, f, gain in feedback_pairs(result) if gain is not None)  # fmt: skip
-    trigger = (f"`control.trigger = \"feedback\"` does that (frame-in → command-out p50 lower by {gains} above), "
-               "but it leaves the compute time, which is what misses 1 kHz" if gains else "")
-    return (f"The aim is not reached at 1 kHz on this machine ({', '.join(failed)} outside it). Per stage (p50): "
-            f"{where}; the rest of the compute figure is the drain, the send and the /timing record. What would "
-            "reach it: (1) start each cycle on the displacement frame's arrival (the bus receive with the deadline "
-            "as timeout) instead of on a free-running clock, so frame-in → command-out no longer includes up to a "
-            f"period of phase between the rig's and the service's schedules{'; ' + trigger if trigger else ''}; "
-            "(2) one compiled kernel per cycle for "
-            "the per-HDU arithmetic (filter algebra on the 3 HDUs at once, servo law, energy accounting), leaving "
-            "Python only the frame handling and the records; (3) a CPU the loop has to itself (isolcpus or a "
-            "cgroup with the rig elsewhere), SCHED_FIFO for the cycle thread and a short "
-            "sys.setswitchinterval so the logger and publisher threads cannot hold the GIL for 5 ms.")  # fmt: skip
+    held = result.get("max_rate_hz")
+    parts = [f"The aim is not reached at 1 kHz on this machine ({', '.join(failed)} outside it); the highest rate "
+             f"that holds is {f'{held:g} Hz' if held else 'none of those measured'}. What stands in the way, measured "
+             f"in this run: (1) the cycle's own compute, p50 / p99 {entry['compute_us']['p50']:.0f} / "
+             f"{entry['compute_us']['p99']:.0f} µs against the 300 µs budget; per stage (p50): {where}; the rest is "
+             "the drain, the send and the /timing record, each a Python call per frame"]  # fmt: skip
+    cycle_cpu = max((p for p in result.get("platform", [])), key=lambda p: p["cpu"], default=None)
+    if cycle_cpu is not None:
+        parts.append(f"(2) the machine itself: a thread spinning alone on the cycle's CPU {cycle_cpu['cpu']} lost it "
+                     f"{cycle_cpu['gaps_over_1ms']} times for more than 1 ms in {cycle_cpu['seconds']:g} s (longest "
+                     f"{cycle_cpu['max_gap_ms']:g} ms), and < 0.1 % misses at 1 kHz allows "
+                     f"{cycle_cpu['seconds']:g} in that time whatever the cycle costs")  # fmt: skip
+    rig = entry.get("rig_realtime") or {}
+    if "cpu_pct" in rig:
+        parts.append(f"(3) the simulated rig, which a lab PC does not carry, took {rig['cpu_pct']:g} % of a CPU at "
+                     "1 kHz, so the service's other threads (logger, publisher) share one core with the cycle")
+    return "; ".join(parts) + "."
 
 
 def run(quick: bool, rates: tuple[float, ...], seconds: float | None, loop: bool,
@@ -76,6 +80,9 @@ def run(quick: bool, rates: tuple[float, ...], seconds: float | None, loop: bool
                               "loop_repeats": plan["repeats"], "loop": [], "loop_status": {}, "can": can_budget()}
     result["max_rate_hz"] = None
     result["max_rate"] = {"max_rate_hz": None, "first_failing_hz": None, "miss_limit_pct": 0.1, "refined": []}
+    print(f"hil bench: the machine's own interruptions, {plan['platform_s']:g} s per CPU ...", file=progress,
+          flush=True)
+    result["platform"] = measure_platform(plan["platform_s"])
     if loop:
         print(f"hil bench: control loop at {', '.join(f'{r:g}' for r in rates)} Hz, {seconds:g} s each ...",
               file=progress, flush=True)  # fmt: skip

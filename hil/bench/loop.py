@@ -112,6 +112,16 @@ def claim_rig(pid: int, priority: int = RIG_PRIORITY) -> dict[str, Any]:
             "refused": sorted(set(refused))}  # fmt: skip
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a process so far (s; None once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime (fields 14, 15)
+
+
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -141,8 +151,14 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger:
         _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
         argv = [py, "-m", "hil.cli", "run", "--config", str(config), "--arm", "--seconds", f"{seconds:g}",
                 "--summary-json", str(summary_path), "--log-level", "WARNING"]
+        cpu0, wall0 = cpu_seconds(rig.pid), time.monotonic()
         svc = subprocess.run(_in_netns(netns, argv), stdout=svc_log, stderr=subprocess.STDOUT,
                              timeout=STARTUP_TIMEOUT_S + seconds + 30)
+        cpu1, wall1 = cpu_seconds(rig.pid), time.monotonic()
+        # the simulated rig's share of its CPU while the service started and ran: a real rig's board is not on the
+        # controller's machine, this one takes it from the service's two cores
+        if cpu0 is not None and cpu1 is not None:
+            rig_claim["cpu_pct"] = round(100.0 * (cpu1 - cpu0) / max(wall1 - wall0, 1e-9), 1)
     finally:
         _stop(rig)
         rig_log.close()

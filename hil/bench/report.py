@@ -93,6 +93,23 @@ def _feedback_section(result: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def _platform_section(result: dict[str, Any]) -> list[str]:
+    """The floor under the loop's miss figures: how often the machine took a CPU from a thread spinning alone."""
+    entries = result.get("platform") or []
+    if not entries:
+        return []
+    lines = ["## The machine's own interruptions (`python -m hil.bench.platform`)", "",
+             "One thread pinned to each CPU in turn spins on the clock and counts every gap between two reads: "
+             "nothing of ours runs meanwhile, so each gap is an interrupt, another task or the hypervisor (steal). "
+             "A cycle that meets a gap longer than its slack misses its deadline whatever its own code costs.", "",
+             "| CPU | spun s | gaps > 0.1 ms | > 1 ms | > 5 ms | longest ms | time lost % | steal ms |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for e in entries:
+        lines.append(f"| {e['cpu']} | {e['seconds']:g} | {e['gaps']} | {e['gaps_over_1ms']} | {e['gaps_over_5ms']} | "
+                     f"{e['max_gap_ms']:g} | {e['lost_pct']:g} | {_f(e['steal_ms'])} |")  # fmt: skip
+    return [*lines, ""]
+
+
 KEPT = "<!-- written by other benchmarks (each names its command); hil bench keeps what follows -->"
 
 
@@ -116,6 +133,7 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
              f"{m['numpy']}; load average {m['load_average']} at the start, {result['machine_end']['load_average']} "
              "at the end (a shared machine: figures are medians of repeated runs where stated, and noisy)", ""]
 
+    lines += _platform_section(result)
     lines += ["## Control loop across processes", ""]
     if "not_measured" in result.get("loop_status", {}):
         lines += [f"Not measured: {result['loop_status']['not_measured']}", ""]
@@ -146,9 +164,12 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
         rigs = [e["rig_realtime"] for e in result["loop"] if e.get("rig_realtime")]
         if rigs:
             c, refused = rigs[0], "; ".join(sorted({r for c in rigs for r in c["refused"]}))
+            share = ", ".join(f"{e['rate_hz']:g} Hz {e['rig_realtime']['cpu_pct']:g} %" for e in result["loop"]
+                              if "cpu_pct" in (e.get("rig_realtime") or {}))  # fmt: skip
             lines += ["", f"Simulated rig process: CPU(s) {c['cpus']}, "
                       + (f"SCHED_FIFO priority {c['priority']}" if c["policy"] == "fifo" else "normal scheduling")
-                      + (f" (refused: {refused})" if refused else "") + "."]
+                      + (f" (refused: {refused})" if refused else "")
+                      + (f"; its share of that CPU while the service ran: {share}" if share else "") + "."]
         mr = result["max_rate"]
         lines += ["", f"Highest rate holding < {mr['miss_limit_pct']:g} % deadline misses (and ≥ 99 % of the cycles, "
                   f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
