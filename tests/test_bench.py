@@ -86,7 +86,7 @@ def test_markdown_and_note_with_a_loop_that_misses_the_aim(quick_bench: tuple[di
     result["loop_status"] = {}
     note = closing_note(result)
     assert "not reached" in note and "receive/decode 100" in note and "setpoint (network) 100" in note
-    assert f"on the cycle's CPU {result['platform'][-1]['cpu']} lost it" in note  # the machine's own gaps, measured
+    assert f"on the cycle's CPU {result['platform'][-1]['cpu']}" in note  # the machine's own gaps, measured
     text = markdown(result, "hil bench --quick", note)
     assert "| 1000 | 1,000.0 | 0.500" in text and "Where a cycle's time goes" in text
     assert "## The machine's own interruptions" in text

@@ -59,11 +59,15 @@ def closing_note(result: dict[str, Any]) -> str:
              f"{entry['compute_us']['p99']:.0f} µs against the 300 µs budget; per stage (p50): {where}; the rest is "
              "the drain, the send and the /timing record, each a Python call per frame"]  # fmt: skip
     cycle_cpu = max((p for p in result.get("platform", [])), key=lambda p: p["cpu"], default=None)
-    if cycle_cpu is not None:
+    if cycle_cpu is not None and cycle_cpu["gaps_over_1ms"]:
         parts.append(f"(2) the machine itself: a thread spinning alone on the cycle's CPU {cycle_cpu['cpu']} lost it "
                      f"{cycle_cpu['gaps_over_1ms']} times for more than 1 ms in {cycle_cpu['seconds']:g} s (longest "
                      f"{cycle_cpu['max_gap_ms']:g} ms), and < 0.1 % misses at 1 kHz allows "
                      f"{cycle_cpu['seconds']:g} in that time whatever the cycle costs")  # fmt: skip
+    elif cycle_cpu is not None:
+        parts.append(f"(2) not the machine this time: a thread spinning alone on the cycle's CPU {cycle_cpu['cpu']} "
+                     f"never lost it for more than 1 ms in {cycle_cpu['seconds']:g} s (longest "
+                     f"{cycle_cpu['max_gap_ms']:g} ms)")  # fmt: skip
     rig = entry.get("rig_realtime") or {}
     if "cpu_pct" in rig:
         parts.append(f"(3) the simulated rig, which a lab PC does not carry, took {rig['cpu_pct']:g} % of a CPU at "
