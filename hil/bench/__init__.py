@@ -1,6 +1,7 @@
 """`hil bench [--quick] [--json]`: measure every headline figure on this machine and write BENCHMARKS.md.
 
-Measures the control loop across processes (firmware-sim and ``hil run`` on udp_multicast in a private network
+Measures first how often the machine itself takes a CPU away (:mod:`hil.bench.platform`: the floor under every miss
+figure), then the control loop across processes (firmware-sim and ``hil run`` on udp_multicast in a private network
 namespace) at 100, 500, 1000 and 2000 Hz and the highest rate holding < 0.1 % deadline misses, and at 100 and
 500 Hz with each cycle started by the feedback frame (``control.trigger = "feedback"``); then each part in
 isolation through its own ``measure()`` (codec, estimator, inference, servo, MCAP, Zenoh, plant, DP). ``--quick``
