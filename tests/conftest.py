@@ -15,8 +15,8 @@ two workers finish together.
 
 A test marked ``quiet`` (a comparison of p99 cycle times) runs at the end of the timed group and only once the
 compute worker has finished: an idle-priority neighbour still shares the caches and the memory bus, and that
-comparison is noisy enough alone (it skips when two identical conditions differ by more than 5 %; 13-32 % in some
-runs here, with and without a neighbour). Without xdist (``-n 0`` or ``-p no:xdist``) every test runs in
+comparison is noisy enough alone (its two identical conditions differ by up to 30 % in some runs here, with and
+without a neighbour; it skips beyond 25 %). Without xdist (``-n 0`` or ``-p no:xdist``) every test runs in
 one process in file order, as before. On the 2-core build machine the suite took 408 s in one process and 268 s
 on the two workers (README, "Setup").
 """
