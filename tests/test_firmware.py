@@ -124,8 +124,8 @@ def test_feedback_carries_noise_and_quantisation(buses: tuple[can.BusABC, can.Bu
 
 def test_a_stalled_loop_sends_every_slot_afterwards_with_consecutive_counters() -> None:
     """The sensor timer runs on while the loop that sends is stalled: afterwards every slot's sample goes out, oldest
-    first, each with the next counter, so the receiver's clock sees a burst of old samples (as
-    from a relay's hold), not a slip; a stall longer than the transmit FIFO loses the oldest samples."""
+    first, each with the next counter, so the receiver's clock sees a burst of old samples (as from a relay's hold),
+    not a slip; a stall longer than the transmit FIFO loses the oldest samples."""
     def displacements(rig: Rig, t: float) -> list[tuple[int, tuple[float, ...]]]:
         rx = [CODEC.decode(m.arbitration_id, bytes(m.data)) for m in rig.frames_due(t)]
         return [(f.counter, f.dx) for f in rx if isinstance(f, HduDisplacement)]
@@ -134,13 +134,13 @@ def test_a_stalled_loop_sends_every_slot_afterwards_with_consecutive_counters() 
     rig.step_until(0.0)
     first = displacements(rig, 0.0)
     rig.step_until(5 * PERIOD + 1e-9)  # the loop stalls for five periods: five samples wait
-    sampled = [rig.plant.state()]
+    newest = rig.plant.state()  # the plant at the 5 ms slot
     burst = displacements(rig, 5 * PERIOD + 1e-9)
     assert len(first) == 1 and len(burst) == 5
     modulus = CODEC.layout(HduDisplacement).counter_modulus
     assert [c for c, _ in burst] == [(first[0][0] + k) % modulus for k in range(1, 6)]
-    quantum = 1.25e-6  # m, the DBC's displacement resolution
-    assert burst[-1][1] == pytest.approx(tuple(sampled[0].x), abs=0.5 * quantum + 1e-12)  # the newest: the 5 ms slot
+    quantum = next(s.lsb for s in CODEC.layout(HduDisplacement).signals if s.name == "Displacement1")  # the DBC's
+    assert burst[-1][1] == pytest.approx(tuple(newest.x), abs=0.5 * quantum + 1e-12)
     long_stall = 5 * PERIOD + (TX_FIFO_SAMPLES + 4) * PERIOD + 1e-9
     rig.step_until(long_stall)
     assert len(displacements(rig, long_stall)) == TX_FIFO_SAMPLES  # the 4 oldest are lost

@@ -59,7 +59,7 @@ def closing_note(result: dict[str, Any]) -> str:
              f"in this run: (1) the cycle's own compute, p50 / p99 {entry['compute_us']['p50']:.0f} / "
              f"{entry['compute_us']['p99']:.0f} µs against the 300 µs budget; per stage (p50): {where}; the rest is "
              "the drain, the send and the /timing record, each a Python call per frame"]  # fmt: skip
-    cycle_cpu = max((p for p in result.get("platform", [])), key=lambda p: p["cpu"], default=None)
+    cycle_cpu = max(result.get("platform", []), key=lambda p: p["cpu"], default=None)
     if cycle_cpu is not None and cycle_cpu["gaps_over_1ms"]:
         parts.append(f"(2) the machine itself: a thread spinning alone on the cycle's CPU {cycle_cpu['cpu']} lost it "
                      f"{cycle_cpu['gaps_over_1ms']} times for more than 1 ms in {cycle_cpu['seconds']:g} s (longest "
