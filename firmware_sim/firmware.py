@@ -46,9 +46,10 @@ from hil.codec import (
 
 BOOT_TIME = 0.5  # s with Booting = 1 after a (re)start (DBC comment of FW_STATUS.Booting)
 TRUTH_PERIOD = 1e-3  # s, default: the rig never integrates longer than this between truth samples
-# Feedback samples the firmware holds for sending (a CAN controller's transmit FIFO with the firmware's ring in front
-# of it): a loop that stalls for fewer periods sends every slot's sample afterwards, in a burst, each with the next
-# counter value; a longer stall loses the oldest, and the counter then says fewer periods than passed (a slip).
+# Feedback samples the firmware holds for sending by default (a CAN controller's transmit FIFO with the firmware's
+# ring in front of it): a loop that stalls for fewer periods sends every slot's sample afterwards, in a burst, each
+# with the next counter value; a longer stall loses the oldest, and the counter then says fewer periods than passed
+# (a slip). FirmwareConfig.tx_fifo = 1 sends only the newest after a stall.
 TX_FIFO_SAMPLES = 16
 
 
@@ -66,6 +67,7 @@ class FirmwareConfig:
     latency: float = 0.0  # s from sampling to the frame appearing on the bus
     relief_pressure: float = 1.1e7  # Pa, above it FaultOverPressure is raised (nothing is relieved)
     truth_period: float = TRUTH_PERIOD  # s between ground-truth samples (longer: cheaper, coarser energies)
+    tx_fifo: int = TX_FIFO_SAMPLES  # feedback samples waiting to be sent, at most (the oldest go first when full)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -77,6 +79,8 @@ class FirmwareConfig:
             raise ValueError(f"truth period must be in (0, 0.1] s, got {self.truth_period!r}")
         if self.latency < 0.0 or self.noise_x < 0.0 or self.noise_p < 0.0:
             raise ValueError("latency and sensor noise must be >= 0")
+        if self.tx_fifo < 1:
+            raise ValueError(f"transmit FIFO must hold at least one sample, got {self.tx_fifo!r}")
 
 
 @dataclass
@@ -142,7 +146,7 @@ class Rig:
         self._next_feedback = t  # the sensor timer's next sampling slot: boot time + slot index · frame period
         self._slot = 0
         # samples taken at their slots and not yet sent, oldest first
-        self._sampled: deque[tuple[PlantState, float]] = deque(maxlen=TX_FIFO_SAMPLES)
+        self._sampled: deque[tuple[PlantState, float]] = deque(maxlen=self.config.tx_fifo)
         self._next_status = t
         self._set_valves(t)
 

@@ -144,6 +144,12 @@ def test_a_stalled_loop_sends_every_slot_afterwards_with_consecutive_counters() 
     long_stall = 5 * PERIOD + (TX_FIFO_SAMPLES + 4) * PERIOD + 1e-9
     rig.step_until(long_stall)
     assert len(displacements(rig, long_stall)) == TX_FIFO_SAMPLES  # the 4 oldest are lost
+    # a one-sample FIFO (the in-process demo's rig, hil.service.closed_loop) sends the newest only
+    newest_only = _rig(noise_x=0.0, resolution_x=0.0, tx_fifo=1)
+    newest_only.step_until(5 * PERIOD + 1e-9)
+    assert len(displacements(newest_only, 5 * PERIOD + 1e-9)) == 1
+    with pytest.raises(ValueError, match="at least one sample"):
+        FirmwareConfig(tx_fifo=0)
 
 
 def test_frame_rate_is_configurable_down_to_5_hz(buses: tuple[can.BusABC, can.BusABC]) -> None:

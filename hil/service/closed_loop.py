@@ -12,7 +12,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Collection, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import can
@@ -281,7 +281,11 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
         # rig and service share one interpreter here, and the comparison's child computes on the other core: while
         # the leg moved that cost following-error faults in 2 demos of 3 on the 2-core machine (3 of 3 without it)
         controller.path_energy.wait(PATH_WAIT_S)
-    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), firmware or FirmwareConfig(), plant)
+    # In one interpreter the rig's loop stalls while the service holds it: a burst of the missed samples afterwards
+    # would be more work for that interpreter just when it is behind. Here the rig sends the newest sample after a
+    # stall, as it did before its transmit FIFO (firmware_sim.firmware.TX_FIFO_SAMPLES: with the FIFO,
+    # tests/test_realtime.py's feedback-trigger run failed in 2 of 6 full suites; not shown to be the cause).
+    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), replace(firmware or FirmwareConfig(), tx_fifo=1), plant)
     stop_rig = threading.Event()
     # the rig wakes once per frame period, not every millisecond: each wake-up is the service waiting for the
     # interpreter (it still handles each command on arrival; at 100 Hz: 0 misses in 4 demos against 0-1). The ticks
