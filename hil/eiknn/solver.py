@@ -63,13 +63,14 @@ def _overspeed(a, b, r, v_lim):
 
 
 @numba.njit(cache=True)
-def _hip_rate(prev, foot_velocity, wanted_rate, limits, v_lim):
-    """θ̇1 nearest ``wanted_rate`` that keeps every |ṡ_i| ≤ v_lim at the previous pose (module docstring)."""
+def piston_rate_terms(prev, foot_velocity, limits):
+    """(a, b, defined): at the pose ``prev`` with the foot moving at ``foot_velocity``, the piston speeds are
+    ṡ_i = a_i + b_i·θ̇1 (the hip rate is the leg's one free rate); not defined where the knee and ankle lose rank."""
     l1, l2, l3, a_, b_, kappa, sigma = limits[0], limits[1], limits[2], limits[3], limits[4], limits[5], limits[6]
     s1, s2, s3, c1, c2, c3 = _jacobian(prev[0], prev[1], prev[2], l1, l2, l3)
     det = s3 * c2 - s2 * c3  # det [J2 J3] with J2 = (−s2, c2), J3 = (−s3, c3)
     if abs(det) < _SINGULAR:
-        return wanted_rate
+        return np.zeros(3), np.zeros(3), False
     _, arm, _ = _drive(prev, a_, b_, kappa, sigma)
     xd, yd = foot_velocity[0], foot_velocity[1]
     # [θ̇2 θ̇3] = [J2 J3]⁻¹ (Ẋ − J1 θ̇1), J1 = (−s1, c1): a constant part and a part per unit θ̇1
@@ -77,6 +78,15 @@ def _hip_rate(prev, foot_velocity, wanted_rate, limits, v_lim):
     q2_1, q3_1 = (c3 * s1 - s3 * c1) / det, (-c2 * s1 + s2 * c1) / det
     a = np.array([0.0, arm[1] * q2_0, arm[2] * q3_0])
     b = np.array([arm[0], arm[1] * q2_1, arm[2] * q3_1])
+    return a, b, True
+
+
+@numba.njit(cache=True)
+def _hip_rate(prev, foot_velocity, wanted_rate, limits, v_lim):
+    """θ̇1 nearest ``wanted_rate`` that keeps every |ṡ_i| ≤ v_lim at the previous pose (module docstring)."""
+    a, b, defined = piston_rate_terms(prev, foot_velocity, limits)
+    if not defined:
+        return wanted_rate
     lo, hi = -np.inf, np.inf
     for i in range(3):
         if abs(b[i]) > 1e-12:

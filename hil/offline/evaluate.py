@@ -17,6 +17,9 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
   true method of that name; docs/model.md §2.5 (d)). The rate laws integrate RK4 at 1 ms and are read at the samples.
   They start from the geometric pose when it is within limits, else from the band-midpoint pose (random paths
   often start where the geometric pose is out of limits; ``start`` in the score says which).
+- ``least_power`` (this project's, not the paper's; :mod:`hil.baselines.least_power`): at every sample the hip rate
+  of least model-P power at that instant, its change limited to the DP's largest control, through exact closure,
+  from the same start: how much of the DP's saving needs no foresight.
 
 Scores (docs/model.md §5.6, paper Table 7): ``feasible`` (a finite solution at every sample), ``within_limits`` (every
 sample inside the HDU strokes), HDU velocity and acceleration limits separately (peaks from central differences on
@@ -37,6 +40,7 @@ from numpy.typing import NDArray
 from hil.baselines.dls import CLIK_GAIN, dls
 from hil.baselines.geometric import geometric, geometric_ik
 from hil.baselines.gradient import null_space_projection
+from hil.baselines.least_power import least_power
 from hil.dp.lattice import (
     DP_ACCEL_MARGIN,
     DP_STROKE_MARGIN,
@@ -58,7 +62,7 @@ from hil.trajectory.reference import hip_band_midpoint
 Array = NDArray[np.float64]
 
 METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "paper_eiknn", "paper_eiknn_exact", "dp", "dp_planner",
-                             "geometric", "dls", "dls_clik", "gradient_projection")
+                             "geometric", "dls", "dls_clik", "gradient_projection", "least_power")
 DP_NODE_SPACING = 2.0 / 124  # s: docs/model.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (docs/model.md §2.5)
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
@@ -232,6 +236,12 @@ def run_method(
         return _rate_law(dls, foot, leg, gain=CLIK_GAIN)
     if method == "gradient_projection":
         return _rate_law(null_space_projection, foot, leg)
+    if method == "least_power":
+        theta0, start = baseline_start(foot, leg)
+        theta = least_power(foot, theta0, leg=leg)
+        lost = np.flatnonzero(~np.isfinite(theta[:, 0]))
+        reason = f"no feasible hip angle within a step at t = {foot.t[lost[0]]:.3f} s" if len(lost) else ""
+        return theta, reason, {"start": start}
     raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
 
 
@@ -326,7 +336,7 @@ def comparison(evaluation: Evaluation) -> dict[str, float | None]:
 
     out: dict[str, float | None] = {}
     for a in ("eiknn_exact", "paper_eiknn_exact", "dp", "dp_planner"):
-        for b in ("dp", "geometric", "dls", "dls_clik", "gradient_projection"):
+        for b in ("dp", "geometric", "dls", "dls_clik", "gradient_projection", "least_power"):
             if a != b and a in evaluation.runs and b in evaluation.runs:
                 out[f"{a}_vs_{b}_pct"] = _saving(energy(a, False), energy(b))
     return out

@@ -23,6 +23,7 @@ STYLE = {
     "dls": ("tab:green", "-"),
     "dls_clik": ("tab:olive", ":"),
     "gradient_projection": ("tab:purple", "-."),
+    "least_power": ("tab:brown", "--"),
 }
 
 
