@@ -82,15 +82,9 @@ def _follow(t, X, V, theta0, accel_max, limits, v_lim, table, v_lo, dv):
     return out
 
 
-def power_table(leg: Leg = LEG) -> tuple[Array, float, float]:
-    """Model P's steady power tabulated as the DP's stage cost has it: (P, v_lo, dv)."""
-    stage = StagePower("P", leg)
-    return np.ascontiguousarray(stage.power), float(stage.velocity[0]), float(stage.dv)
-
-
 def least_power_rates(theta: Array, foot_velocity: Array, leg: Leg = LEG) -> Array:
     """:func:`least_power_rate_kernel` at n poses (n, 3) with foot velocities (n, 2) → (n,) rad/s."""
-    limits, table = feasibility_args(0.0, leg), power_table(leg)
+    limits, table = feasibility_args(0.0, leg), StagePower("P", leg).kernel_args()
     theta, foot_velocity = np.asarray(theta, dtype=float), np.asarray(foot_velocity, dtype=float)
     return np.array([least_power_rate_kernel(p, v, limits, *table) for p, v in zip(theta, foot_velocity, strict=True)])
 
@@ -101,4 +95,4 @@ def least_power(foot: FootTrajectory, theta0: Array, accel_max: float = ACCEL_MA
     X = np.ascontiguousarray(foot.X, dtype=float)
     V = np.ascontiguousarray(foot.velocity(t), dtype=float)
     return _follow(t, X, V, np.asarray(theta0, dtype=float), float(accel_max), feasibility_args(0.0, leg),
-                   RATE_MARGIN * leg.limits.v_max, *power_table(leg))  # fmt: skip
+                   RATE_MARGIN * leg.limits.v_max, *StagePower("P", leg).kernel_args())  # fmt: skip

@@ -267,8 +267,7 @@ def solve_nodes(
         return _infeasible(t, X, settings, W, A, f"{_describe_node(t, X, k)} has no feasible hip angle "
                            f"(stroke margin {settings.margin * 1e3:g} mm; {len(empty)} such nodes)", started)
     power, load = _stage_inputs(tables, settings, leg, stage_power)
-    table = np.ascontiguousarray(power.power)
-    v_lo, dv = float(power.velocity[0]), float(power.dv)
+    table, v_lo, dv = power.kernel_args()
     delta = float(tables.theta1[1] - tables.theta1[0])
     node_cost = np.zeros((0, 0))
     if settings.reference_weight > 0.0 and hip_reference is not None:

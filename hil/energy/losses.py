@@ -113,6 +113,10 @@ class StagePower:
             return model_p_power(v, leg=self.leg, friction=self.friction).total
         return model_s_power(v, 0.0, self.leg)
 
+    def kernel_args(self) -> tuple[Array, float, float]:
+        """(P table, v_lo, dv): the table as the compiled kernels read it (hil.dp.recursion._power)."""
+        return np.ascontiguousarray(self.power), float(self.velocity[0]), float(self.dv)
+
     def __call__(self, v: ArrayLike, F_L: ArrayLike | None = None) -> Array:
         """P(v) in W, same shape as v; for model S, F_L (N, broadcast to v) adds −F_L·v."""
         v = np.asarray(v, dtype=float)
