@@ -6,8 +6,8 @@ in it: ṡ_i = a_i + b_i·θ̇1 (:func:`hil.eiknn.solver.piston_rate_terms`). Mo
 ṡ with a kink at 0 (Coulomb friction), so Σ_i P(a_i + b_i·θ̇1) is convex in θ̇1 and a golden-section search finds
 its minimum, kinks included (one piston standing still is often where it lies). The law follows that rate with
 the change of rate limited to the lattice DP's largest control (``ACCEL_MAX``), then exact closure as the networks
-have it (HDU speed projection, band clamp, IK case 1), from the rate laws' common start (geometric pose, else the
-band's midpoint).
+and the DP planner have it (:func:`hil.dp.planner.close_prescribed`: HDU speed projection, band clamp, IK case 1),
+from the rate laws' common start (geometric pose, else the band's midpoint).
 
 What it measures: how much of the DP's saving needs foresight. It sees only the present, so where the feasible band
 narrows ahead it runs into the band's edge and the clamp then drives the hip (docs/offline.md has the figures).
@@ -19,10 +19,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.dp.planner import close_prescribed
 from hil.dp.recursion import _power
-from hil.eiknn.solver import RATE_MARGIN, _hip_rate, into_band_kernel, piston_rate_terms
+from hil.eiknn.solver import RATE_MARGIN, piston_rate_terms
 from hil.energy.losses import StagePower
-from hil.leg.feasibility import feasibility_args, hip_pose_kernel
+from hil.leg.feasibility import feasibility_args
 from hil.leg.params import LEG, Leg
 from hil.trajectory.foot import FootTrajectory
 
@@ -69,14 +70,11 @@ def _follow(t, X, V, theta0, accel_max, limits, v_lim, table, v_lo, dv):
         if not np.isfinite(wanted):
             wanted = rate
         step = accel_max * h
-        r = _hip_rate(prev, V[k - 1], min(max(wanted, rate - step), rate + step), limits, v_lim)
-        th1 = into_band_kernel(X[k, 0], X[k, 1], prev[0] + h * r, prev[0], limits)
-        if not np.isfinite(th1):
-            break
-        pose, ok = hip_pose_kernel(X[k, 0], X[k, 1], th1, *limits)
+        r = min(max(wanted, rate - step), rate + step)
+        pose, ok, _ = close_prescribed(X[k, 0], X[k, 1], prev[0] + h * r, V[k - 1], limits, prev, h, v_lim)
         if not ok:
             break
-        rate = (th1 - prev[0]) / h
+        rate = (pose[0] - prev[0]) / h
         out[k] = pose
         prev = pose
     return out

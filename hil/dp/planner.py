@@ -92,17 +92,24 @@ def plan_hip(path: FootTrajectory, t: ArrayLike, n_theta: int = 1024, node_spaci
 
 
 @numba.njit(cache=True)
-def _follow_step(x_prev, y_prev, x, y, wanted, limits, prev, period, v_lim):
-    """Exact closure of a prescribed θ1 (EIKNN's, with the plan in the network's place): (θ, ok, clamped)."""
+def close_prescribed(x, y, wanted, foot_velocity, limits, prev, period, v_lim):
+    """Exact closure of a prescribed θ1 at foot (x, y) moving at ``foot_velocity`` (EIKNN's, with a plan or a rate
+    law in the network's place): HDU speed projection, band clamp, IK case 1. (θ, ok, clamped)."""
     target = wanted
     if period > 0.0 and np.all(np.isfinite(prev)):
-        foot_velocity = np.array([(x - x_prev) / period, (y - y_prev) / period])
         target = prev[0] + period * _hip_rate(prev, foot_velocity, (wanted - prev[0]) / period, limits, v_lim)
     th1 = into_band_kernel(x, y, target, prev[0], limits)
     if not np.isfinite(th1):
         return np.full(3, np.nan), False, False
     theta, ok = hip_pose_kernel(x, y, th1, *limits)
     return theta, ok, th1 != wanted
+
+
+@numba.njit(cache=True)
+def _follow_step(x_prev, y_prev, x, y, wanted, limits, prev, period, v_lim):
+    """:func:`close_prescribed` with the foot's velocity from the two targets, as the cycle knows it."""
+    foot_velocity = np.array([(x - x_prev) / period, (y - y_prev) / period]) if period > 0.0 else np.zeros(2)
+    return close_prescribed(x, y, wanted, foot_velocity, limits, prev, period, v_lim)
 
 
 class PlannedSolver:
