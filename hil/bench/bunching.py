@@ -28,13 +28,13 @@ import numpy as np
 
 from hil.bench.loop import (
     GROUP,
-    REALTIME_PRIORITY,
     RIG_PRIORITY,
     STARTUP_TIMEOUT_S,
     _in_netns,
     _stop,
     _wait_for,
     claim_rig,
+    cycle_thread_settings,
     private_network,
 )
 from hil.leg.kinematics import foot_position
@@ -52,8 +52,7 @@ RELAY_PRIORITY = RIG_PRIORITY + 5
 
 def _config(rate_hz: float, log_dir: Path, timing: str) -> str:
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n"
-            f"cpu_affinity = [{max(os.sched_getaffinity(0))}]\nrealtime_priority = {REALTIME_PRIORITY}\n\n"
+            f"[control]\nrate_hz = {rate_hz:g}\narm = true\n{cycle_thread_settings()}\n"
             # a 40 ms hold must not make the estimate stale (that would be a fault, not what is measured here)
             f'[estimator]\nmax_age_s = {HOLD_S + 0.02 + 5.0 / rate_hz:g}\ntiming = "{timing}"\n\n'
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n[telemetry]\nenabled = false\n')  # fmt: skip

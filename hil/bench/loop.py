@@ -69,13 +69,17 @@ def private_network(name: str | None = None) -> Iterator[str]:
         subprocess.run(["ip", "netns", "del", name], capture_output=True)
 
 
+def cycle_thread_settings() -> str:
+    """The [control] lines that put the service's cycle thread on the last CPU under SCHED_FIFO (the rig takes the
+    first, :func:`claim_rig`)."""
+    return f"cpu_affinity = [{max(os.sched_getaffinity(0))}]\nrealtime_priority = {REALTIME_PRIORITY}\n"
+
+
 def service_config(rate_hz: float, log_dir: Path, zenoh_port: int, trigger: str = "clock") -> str:
     """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on, and
     the cycle thread on the last CPU under SCHED_FIFO (refused and reported where the machine does not allow it)."""
-    cpu = max(os.sched_getaffinity(0))
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n'
-            f"cpu_affinity = [{cpu}]\nrealtime_priority = {REALTIME_PRIORITY}\n\n"
+            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n{cycle_thread_settings()}\n'
             # the same allowance as the shipped 5 ms at 1 kHz: 5 periods of feedback before stale, at any rate
             f"[estimator]\nmax_age_s = {max(0.005, 5.0 / rate_hz):g}\n\n"
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
