@@ -7,6 +7,7 @@ element-wise on arrays; the public wrappers below take a :class:`~hil.leg.params
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -39,6 +40,23 @@ def lugre_step_kernel(
     z_next = z_ss + (z - z_ss) * np.exp(-np.abs(v) * h / g)
     z_dot = (z_next - z) / h
     return z_next, sigma0 * z_next + sigma1 * z_dot + sigma2 * v
+
+
+lugre_step_compiled = numba.njit(cache=True)(lugre_step_kernel)  # the step on plain floats (the accounting's too)
+
+
+@numba.njit(cache=True, nogil=True)  # scored beside the control cycle too (a loaded path's start search)
+def _lugre_series_kernel(v, steps, z, v_s, F_c, F_s, sigma0, sigma1, sigma2):  # fmt: skip
+    """lugre_friction's loop over the samples, compiled: v (N, M), steps (N−1,), z (M,) in place."""
+    n, m = v.shape
+    F_f = np.empty((n, m))
+    for j in range(m):
+        F_f[0, j] = sigma0 * z[j] + sigma2 * v[0, j]
+    for k in range(1, n):
+        h = steps[k - 1]
+        for j in range(m):
+            z[j], F_f[k, j] = lugre_step_compiled(z[j], v[k, j], h, v_s, F_c, F_s, sigma0, sigma1, sigma2)
+    return F_f
 
 
 def lugre_rate_kernel(
@@ -92,11 +110,11 @@ def lugre_friction(v: ArrayLike, h: ArrayLike, friction: LuGre = LEG.friction, z
     steps = np.broadcast_to(np.asarray(h, dtype=float), (max(n - 1, 0),))
     if np.any(steps <= 0.0):
         raise ValueError("LuGre time steps must be > 0 s: pass strictly increasing sample times")
-    z = np.broadcast_to(np.asarray(z0, dtype=float), v.shape[1:]).copy()
-    F_f = np.empty_like(v)
     if n == 0:
-        return F_f
-    F_f[0] = friction.sigma0 * z + friction.sigma2 * v[0]
-    for k in range(1, n):
-        z, F_f[k] = lugre_step(z, v[k], float(steps[k - 1]), friction)
-    return F_f
+        return np.empty_like(v)
+    # compiled (evaluate scores every method with it, the start search tens of rollouts: ~30 µs a step from Python)
+    z = np.ascontiguousarray(np.broadcast_to(np.asarray(z0, dtype=float), v.shape[1:]), dtype=float).reshape(-1).copy()
+    f = friction
+    F_f = _lugre_series_kernel(np.ascontiguousarray(v.reshape(n, -1)), np.ascontiguousarray(steps, dtype=float), z,
+                               f.v_s, f.F_c, f.F_s, f.sigma0, f.sigma1, f.sigma2)  # fmt: skip
+    return F_f.reshape(v.shape)

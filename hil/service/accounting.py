@@ -11,11 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.energy.friction import lugre_step_kernel
+from hil.energy.friction import lugre_step_compiled
 from hil.energy.hydraulics import chamber_flows, hydraulic_loss_power
 from hil.energy.losses import friction_loss_power
 from hil.leg.params import LEG, Leg
@@ -42,7 +41,7 @@ class EnergyTotals:
 # microseconds, not the model's few hundred. Spacing 0.1 mm/s keeps the interpolation error below 1e-6 relative.
 _TABLE_SPAN = 0.6  # m/s, beyond the no-load full-opening speed (+0.408 m/s)
 _TABLE_POINTS = 12001
-_lugre_step = numba.njit(cache=True)(lugre_step_kernel)
+_lugre_step = lugre_step_compiled  # plain floats, compiled once (hil.energy.friction)
 
 
 class EnergyAccountant:
