@@ -21,7 +21,6 @@ from hil.trajectory.table8 import TABLE8_LINES
 COARSE = EvaluateSettings(n_theta=512)
 # The shipped model does not meet these acceptance bounds yet (figures in docs/offline.md). The bounds stay as the
 # brief sets them; strict, so a model that meets them turns the marks into failures to be removed.
-MISSES_BOUND = pytest.mark.xfail(strict=True, reason="shipped model misses the acceptance bound (docs/offline.md)")
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +73,11 @@ def test_pure_network_meets_the_paper_error_bound_on_random_paths(heldout):
         assert pct["x"] <= 1.6 and pct["y"] <= 3.9, (ev.foot.name, pct)
 
 
-@MISSES_BOUND
+@pytest.mark.xfail(strict=True, reason="heldout-404-1 +12.0 % (docs/offline.md)")
 def test_exact_closure_is_near_the_dp_optimum_on_heldout_paths(heldout):
+    # these two short held-out paths, from the start searched along each: +3.3 % and +12.0 %, both within every
+    # limit (from the start network's guess +7.8 % and +30.2 %, over the acceleration limit; the cheapest start on
+    # heldout-404-1, +6.6 %, is over it too, and the search puts the rate limits first)
     for ev in heldout:
         exact, dp = ev.runs["eiknn_exact"].score, ev.runs["dp"].score
         assert exact.feasible and exact.within_limits, exact.reason
@@ -106,7 +108,8 @@ def test_exact_closure_beats_the_geometric_constraint_on_every_table8_line_where
 BASELINES = ("geometric", "dls", "dls_clik", "gradient_projection")
 # filled in from the shipped model's measured figures (docs/offline.md): lines where exact closure is not below
 # every baseline that stays within the limits; strict, so a model that gets there turns the mark into a failure
-ABOVE_A_BASELINE = {"S1T2": "5.60 J against DLS 5.15 J", "S2T3": "5.95 J against DLS 5.42 J"}
+# (S1T2 left the list with the start searched along the line: 5.145 J against DLS 5.146 J)
+ABOVE_A_BASELINE = {"S2T3": "5.66 J against DLS 5.42 J"}
 
 
 @pytest.mark.parametrize("name", [

@@ -140,7 +140,8 @@ class PlannedSolver:
         i = k % self._n if self.looped else min(max(k, 0), self._n - 1)
         return self._theta1[i]
 
-    def reset(self) -> None:
+    def reset(self, start_theta1: float | None = None) -> None:
+        """Forget the previous pose; the start is the plan's own (a start chosen for a network is ignored)."""
         self._prev = np.full(3, np.nan)
         self._k = 0
 

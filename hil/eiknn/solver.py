@@ -165,10 +165,11 @@ def _mlp2(x, flat, h1, h2):
 
 @numba.njit(cache=True)
 def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, hidden, band, exact, limits, prev,
-                 period, v_lim):  # fmt: skip
+                 period, v_lim, start_theta1):  # fmt: skip
     """The policy network's step (hil.eiknn.policy): its features from (X_{k−1}, X_k), the preview (m, 2) or its
-    extrapolation and the posture; θ1 from the start network when there is no previous pose, else
-    θ1_prev + T·(θ̇1 + T·θ̈1); then as _online_step: speed projection, band clamp, IK case 1 (exact), or IK alone."""
+    extrapolation and the posture; θ1 when there is no previous pose: ``start_theta1`` (a start chosen for the path,
+    hil.eiknn.start_search) or, when NaN, the start network's; else θ1_prev + T·(θ̇1 + T·θ̈1); then as _online_step:
+    speed projection, band clamp, IK case 1 (exact), or IK alone."""
     x, y = xin[2], xin[3]
     m = offsets.shape[0]
     band_lo, band_hi, band_grid, use_band = band
@@ -196,6 +197,8 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
         if exact:
             rate = _hip_rate(prev, feat[4:6], rate, limits, v_lim)
         wanted = prev[0] + period * rate
+    elif np.isfinite(start_theta1):
+        wanted = start_theta1
     else:
         wanted = _mlp2(start_feat, start, hidden[2], hidden[3])
     if not exact:
@@ -210,7 +213,7 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
 
 @numba.njit(cache=True)
 def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, policy, start, hidden, band, exact,
-                    limits, period, v_lim, substep):  # fmt: skip
+                    limits, period, v_lim, substep, start_theta1):  # fmt: skip
     """One control period of the policy network, in place on ``state`` = [θ1, θ2, θ3, θ̇1] (NaN pose: no posture
     yet). The network's acceleration is integrated at most ``substep`` at a time (EiknnSolver._policy_step says why),
     the target interpolated linearly between the two samples and the preview held. (θ, ok, clamped in any substep)."""
@@ -225,7 +228,7 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
         xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
         xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
         theta, ok, clamped = _policy_step(xin, preview, has_preview, offsets, state[3], policy, start, hidden, band,
-                                          exact, limits, state[:3].copy(), T, v_lim)  # fmt: skip
+                                          exact, limits, state[:3].copy(), T, v_lim, start_theta1)  # fmt: skip
         clamped_any = clamped_any or clamped
         # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
         if ok or (not exact and np.isfinite(theta[0]) and np.isfinite(theta[1]) and np.isfinite(theta[2])):
@@ -236,6 +239,25 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
             state[3] = 0.0
             break
     return theta, ok, clamped_any
+
+
+@numba.njit(cache=True, nogil=True)  # a loaded path's start search runs beside the cycle: let it have the lock
+def _policy_rollout(inputs, previews, has_preview, offsets, state, policy, start, hidden, band, exact, limits, period,
+                    v_lim, substep, start_theta1, stop_at_fault, theta, ok, clamped):  # fmt: skip
+    """_policy_advance over a sequence, in order (EiknnSolver.solve for a policy network: a rollout without a
+    Python call per sample). inputs (n, 4) = (x_prev, y_prev, x, y); previews (n, m, 2); outputs in place.
+    ``stop_at_fault``: the samples after the first without a pose within the limits are NaN, not solved."""
+    n = inputs.shape[0]
+    for k in range(n):
+        th, ok[k], clamped[k] = _policy_advance(inputs[k, 0], inputs[k, 1], inputs[k, 2], inputs[k, 3], previews[k],
+                                                has_preview, offsets, state, policy, start, hidden, band, exact,
+                                                limits, period, v_lim, substep, start_theta1)  # fmt: skip
+        theta[k] = th
+        if stop_at_fault and not ok[k]:
+            theta[k + 1:] = np.nan
+            ok[k + 1:] = False
+            clamped[k + 1:] = False
+            break
 
 
 def _band_args(band: BandMap | None) -> tuple[Array, Array, Array, bool]:
@@ -290,6 +312,7 @@ class EiknnSolver:
             self._o = np.asarray(self.offsets, dtype=float)
             self._no_preview = np.zeros((len(self.offsets), 2))
             self._state = np.array([np.nan, np.nan, np.nan, 0.0])  # the posture it integrates: θ (3,), θ̇1
+            self._start_theta1 = math.nan  # the next start's θ1 (NaN: the start network's), see reset
             self._band = _band_args(band_map(leg) if net.band else None)
         else:
             self.offsets = ()
@@ -301,26 +324,44 @@ class EiknnSolver:
     def is_policy(self) -> bool:
         return isinstance(self.net, PolicyNet)
 
-    def reset(self) -> None:
-        """Forget the previous pose (the next step is not rate-limited; a policy network starts afresh)."""
+    def reset(self, start_theta1: float | None = None) -> None:
+        """Forget the previous pose (the next step is not rate-limited; a policy network starts afresh, at hip angle
+        ``start_theta1`` when given: a start chosen for the path, :mod:`hil.eiknn.start_search`; None: the start
+        network's; the paper's network has no free start and ignores it)."""
         self._prev = np.full(3, np.nan)
         if self.is_policy:
             self._state[:3], self._state[3] = np.nan, 0.0
+            self._start_theta1 = math.nan if start_theta1 is None else float(start_theta1)
 
-    def solve(self, X_prev: ArrayLike, X: ArrayLike, preview: ArrayLike | None = None) -> Solution:
+    def solve(self, X_prev: ArrayLike, X: ArrayLike, preview: ArrayLike | None = None,
+              start_theta1: float | None = None, stop_at_fault: bool = False) -> Solution:  # fmt: skip
         """Over a sequence of (..., 2) foot positions, in order, through the same compiled step as the control loop
         (rate-limited when the solver has a period: the samples are then ``period`` apart). ``preview``
-        (..., m, 2): the desired foot at each sample's offsets (policy network; None: posture-only form)."""
+        (..., m, 2): the desired foot at each sample's offsets (policy network; None: posture-only form);
+        ``start_theta1``: as :meth:`reset`; ``stop_at_fault``: a policy network's samples after the first without a
+        pose within the limits are left unsolved (NaN; a search that only wants to know whether a rollout holds:
+        past the workspace's edge each step is a scan of the band)."""
         inputs = network_inputs(X_prev, X)
         flat = inputs.reshape(-1, 4)
         ahead = None if preview is None else np.asarray(preview, dtype=float).reshape(len(flat), -1, 2)
         theta = np.empty((len(flat), 3))
         ok = np.empty(len(flat), dtype=bool)
         clamped = np.empty(len(flat), dtype=bool)
-        self.reset()
-        for n, row in enumerate(flat):
-            th, ok[n], clamped[n] = self.step(*row, None if ahead is None else ahead[n])
-            theta[n] = th
+        self.reset(start_theta1)
+        if self.is_policy:  # the same compiled step, looped in one compiled call
+            self.preview_active = ahead is not None
+            previews = np.zeros((len(flat), *self._no_preview.shape)) if ahead is None else ahead
+            if previews.shape[1:] != self._no_preview.shape:
+                raise ValueError(f"preview: expected (..., {len(self.offsets)}, 2) positions at {self.offsets} s, "
+                                 f"got shape {previews.shape}")  # fmt: skip
+            _policy_rollout(np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(previews, dtype=float),
+                            self.preview_active, self._o, self._state, self._policy, self._start, self._hidden,
+                            self._band, self.mode == "exact", self._limits, self._period, self._v_lim,
+                            POLICY_SUBSTEP, self._start_theta1, stop_at_fault, theta, ok, clamped)  # fmt: skip
+        else:
+            for n, row in enumerate(flat):
+                th, ok[n], clamped[n] = self.step(*row, None if ahead is None else ahead[n])
+                theta[n] = th
         self.reset()
         shape = inputs.shape[:-1]
         return Solution(theta.reshape(*shape, 3), ok.reshape(shape), clamped.reshape(shape))
@@ -355,4 +396,4 @@ class EiknnSolver:
         # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %).
         return _policy_advance(x_prev, y_prev, x, y, ahead, self.preview_active, self._o, self._state, self._policy,
                                self._start, self._hidden, self._band, self.mode == "exact", self._limits,
-                               self._period, self._v_lim, POLICY_SUBSTEP)  # fmt: skip
+                               self._period, self._v_lim, POLICY_SUBSTEP, self._start_theta1)  # fmt: skip

@@ -4,7 +4,10 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
 - ``eiknn_exact``: the shipped network picks θ1, IK case 1 completes θ2, θ3 (foot exact; θ1 clamped into the band,
   HDU speeds projected). The shipped default is the policy network (hil.eiknn.policy): at sample k it sees its own
   previous θ1 and rate, X_k, the foot velocity and the path ahead at its preview offsets (held at the path's end).
-- ``eiknn``: the same network without clamp or projection; for a 4-input network its pure-network IK.
+  It starts where its own rollouts along the path spend the least (:mod:`hil.eiknn.start_search`, as the service
+  does for a known path; ``EvaluateSettings.start = "network"``: its start network's guess); the extras give both.
+- ``eiknn``: the same network without clamp or projection, from its start network's guess; for a 4-input network
+  its pure-network IK.
 - ``paper_eiknn`` / ``paper_eiknn_exact``: the paper's 4-input network (hil/models/eiknn_paper.npz) in the two
   modes. Online semantics: at sample k it sees (X_{k−1}, X_k) of the desired trajectory, with X_{−1} = X_0; in
   pure-network mode nothing closes the loop on the foot error.
@@ -52,6 +55,7 @@ from hil.dp.lattice import (
 from hil.dp.planner import PlanError, follow_plan
 from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_paper_model
 from hil.eiknn.policy import path_preview
+from hil.eiknn.start_search import search_start
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
 from hil.leg.params import DEG, LEG, Leg
@@ -65,6 +69,7 @@ METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "paper_eiknn", "paper_eiknn_
                              "geometric", "dls", "dls_clik", "gradient_projection", "least_power")
 DP_NODE_SPACING = 2.0 / 124  # s: docs/model.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (docs/model.md §2.5)
+STARTS = ("searched", "network")  # EvaluateSettings.start
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
 
 
@@ -73,11 +78,16 @@ class EvaluateSettings:
     n_theta: int = 1024  # DP hip grid
     node_spacing: float = DP_NODE_SPACING  # DP node spacing, s (N = max(125, duration/spacing + 1))
     methods: tuple[str, ...] = METHODS
+    # the policy network's start in exact mode: "searched" from its own rollouts along the path, as the service does
+    # for a known path (hil.eiknn.start_search), or "network": its start network's guess
+    start: str = "searched"
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
+        if self.start not in STARTS:
+            raise ValueError(f"start {self.start!r}: expected one of {', '.join(STARTS)}")
 
 
 @dataclass(frozen=True)
@@ -141,15 +151,25 @@ def _previous(X: Array) -> Array:
     return np.concatenate([X[:1], X[:-1]])
 
 
-def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg) -> tuple[Array, str, dict[str, Any]]:
+def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg,
+           start: str | float = "searched") -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
+    """``start``: a policy network's θ1_0 in exact mode: "searched" (hil.eiknn.start_search, on this path),
+    "network" (the start network's), or a hip angle (rad) chosen elsewhere (the service's, for its path)."""
     period = float(np.median(np.diff(foot.t)))  # the samples are the control cycles the solver sees
     solver = EiknnSolver(net, mode=mode, leg=leg, period=period)  # type: ignore[arg-type]
-    preview = None
+    preview, start_theta1, extra = None, None, {}
     if isinstance(net, PolicyNet):
         check_preview(net, foot)
         preview = path_preview(foot, foot.t, net.offsets)
-    solution = solver.solve(_previous(foot.X), foot.X, preview)
-    extra = {"clamped_samples": int(solution.clamped.sum())} if mode == "exact" else {}
+        if mode == "exact" and start == "searched":
+            choice = search_start(net, foot, leg)
+            start_theta1 = None if choice is None else choice.theta1
+            extra = {} if choice is None else choice.as_dict()
+        elif mode == "exact" and not isinstance(start, str):
+            start_theta1 = float(start)
+    solution = solver.solve(_previous(foot.X), foot.X, preview, start_theta1=start_theta1)
+    if mode == "exact":
+        extra["clamped_samples"] = int(solution.clamped.sum())
     theta = solution.theta
     if mode == "exact" and not solution.within_limits.all():
         k = int(np.argmin(solution.within_limits))
@@ -206,19 +226,21 @@ def _rate_law(
 
 def run_method(
     method: str, foot: FootTrajectory, net: Eiknn | PolicyNet | None, settings: EvaluateSettings = EvaluateSettings(),
-    leg: Leg = LEG, paper: Eiknn | None = None,
+    leg: Leg = LEG, paper: Eiknn | None = None, start: str | float | None = None,
 ) -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
     """θ (N, 3) on ``foot.t`` (NaN where the method has no solution), a reason when it has none, and extras.
 
     ``eiknn``/``eiknn_exact`` run ``net`` (the shipped default: the policy network; its "pure network" mode is its
-    hip angle with IK case 1 and neither band clamp nor speed projection), ``paper_eiknn``/``paper_eiknn_exact``
-    the paper's 4-input network ``paper`` (None: the shipped one)."""
+    hip angle with IK case 1 and neither band clamp nor speed projection, from its start network's guess),
+    ``paper_eiknn``/``paper_eiknn_exact`` the paper's 4-input network ``paper`` (None: the shipped one). ``start``:
+    the policy network's start in exact mode (see _eiknn; None: ``settings.start``)."""
     if method.startswith("paper_"):
         net, method = (load_paper_model(leg=leg) if paper is None else paper), method.removeprefix("paper_")
     if method in ("eiknn", "eiknn_exact"):
         if net is None:
             raise ValueError(f"method {method} needs a trained network")
-        return _eiknn(foot, net, "network" if method == "eiknn" else "exact", leg)
+        return _eiknn(foot, net, "network" if method == "eiknn" else "exact", leg,
+                      settings.start if start is None else start)  # fmt: skip
     if method == "dp":
         return _dp(foot, settings, leg)
     if method == "dp_planner":  # the service's planner (control.planner = "dp"): the DP's θ1 through exact closure

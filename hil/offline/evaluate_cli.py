@@ -24,7 +24,7 @@ from typing import Any
 
 from hil.cli import UsageError
 from hil.eiknn import ModelFileError, load_model, load_paper_model
-from hil.offline.evaluate import METHODS, EvaluateSettings, Evaluation, check_preview, evaluate
+from hil.offline.evaluate import METHODS, STARTS, EvaluateSettings, Evaluation, check_preview, evaluate
 from hil.trajectory import HELDOUT_SEEDS, FootTrajectory, TrajectoryError, random_set, read_trajectory_csv
 from hil.trajectory.table8 import table8_lines
 
@@ -48,6 +48,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"seed of the held-out paths, one of {sorted(HELDOUT_SEEDS)}")
     parser.add_argument("--n-theta", type=int, default=1024, help="DP hip grid N_θ (default 1024)")
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods (default: all)")
+    parser.add_argument("--start", choices=STARTS, default="searched",
+                        help="the policy network's start in exact mode: searched from its own rollouts along the "
+                             "path, as the service does for a known path (default), or its start network's guess")
     parser.add_argument("--joints-out", type=Path, default=None, metavar="DIR",
                         help="write t,theta1,theta2,theta3 CSVs, one per trajectory and method")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write results.md and PNG plots")
@@ -155,7 +158,7 @@ def _stage(target: Path) -> Path:
 def main(args: argparse.Namespace) -> int:
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     try:
-        settings = EvaluateSettings(n_theta=args.n_theta, methods=methods)
+        settings = EvaluateSettings(n_theta=args.n_theta, methods=methods, start=args.start)
     except ValueError as exc:
         raise UsageError(f"--methods: {exc}") from None
     if args.n_theta < 16:

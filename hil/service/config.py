@@ -71,6 +71,10 @@ class ControlSettings:
     # Who picks the hip angle θ1: "network" (EIKNN, the default) or "dp": the lattice DP plans it over the whole
     # known path at load and the cycle follows the plan through the same exact closure (hil.dp.planner)
     planner: str = "network"
+    # The policy network's start posture on a known path: "searched" (the cheapest of its own exact-closure rollouts
+    # from a grid of hip angles over the band, chosen at load: hil.eiknn.start_search) or "network" (its start
+    # network's guess, as on a stream, whose path is not known)
+    start: str = "searched"
     # The cycle thread's CPUs (empty: as the process has them) and SCHED_FIFO priority (0: normal scheduling);
     # refused without the privilege, and then reported (hil.service.realtime)
     cpu_affinity: tuple[int, ...] = ()
@@ -250,6 +254,7 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
             "stream_timeout": _positive(), "stream_speed": _number(0.01, 1.0),
             "energy_comparison": _bool, "planner": _choice("network", "dp"),
+            "start": _choice("searched", "network"),
             "cpu_affinity": _cpus, "realtime_priority": _number(0, 99, integer=True)}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),

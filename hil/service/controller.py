@@ -219,7 +219,17 @@ class Controller:
         shell decides when that is allowed: hil.service.control)."""
         self.trajectory = trajectory
         self._approach = self._motion_t0 = self._x_ref_prev = None
-        self.solver.reset()
+        self.solver.reset(trajectory.start_theta1)
+
+    def start_pose(self) -> tuple[Array, bool]:
+        """The joint angles the motion starts from (the approach's goal) and whether they are within the limits: the
+        network's free start, chosen for this path when it is known (TrajectorySource.start_theta1), with the path
+        ahead; the paper model's pose for X_0. Leaves the solver reset to start there."""
+        traj = self.trajectory
+        X0 = traj.start
+        self.solver.reset(traj.start_theta1)
+        theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1], traj.preview(0, self.solver.offsets))
+        return theta0, ok
 
     @property
     def holding(self) -> bool:
@@ -413,16 +423,15 @@ class Controller:
         if self.lifecycle.state is not State.ACTIVE:
             # not moving: hold where the leg is (nothing is commanded anyway)
             X0 = traj.start
-            self.solver.reset()  # a policy network integrates its posture: at rest it starts afresh every cycle
+            # a policy network integrates its posture: at rest it starts afresh every cycle, where this path starts
+            self.solver.reset(traj.start_theta1)
             theta, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
             self._x_ref_prev = None
             self.phase = "hold"
             return x_hat.copy(), np.zeros(3), theta, X0, True
         if self._motion_t0 is None:
             if self._approach is None:
-                X0 = traj.start
-                self.solver.reset()  # the start pose is the network's free start (and the paper model's same pose)
-                theta0, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1], traj.preview(0, self.solver.offsets))
+                theta0, ok = self.start_pose()
                 if not ok:
                     return x_hat.copy(), np.zeros(3), theta0, X0, False
                 self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg,

@@ -7,12 +7,16 @@ then backward, so the foot never jumps from the end back to the start.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.service.config import TrajectorySettings
 from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
+
+if TYPE_CHECKING:
+    from hil.eiknn.start_search import StartChoice
 
 Array = NDArray[np.float64]
 TABLE8_DURATION = 2.0  # s per pass of a Table-8 line when the configuration gives none
@@ -41,6 +45,7 @@ class TrajectorySource:
     trajectory: FootTrajectory
     period: float
     loop: bool
+    start_choice: StartChoice | None = None  # the policy network's start chosen for this path (hil.service.path_start)
 
     def __post_init__(self) -> None:
         n = max(2, int(np.floor(self.trajectory.duration / self.period)) + 1)
@@ -54,6 +59,11 @@ class TrajectorySource:
     @property
     def start(self) -> Array:
         return self.samples[0]
+
+    @property
+    def start_theta1(self) -> float | None:
+        """The hip angle the solver starts this path at (None: the start network's guess)."""
+        return None if self.start_choice is None else self.start_choice.theta1
 
     @property
     def travel(self) -> Array:

@@ -18,6 +18,7 @@ from hil.eiknn import EiknnSolver
 from hil.leg.drive import hdu_displacement
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config, ConfigError, parse_config
+from hil.service.path_start import path_start
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import FootTrajectory, TrajectoryError
 from hil.trajectory.csvfile import parse_trajectory_csv
@@ -57,7 +58,7 @@ def commanded_poses(source: TrajectorySource, solver: EiknnSolver) -> Iterator[t
     looping path its wrap-around. Yields (k, θ, within limits); the solver is reset before and after."""
     X = source.samples
     n = len(X) if not source.loop else len(X) + 1
-    solver.reset()
+    solver.reset(source.start_theta1)
     try:
         theta, ok, _ = solver.step(X[0, 0], X[0, 1], X[0, 0], X[0, 1], source.preview(0, solver.offsets))
         yield 0, theta, ok
@@ -98,9 +99,11 @@ def check_commanded(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LE
 
 def loaded_source(request: dict[str, Any], config: Config, solver: EiknnSolver,
                   leg: Leg = LEG) -> TrajectorySource:  # fmt: skip
-    """The validated source a load request asks for, at the control rate (raises TrajectoryError)."""
+    """The validated source a load request asks for, at the control rate, with the policy network's start chosen for
+    it (hil.service.path_start; raises TrajectoryError)."""
     foot = foot_path(request, leg)
     loop = bool(request.get("loop", foot.cyclic))
     source = TrajectorySource(foot, config.control.period, loop)
+    source.start_choice = path_start(source, solver.net, config, leg)
     check_commanded(source, solver, leg)
     return source

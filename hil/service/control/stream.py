@@ -50,6 +50,7 @@ class StreamSource:
 
     streamed = True
     loop = True  # never runs out of samples
+    start_theta1 = None  # the path ahead is not known: the policy network starts at its start network's guess
 
     def __init__(self, start: Array, period: float, solver: EiknnSolver, timeout: float, fraction: float = 0.5,
                  leg: Leg = LEG, counters: StreamCounters | None = None) -> None:  # fmt: skip
