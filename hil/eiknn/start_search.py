@@ -48,11 +48,12 @@ class StartChoice:
     candidates: int  # rollouts run, the guess included
     seconds: float  # wall time of the search
 
-    def as_dict(self) -> dict[str, float | int | None]:
+    def as_dict(self) -> dict[str, float | int | bool | None]:
         return {"start_deg": round(math.degrees(self.theta1), 3),
                 "network_start_deg": None if math.isnan(self.network_theta1)
                 else round(math.degrees(self.network_theta1), 3),
-                "candidates": self.candidates, "search_s": round(self.seconds, 3)}  # fmt: skip
+                "start_within_rate_limits": self.within_rate_limits, "candidates": self.candidates,
+                "search_s": round(self.seconds, 3)}  # fmt: skip
 
 
 def _rollout(solver: EiknnSolver, foot: FootTrajectory, preview: np.ndarray, start: float | None,
