@@ -8,6 +8,7 @@ deadline misses, and where the log is.
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 import uuid
@@ -304,12 +305,18 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
 
     if arm:
         controller.arm()
+    # what start-up allocated (the start search's rollouts among it) is collected now and then left out of the
+    # collections in the loop, as hil demo and hil run do for the whole process: a full collection in a process with
+    # torch and numba loaded stalls both loops at once (a stale_feedback fault needs 50 ms here, DEMO_PAUSE_S)
+    gc.collect()
+    gc.freeze()
     rig_thread.start()
     t0 = time.monotonic()
     try:
         with service.signals():  # SIGTERM/SIGINT end the run as at its end (main thread only)
             service.run(duration=seconds, on_cycle=on_cycle)
     finally:
+        gc.unfreeze()
         elapsed = time.monotonic() - t0
         stop_rig.set()
         rig_thread.join(2.0)
