@@ -91,6 +91,7 @@ def check_path_energy(energy: dict, mcap: Path) -> None:
     assert [rec["path_model_P"]["dp"] for rec in live] == sorted(rec["path_model_P"]["dp"] for rec in live)
 
 
+@pytest.mark.quiet  # after the compute worker (tests/conftest.py): it faulted or tracked 3.8 % with it, in 2 CI runs
 def test_a_cycle_started_by_the_feedback_frame() -> None:
     # rig and service in one interpreter, as in the demo: the demo's allowances for a pause of either (DEMO_PAUSE_S)
     base, rate = Config(), 100.0
