@@ -31,6 +31,7 @@ from hil.leg.params import DEG, LEG, Leg
 from hil.trajectory.foot import FootTrajectory
 from hil.trajectory.joint import JointTrajectory, limit_violation
 
+STARTS = ("searched", "network")  # control.start and hil evaluate's --start: the search, or the start network's guess
 RANK_PERIOD = 0.005  # s between the samples of a ranking rollout (module docstring)
 START_GRID = 2.0 * DEG  # spacing of the candidate start angles over the band
 BAND_INSET = 0.5 * DEG  # the first candidate this far inside the band's lower edge

@@ -55,7 +55,7 @@ from hil.dp.lattice import (
 from hil.dp.planner import PlanError, follow_plan
 from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_paper_model
 from hil.eiknn.policy import path_preview
-from hil.eiknn.start_search import search_start
+from hil.eiknn.start_search import STARTS, search_start
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
 from hil.leg.params import DEG, LEG, Leg
@@ -69,7 +69,6 @@ METHODS: tuple[str, ...] = ("eiknn", "eiknn_exact", "paper_eiknn", "paper_eiknn_
                              "geometric", "dls", "dls_clik", "gradient_projection", "least_power")
 DP_NODE_SPACING = 2.0 / 124  # s: docs/model.md §3.2's T = 16.1 ms (N = 125 nodes on a 2 s line)
 RATE_DT = 1e-3  # s, RK4 step of the rate laws (docs/model.md §2.5)
-STARTS = ("searched", "network")  # EvaluateSettings.start
 LIMIT_TOL = 1e-9  # relative slack on the rate limits (float noise at a limit is not a violation)
 
 

@@ -5,6 +5,7 @@ cycle). The cycle then starts the policy network there (TrajectorySource.start_t
 from __future__ import annotations
 
 import logging
+import math
 
 from hil.eiknn import Eiknn, PolicyNet
 from hil.eiknn.start_search import StartChoice, search_start
@@ -32,6 +33,6 @@ def path_start(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config,
         saved = "" if choice.network_energy_J is None else \
             f", {100 * (1 - choice.energy_J / choice.network_energy_J):.1f} % less than from its guess"
         log.info("start of %r: hip %.1f° (the start network's guess %.1f°; %d rollouts in %.2f s%s)",
-                 source.trajectory.name, choice.as_dict()["start_deg"], choice.as_dict()["network_start_deg"] or
-                 float("nan"), choice.candidates, choice.seconds, saved)  # fmt: skip
+                 source.trajectory.name, math.degrees(choice.theta1), math.degrees(choice.network_theta1),
+                 choice.candidates, choice.seconds, saved)  # fmt: skip
     return choice
