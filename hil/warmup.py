@@ -82,9 +82,10 @@ def warm_up(config: Any = None) -> WarmUp:
 
     base = config if config is not None else Config()
     # no energy-comparison job and no DP plan: both run once at load, beside the cycle, not in it; the planned
-    # hip angle is followed through the same exact-closure kernels as the network's
+    # hip angle is followed through the same exact-closure kernels as the network's. No trim search: it takes
+    # seconds and calls the start search's kernels only (the search of the start, which runs, compiles them)
     control = replace(base.control, rate_hz=WARM_RATE_HZ, arm=True, trigger="clock", energy_comparison=False,
-                      planner="network")  # fmt: skip
+                      planner="network", trim="none")  # fmt: skip
     estimator = replace(base.estimator, max_age_s=max(base.estimator.max_age_s, 3.5 / WARM_RATE_HZ))
     warm_config = replace(base, control=control, estimator=estimator)
     t0 = time.perf_counter()

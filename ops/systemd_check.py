@@ -103,8 +103,11 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     # start-up's warm-up for the guest's two emulated CPUs (an earlier run's journal: ~66 s between the bus check
     # and the warm-up), at each READY (the first and the one after the watchdog's restart); the comparison itself
     # is tested by the suite and shown by hil demo
+    # trim "none": the acceleration trim's search (hil.eiknn.trim_search) takes seconds per second of path on the
+    # host and the emulated CPU is far slower still (the start search alone took 44.5 s for a 12 s line in the rig
+    # scenario's guest); the unit, its lifecycle and the watchdog are what this scenario proves
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
-                             stuck_sensor_quanta=0, energy_comparison=False)  # fmt: skip
+                             stuck_sensor_quanta=0, energy_comparison=False, trim="none")  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
     config["trajectory"] = {"kind": "table8", "start": [0.278, -0.758], "end": [0.178, -0.708], "duration": 20.0,
                             "loop": True}  # fmt: skip

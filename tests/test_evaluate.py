@@ -73,14 +73,14 @@ def test_pure_network_meets_the_paper_error_bound_on_random_paths(heldout):
         assert pct["x"] <= 1.6 and pct["y"] <= 3.9, (ev.foot.name, pct)
 
 
-@pytest.mark.xfail(strict=True, reason="heldout-404-1 +12.0 % (docs/offline.md)")
 def test_exact_closure_is_near_the_dp_optimum_on_heldout_paths(heldout):
-    # these two short held-out paths, from the start searched along each: +3.3 % and +12.0 %, both within every
-    # limit (from the start network's guess +7.8 % and +30.2 %, over the acceleration limit; the cheapest start on
-    # heldout-404-1, +6.6 %, is over it too, and the search puts the rate limits first)
+    # these two short held-out paths, from the start searched along each and trimmed from there: +2.8 % and +8.6 %,
+    # both within every limit (the start alone: +3.3 % and +12.0 %; from the start network's guess +7.8 % and
+    # +30.2 %, over the acceleration limit)
     for ev in heldout:
         exact, dp = ev.runs["eiknn_exact"].score, ev.runs["dp"].score
-        assert exact.feasible and exact.within_limits, exact.reason
+        assert exact.feasible and exact.within_limits and exact.velocity_within and exact.acceleration_within, \
+            exact.reason
         assert exact.peak_error_pct["x"] <= 0.01 and exact.peak_error_pct["y"] <= 0.01
         assert exact.energy_J["model_P"] <= 1.10 * dp.energy_J["model_P"], ev.foot.name
 
@@ -108,8 +108,9 @@ def test_exact_closure_beats_the_geometric_constraint_on_every_table8_line_where
 BASELINES = ("geometric", "dls", "dls_clik", "gradient_projection")
 # filled in from the shipped model's measured figures (docs/offline.md): lines where exact closure is not below
 # every baseline that stays within the limits; strict, so a model that gets there turns the mark into a failure
-# (S1T2 left the list with the start searched along the line: 5.145 J against DLS 5.146 J)
-ABOVE_A_BASELINE = {"S2T3": "5.66 J against DLS 5.42 J"}
+# (S1T2 left the list with the start searched along the line: 5.145 J against DLS 5.146 J; S2T3 with the trim
+# searched from there: 5.38 J against DLS 5.42 J, 5.66 J without it)
+ABOVE_A_BASELINE: dict[str, str] = {}
 
 
 @pytest.mark.parametrize("name", [

@@ -25,14 +25,15 @@ from firmware_sim.truth import TruthRecorder
 from hil.eiknn import load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.params import LEG
-from hil.offline.evaluate import EvaluateSettings, evaluate
+from hil.offline.evaluate import EvaluateSettings, run_method, score
 from hil.service import schemas
 from hil.service.closed_loop import run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, load_config
 from hil.service.demo import DEMO_PAUSE_S, ride_through_pauses
 from hil.service.mcap_log import is_finished, read_log
 from hil.service.path_energy import PATH_METHODS
-from hil.service.trajectory_source import build_trajectory
+from hil.service.path_start import plan_path
+from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
 LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=False)
 
@@ -64,18 +65,28 @@ def test_demo_runs_and_prints_its_figures_as_json(tmp_path: Path) -> None:
     assert abs(energy["accounted_model_P"] - energy["ground_truth"]) <= 0.10 * energy["ground_truth"], energy
     assert is_finished(Path(result["mcap"]))
     assert result["planner"]["kind"] == "network"  # the default; control.planner = "dp": tests/test_planner.py
-    check_path_energy(energy, Path(result["mcap"]))
+    check_path_energy(energy, Path(result["mcap"]), result["rate_hz"])
 
 
-def check_path_energy(energy: dict, mcap: Path) -> None:
+def check_path_energy(energy: dict, mcap: Path, rate_hz: float) -> None:
     """The saving, live: each method's model-P energy on the demo's foot path over the tracking window is what
     `hil evaluate`'s functions give on that path, and the last /energy record in the log carries the same."""
     path_J, window = energy["path_model_P"], energy["path_window_s"]
     assert set(path_J) == set(PATH_METHODS) and 0.0 <= window[0] < 0.1 and 1.0 < window[1] < 2.0, energy
-    settings = load_config(DEFAULT_CONFIG).trajectory  # the demo's line, run once (not looped)
-    foot = build_trajectory(replace(settings, loop=False))
-    evaluation = evaluate(foot, load_model(SERVICE_MODEL), EvaluateSettings(methods=PATH_METHODS))  # the service's
-    for method, run in evaluation.runs.items():
+    shipped = load_config(DEFAULT_CONFIG)
+    config = replace(shipped, control=replace(shipped.control, rate_hz=rate_hz),
+                     trajectory=replace(shipped.trajectory, loop=False))  # the demo's line, run once (not looped)
+    net = load_model(SERVICE_MODEL)
+    # the start and trim the demo's service chose for its path at its rate, chosen again (deterministic)
+    source = TrajectorySource(build_trajectory(config.trajectory), config.control.period, False)
+    plan_path(source, net, config)
+    assert source.accel_trim is not None and source.start_choice is not None  # the shipped file searches both
+    foot = source.trajectory
+    settings = EvaluateSettings(methods=PATH_METHODS)
+    for method in PATH_METHODS:
+        theta, reason, extra = run_method(method, foot, net, settings, start=source.start_theta1,
+                                          trim=source.accel_trim)  # fmt: skip
+        run = score(method, foot, theta, reason, extra)
         assert run.score.within_limits, method  # on this line every method stays within the limits (S1T1)
         expected = float(np.diff(np.interp(window, foot.t, run.cumulative_energy_P))[0])  # over the window
         assert path_J[method] == pytest.approx(expected, rel=1e-6), method

@@ -30,8 +30,9 @@ S1T2 = quintic_line((0.0, -0.7), (0.4, -0.7), 2.0, name="S1T2")  # the start net
 
 
 def _energy(foot: object, start: str | float) -> tuple[float, bool]:
+    """The network alone from ``start`` (no trim: that is tests/test_trim_search.py's)."""
     theta, reason, extra = run_method("eiknn_exact", foot, NET, EvaluateSettings(methods=("eiknn_exact",)),  # type: ignore[arg-type]
-                                      start=start)  # fmt: skip
+                                      start=start, trim="none")  # fmt: skip
     s = score("eiknn_exact", foot, theta, reason, extra).score  # type: ignore[arg-type]
     assert s.energy_J["model_P"] is not None, s.reason
     return s.energy_J["model_P"], s.within_limits
@@ -92,7 +93,8 @@ def test_the_service_starts_the_network_at_the_chosen_angle_and_network_keeps_th
 
 
 def test_a_loaded_path_gets_its_start_and_the_live_energy_uses_it() -> None:
-    config = load_config()
+    shipped = load_config()
+    config = replace(shipped, control=replace(shipped.control, trim="none"))
     solver = EiknnSolver(NET, "exact", period=config.control.period)
     request = {"kind": "table8", "params": {"start": [0.0, -0.7], "end": [0.4, -0.7], "duration": 2.0}, "loop": False}
     source = loaded_source(request, config, solver)

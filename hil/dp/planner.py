@@ -145,8 +145,9 @@ class PlannedSolver:
         self._prev = np.full(3, np.nan)
         self._k = 0
 
-    def step(self, x_prev: float, y_prev: float, x: float, y: float,
-             preview: Array | None = None) -> tuple[Array, bool, bool]:  # fmt: skip
+    def step(self, x_prev: float, y_prev: float, x: float, y: float, preview: Array | None = None,
+             trim: float = 0.0) -> tuple[Array, bool, bool]:  # fmt: skip
+        # ``preview`` and ``trim`` are the policy network's (the cycle passes them to whichever solver it has)
         theta, ok, clamped = _follow_step(x_prev, y_prev, x, y, self.wanted(self._k), self._limits, self._prev,
                                           self._period, self._v_lim)  # fmt: skip
         self._prev = theta if ok else np.full(3, np.nan)

@@ -165,10 +165,11 @@ def _mlp2(x, flat, h1, h2):
 
 @numba.njit(cache=True)
 def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, hidden, band, exact, limits, prev,
-                 period, v_lim, start_theta1):  # fmt: skip
+                 period, v_lim, start_theta1, trim):  # fmt: skip
     """The policy network's step (hil.eiknn.policy): its features from (X_{k−1}, X_k), the preview (m, 2) or its
     extrapolation and the posture; θ1 when there is no previous pose: ``start_theta1`` (a start chosen for the path,
-    hil.eiknn.start_search) or, when NaN, the start network's; else θ1_prev + T·(θ̇1 + T·θ̈1); then as _online_step:
+    hil.eiknn.start_search) or, when NaN, the start network's; else θ1_prev + T·(θ̇1 + T·(θ̈1 + trim)), ``trim`` a
+    correction chosen for the path (hil.eiknn.trim_search, 0 when none); then as _online_step:
     speed projection, band clamp, IK case 1 (exact), or IK alone."""
     x, y = xin[2], xin[3]
     m = offsets.shape[0]
@@ -193,7 +194,7 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
             feat[6 + 2 * m + 2 * p] = d_lo if np.isfinite(d_lo) else 0.0
             feat[7 + 2 * m + 2 * p] = d_hi if np.isfinite(d_hi) else 0.0
     if np.all(np.isfinite(prev)):
-        rate = rate_prev + period * _mlp2(feat, policy, hidden[0], hidden[1])
+        rate = rate_prev + period * (_mlp2(feat, policy, hidden[0], hidden[1]) + trim)
         if exact:
             rate = _hip_rate(prev, feat[4:6], rate, limits, v_lim)
         wanted = prev[0] + period * rate
@@ -213,7 +214,7 @@ def _policy_step(xin, preview, has_preview, offsets, rate_prev, policy, start, h
 
 @numba.njit(cache=True)
 def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, policy, start, hidden, band, exact,
-                    limits, period, v_lim, substep, start_theta1):  # fmt: skip
+                    limits, period, v_lim, substep, start_theta1, trim):  # fmt: skip
     """One control period of the policy network, in place on ``state`` = [θ1, θ2, θ3, θ̇1] (NaN pose: no posture
     yet). The network's acceleration is integrated at most ``substep`` at a time (EiknnSolver._policy_step says why),
     the target interpolated linearly between the two samples and the preview held. (θ, ok, clamped in any substep)."""
@@ -228,7 +229,8 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
         xin[0], xin[1] = x_prev + f0 * (x - x_prev), y_prev + f0 * (y - y_prev)
         xin[2], xin[3] = x_prev + f1 * (x - x_prev), y_prev + f1 * (y - y_prev)
         theta, ok, clamped = _policy_step(xin, preview, has_preview, offsets, state[3], policy, start, hidden, band,
-                                          exact, limits, state[:3].copy(), T, v_lim, start_theta1)  # fmt: skip
+                                          exact, limits, state[:3].copy(), T, v_lim, start_theta1,
+                                          trim)  # fmt: skip
         clamped_any = clamped_any or clamped
         # network mode goes on from its own hip angle outside the limits too (it is scored, not corrected)
         if ok or (not exact and np.isfinite(theta[0]) and np.isfinite(theta[1]) and np.isfinite(theta[2])):
@@ -243,7 +245,7 @@ def _policy_advance(x_prev, y_prev, x, y, preview, has_preview, offsets, state, 
 
 @numba.njit(cache=True, nogil=True)  # a loaded path's start search runs beside the cycle: let it have the lock
 def _policy_rollout(inputs, previews, has_preview, offsets, state, policy, start, hidden, band, exact, limits, period,
-                    v_lim, substep, start_theta1, stop_at_fault, theta, ok, clamped):  # fmt: skip
+                    v_lim, substep, start_theta1, stop_at_fault, theta, ok, clamped, trim):  # fmt: skip
     """_policy_advance over a sequence, in order (EiknnSolver.solve for a policy network: a rollout without a
     Python call per sample). inputs (n, 4) = (x_prev, y_prev, x, y); previews (n, m, 2); outputs in place.
     ``stop_at_fault``: the samples after the first without a pose within the limits are NaN, not solved."""
@@ -251,7 +253,8 @@ def _policy_rollout(inputs, previews, has_preview, offsets, state, policy, start
     for k in range(n):
         th, ok[k], clamped[k] = _policy_advance(inputs[k, 0], inputs[k, 1], inputs[k, 2], inputs[k, 3], previews[k],
                                                 has_preview, offsets, state, policy, start, hidden, band, exact,
-                                                limits, period, v_lim, substep, start_theta1)  # fmt: skip
+                                                limits, period, v_lim, substep, start_theta1,
+                                                trim[k])  # fmt: skip
         theta[k] = th
         if stop_at_fault and not ok[k]:
             theta[k + 1:] = np.nan
@@ -334,20 +337,28 @@ class EiknnSolver:
             self._start_theta1 = math.nan if start_theta1 is None else float(start_theta1)
 
     def solve(self, X_prev: ArrayLike, X: ArrayLike, preview: ArrayLike | None = None,
-              start_theta1: float | None = None, stop_at_fault: bool = False) -> Solution:  # fmt: skip
+              start_theta1: float | None = None, stop_at_fault: bool = False, trim: ArrayLike | None = None,
+              state: ArrayLike | None = None) -> Solution:  # fmt: skip
         """Over a sequence of (..., 2) foot positions, in order, through the same compiled step as the control loop
         (rate-limited when the solver has a period: the samples are then ``period`` apart). ``preview``
         (..., m, 2): the desired foot at each sample's offsets (policy network; None: posture-only form);
         ``start_theta1``: as :meth:`reset`; ``stop_at_fault``: a policy network's samples after the first without a
         pose within the limits are left unsolved (NaN; a search that only wants to know whether a rollout holds:
-        past the workspace's edge each step is a scan of the band)."""
+        past the workspace's edge each step is a scan of the band). A policy network's ``trim`` (..., rad/s²): added
+        to its hip acceleration at each sample (hil.eiknn.trim_search; None: none); ``state``: [θ1, θ2, θ3, θ̇1]
+        before the first sample, to go on from a sample of an earlier rollout (None: a fresh start)."""
         inputs = network_inputs(X_prev, X)
         flat = inputs.reshape(-1, 4)
+        shape = inputs.shape[:-1]
         ahead = None if preview is None else np.asarray(preview, dtype=float).reshape(len(flat), -1, 2)
         theta = np.empty((len(flat), 3))
         ok = np.empty(len(flat), dtype=bool)
         clamped = np.empty(len(flat), dtype=bool)
         self.reset(start_theta1)
+        if state is not None:
+            if not self.is_policy:
+                raise ValueError("state: only a policy network integrates a posture to go on from")
+            self._state[:] = np.asarray(state, dtype=float).reshape(4)
         if self.is_policy:  # the same compiled step, looped in one compiled call
             self.preview_active = ahead is not None
             previews = np.zeros((len(flat), *self._no_preview.shape)) if ahead is None else ahead
@@ -357,23 +368,26 @@ class EiknnSolver:
             _policy_rollout(np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(previews, dtype=float),
                             self.preview_active, self._o, self._state, self._policy, self._start, self._hidden,
                             self._band, self.mode == "exact", self._limits, self._period, self._v_lim,
-                            POLICY_SUBSTEP, self._start_theta1, stop_at_fault, theta, ok, clamped)  # fmt: skip
+                            POLICY_SUBSTEP, self._start_theta1, stop_at_fault, theta, ok, clamped,
+                            # a writable copy: a read-only array is another type to numba (another compile)
+                            np.zeros(len(flat)) if trim is None else
+                            np.array(np.broadcast_to(trim, shape), dtype=float).reshape(-1))  # fmt: skip
         else:
             for n, row in enumerate(flat):
                 th, ok[n], clamped[n] = self.step(*row, None if ahead is None else ahead[n])
                 theta[n] = th
         self.reset()
-        shape = inputs.shape[:-1]
         return Solution(theta.reshape(*shape, 3), ok.reshape(shape), clamped.reshape(shape))
 
-    def step(self, x_prev: float, y_prev: float, x: float, y: float,
-             preview: Array | None = None) -> tuple[Array, bool, bool]:  # fmt: skip
+    def step(self, x_prev: float, y_prev: float, x: float, y: float, preview: Array | None = None,
+             trim: float = 0.0) -> tuple[Array, bool, bool]:  # fmt: skip
         """One control-cycle solve: (θ, within limits, clamped). Compiled: a few µs, clamping included.
 
         ``preview`` (m, 2): the desired foot at the policy network's offsets ahead of (x, y) (``offsets``), or None
-        (posture-only form, ``preview_active`` False); the paper's network ignores it."""
+        (posture-only form, ``preview_active`` False); ``trim`` (rad/s²): added to the policy network's hip
+        acceleration (hil.eiknn.trim_search); the paper's network ignores both."""
         if self.is_policy:
-            return self._policy_step(x_prev, y_prev, x, y, preview)
+            return self._policy_step(x_prev, y_prev, x, y, preview, trim)
         xin = self._xin
         xin[0], xin[1], xin[2], xin[3] = x_prev, y_prev, x, y
         theta, ok, clamped = _online_step(xin, self._weights, self.mode == "exact", self._limits, self._prev,
@@ -381,8 +395,8 @@ class EiknnSolver:
         self._prev = theta if ok else np.full(3, np.nan)
         return theta, ok, clamped
 
-    def _policy_step(self, x_prev: float, y_prev: float, x: float, y: float,
-                     preview: Array | None) -> tuple[Array, bool, bool]:  # fmt: skip
+    def _policy_step(self, x_prev: float, y_prev: float, x: float, y: float, preview: Array | None,
+                     trim: float) -> tuple[Array, bool, bool]:  # fmt: skip
         self.preview_active = preview is not None
         if preview is None:
             ahead = self._no_preview
@@ -396,4 +410,4 @@ class EiknnSolver:
         # 200 ms step of θ̈1 made the hip lurch between samples (12 % of travel in y against 1.3 %).
         return _policy_advance(x_prev, y_prev, x, y, ahead, self.preview_active, self._o, self._state, self._policy,
                                self._start, self._hidden, self._band, self.mode == "exact", self._limits,
-                               self._period, self._v_lim, POLICY_SUBSTEP, self._start_theta1)  # fmt: skip
+                               self._period, self._v_lim, POLICY_SUBSTEP, self._start_theta1, trim)  # fmt: skip

@@ -6,6 +6,8 @@ Every method is scored on the trajectory's own time samples (the 1 ms grid of th
   previous θ1 and rate, X_k, the foot velocity and the path ahead at its preview offsets (held at the path's end).
   It starts where its own rollouts along the path spend the least (:mod:`hil.eiknn.start_search`, as the service
   does for a known path; ``EvaluateSettings.start = "network"``: its start network's guess); the extras give both.
+  From that start its hip acceleration is trimmed segment by segment as its rollouts find cheapest
+  (:mod:`hil.eiknn.trim_search`, as the service's shipped configuration does; ``trim = "none"``: the network alone).
 - ``eiknn``: the same network without clamp or projection, from its start network's guess; for a 4-input network
   its pure-network IK.
 - ``paper_eiknn`` / ``paper_eiknn_exact``: the paper's 4-input network (hil/models/eiknn_paper.npz) in the two
@@ -56,6 +58,7 @@ from hil.dp.planner import PlanError, follow_plan
 from hil.eiknn import Eiknn, EiknnSolver, PolicyNet, load_paper_model
 from hil.eiknn.policy import path_preview
 from hil.eiknn.start_search import STARTS, search_start
+from hil.eiknn.trim_search import TRIMS, AccelTrim, search_trim
 from hil.energy.losses import LOSS_KINDS, trajectory_energy
 from hil.leg import kinematics
 from hil.leg.params import DEG, LEG, Leg
@@ -80,6 +83,8 @@ class EvaluateSettings:
     # the policy network's start in exact mode: "searched" from its own rollouts along the path, as the service does
     # for a known path (hil.eiknn.start_search), or "network": its start network's guess
     start: str = "searched"
+    # and its acceleration trim: "searched" along the path from that start (hil.eiknn.trim_search), or "none"
+    trim: str = "searched"
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -87,6 +92,8 @@ class EvaluateSettings:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
         if self.start not in STARTS:
             raise ValueError(f"start {self.start!r}: expected one of {', '.join(STARTS)}")
+        if self.trim not in TRIMS:
+            raise ValueError(f"trim {self.trim!r}: expected one of {', '.join(TRIMS)}")
 
 
 @dataclass(frozen=True)
@@ -150,13 +157,15 @@ def _previous(X: Array) -> Array:
     return np.concatenate([X[:1], X[:-1]])
 
 
-def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg,
-           start: str | float = "searched") -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
+def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg, start: str | float = "searched",
+           trim: str | AccelTrim | None = "searched") -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
     """``start``: a policy network's θ1_0 in exact mode: "searched" (hil.eiknn.start_search, on this path),
-    "network" (the start network's), or a hip angle (rad) chosen elsewhere (the service's, for its path)."""
+    "network" (the start network's), or a hip angle (rad) chosen elsewhere (the service's, for its path);
+    ``trim``: its acceleration trim in exact mode: "searched" (hil.eiknn.trim_search, on this path from that start),
+    "none" or None (none), or one chosen elsewhere (the service's)."""
     period = float(np.median(np.diff(foot.t)))  # the samples are the control cycles the solver sees
     solver = EiknnSolver(net, mode=mode, leg=leg, period=period)  # type: ignore[arg-type]
-    preview, start_theta1, extra = None, None, {}
+    preview, start_theta1, extra, accel_trim = None, None, {}, None
     if isinstance(net, PolicyNet):
         check_preview(net, foot)
         preview = path_preview(foot, foot.t, net.offsets)
@@ -166,7 +175,14 @@ def _eiknn(foot: FootTrajectory, net: Eiknn | PolicyNet, mode: str, leg: Leg,
             extra = {} if choice is None else choice.as_dict()
         elif mode == "exact" and not isinstance(start, str):
             start_theta1 = float(start)
-    solution = solver.solve(_previous(foot.X), foot.X, preview, start_theta1=start_theta1)
+        if mode == "exact" and trim == "searched":
+            accel_trim = search_trim(net, foot, start_theta1, leg, cycle_t=foot.t)
+        elif mode == "exact" and isinstance(trim, AccelTrim):
+            accel_trim = trim
+        if accel_trim is not None:
+            extra.update(accel_trim.as_dict())
+    solution = solver.solve(_previous(foot.X), foot.X, preview, start_theta1=start_theta1,
+                            trim=None if accel_trim is None else accel_trim.at(foot.t))  # fmt: skip
     if mode == "exact":
         extra["clamped_samples"] = int(solution.clamped.sum())
     theta = solution.theta
@@ -226,20 +242,22 @@ def _rate_law(
 def run_method(
     method: str, foot: FootTrajectory, net: Eiknn | PolicyNet | None, settings: EvaluateSettings = EvaluateSettings(),
     leg: Leg = LEG, paper: Eiknn | None = None, start: str | float | None = None,
+    trim: str | AccelTrim | None = None,
 ) -> tuple[Array, str, dict[str, Any]]:  # fmt: skip
     """θ (N, 3) on ``foot.t`` (NaN where the method has no solution), a reason when it has none, and extras.
 
     ``eiknn``/``eiknn_exact`` run ``net`` (the shipped default: the policy network; its "pure network" mode is its
     hip angle with IK case 1 and neither band clamp nor speed projection, from its start network's guess),
     ``paper_eiknn``/``paper_eiknn_exact`` the paper's 4-input network ``paper`` (None: the shipped one). ``start``:
-    the policy network's start in exact mode (see _eiknn; None: ``settings.start``)."""
+    the policy network's start in exact mode, ``trim`` its trim (see _eiknn; None: ``settings.start``,
+    ``settings.trim``)."""
     if method.startswith("paper_"):
         net, method = (load_paper_model(leg=leg) if paper is None else paper), method.removeprefix("paper_")
     if method in ("eiknn", "eiknn_exact"):
         if net is None:
             raise ValueError(f"method {method} needs a trained network")
         return _eiknn(foot, net, "network" if method == "eiknn" else "exact", leg,
-                      settings.start if start is None else start)  # fmt: skip
+                      settings.start if start is None else start, settings.trim if trim is None else trim)  # fmt: skip
     if method == "dp":
         return _dp(foot, settings, leg)
     if method == "dp_planner":  # the service's planner (control.planner = "dp"): the DP's θ1 through exact closure

@@ -24,7 +24,7 @@ from typing import Any
 
 from hil.cli import UsageError
 from hil.eiknn import ModelFileError, load_model, load_paper_model
-from hil.offline.evaluate import METHODS, STARTS, EvaluateSettings, Evaluation, check_preview, evaluate
+from hil.offline.evaluate import METHODS, STARTS, TRIMS, EvaluateSettings, Evaluation, check_preview, evaluate
 from hil.trajectory import HELDOUT_SEEDS, FootTrajectory, TrajectoryError, random_set, read_trajectory_csv
 from hil.trajectory.table8 import table8_lines
 
@@ -51,6 +51,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", choices=STARTS, default="searched",
                         help="the policy network's start in exact mode: searched from its own rollouts along the "
                              "path, as the service does for a known path (default), or its start network's guess")
+    parser.add_argument("--trim", choices=TRIMS, default="searched",
+                        help="the policy network's acceleration trim in exact mode: searched from its own rollouts "
+                             "along the path from its start, as the shipped service does for a known path "
+                             "(default), or none (the network alone)")
     parser.add_argument("--joints-out", type=Path, default=None, metavar="DIR",
                         help="write t,theta1,theta2,theta3 CSVs, one per trajectory and method")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write results.md and PNG plots")
@@ -158,7 +162,7 @@ def _stage(target: Path) -> Path:
 def main(args: argparse.Namespace) -> int:
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     try:
-        settings = EvaluateSettings(n_theta=args.n_theta, methods=methods, start=args.start)
+        settings = EvaluateSettings(n_theta=args.n_theta, methods=methods, start=args.start, trim=args.trim)
     except ValueError as exc:
         raise UsageError(f"--methods: {exc}") from None
     if args.n_theta < 16:

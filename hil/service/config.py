@@ -75,6 +75,10 @@ class ControlSettings:
     # from a grid of hip angles over the band, chosen at load: hil.eiknn.start_search) or "network" (its start
     # network's guess, as on a stream, whose path is not known)
     start: str = "searched"
+    # A trim on the policy network's hip acceleration along a known path: "searched" (segment by segment, from its
+    # own rollouts, at load: hil.eiknn.trim_search) or "none". A search takes seconds (a few for a 10 s path), so a
+    # configuration built in code (tests, tools) does without; the shipped file turns it on.
+    trim: str = "none"
     # The cycle thread's CPUs (empty: as the process has them) and SCHED_FIFO priority (0: normal scheduling);
     # refused without the privilege, and then reported (hil.service.realtime)
     cpu_affinity: tuple[int, ...] = ()
@@ -254,7 +258,7 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "mode": _choice("exact", "network"), "trigger": _choice("clock", "feedback"),
             "stream_timeout": _positive(), "stream_speed": _number(0.01, 1.0),
             "energy_comparison": _bool, "planner": _choice("network", "dp"),
-            "start": _choice("searched", "network"),
+            "start": _choice("searched", "network"), "trim": _choice("searched", "none"),
             "cpu_affinity": _cpus, "realtime_priority": _number(0, 99, integer=True)}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),

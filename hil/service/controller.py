@@ -462,7 +462,7 @@ class Controller:
         if self._cue is not None:
             self._cue(k + 1)
         preview = traj.preview(k + 1, self.solver.offsets)  # the path ahead, for a policy network
-        theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview)
+        theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview, traj.trim(k + 1))
         self.clamped_cycles += clamped
         x_next = np.empty(3)
         displacement_kernel(theta, self._L0, self._drive, x_next)

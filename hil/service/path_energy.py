@@ -113,9 +113,11 @@ def path_energy(source: TrajectorySource, net: Eiknn, settings: EvaluateSettings
     cumulative: dict[str, Array | None] = {}
     reasons: dict[str, str] = {}
     for method in settings.methods:
-        # exact closure from the start the cycle takes on this path (chosen at load, or the start network's)
+        # exact closure from the start the cycle takes on this path (chosen at load, or the start network's), with
+        # the trim it takes (or none)
         start = "network" if source.start_theta1 is None else source.start_theta1
-        theta, reason, extra = run_method(method, path, net, settings, leg, start=start)
+        trim = "none" if source.accel_trim is None else source.accel_trim
+        theta, reason, extra = run_method(method, path, net, settings, leg, start=start, trim=trim)
         run = score(method, path, theta, reason, extra, leg)
         if run.cumulative_energy_P is None or not run.score.within_limits:
             cumulative[method] = None

@@ -1,31 +1,54 @@
-"""The start posture of a known path, chosen when the path is loaded (hil.eiknn.start_search): for the path the
-service is configured with (at start-up) and for one sent with ``hil ctl load`` (while it is validated, off the
-cycle). The cycle then starts the policy network there (TrajectorySource.start_theta1)."""
+"""The start posture of a known path and the policy network's acceleration trim along it, chosen when the path is
+loaded (hil.eiknn.start_search, hil.eiknn.trim_search): for the path the service is configured with (at start-up)
+and for one sent with ``hil ctl load`` (while it is validated, off the cycle). The cycle then starts the policy
+network there (TrajectorySource.start_theta1) and adds the trim to its answer at each sample (TrajectorySource.trim).
+"""
 
 from __future__ import annotations
 
 import logging
 import math
 
+import numpy as np
+
 from hil.eiknn import Eiknn, PolicyNet
 from hil.eiknn.start_search import StartChoice, search_start
+from hil.eiknn.trim_search import AccelTrim, search_trim
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config
-from hil.service.path_energy import service_path
+from hil.service.path_energy import sample_times, service_path
 from hil.service.trajectory_source import TrajectorySource
 
 log = logging.getLogger("hil.service")
 
 
+def plan_path(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, leg: Leg = LEG) -> None:
+    """Choose ``source``'s start (:func:`path_start`) and then its trim from that start (:func:`path_trim`)."""
+    source.start_choice = path_start(source, net, config, leg)
+    trim = path_trim(source, net, config, leg)
+    source.set_trim(trim, None if trim is None else trim.at(_cycle_times(source)))
+
+
+def _cycle_times(source: TrajectorySource) -> np.ndarray:
+    """Time along one pass (service_path) of each control sample the cycle indexes."""
+    return sample_times(source)[: len(source.samples)]
+
+
+def _searches(net: Eiknn | PolicyNet, config: Config) -> bool:
+    """Whether the network drives a known path through exact closure, where its rollouts can be searched: not for
+    the DP planner (its plan has its own start), pure-network mode (no exact closure to roll out) or the paper's
+    network (no free start, no acceleration to trim)."""
+    control = config.control
+    return control.planner == "network" and control.mode == "exact" and isinstance(net, PolicyNet)
+
+
 def path_start(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, leg: Leg = LEG) -> StartChoice | None:
     """The start chosen for ``source`` along one pass of what the cycle follows (there and back for a looped line),
-    or None where the start network's guess stands: ``control.start = "network"``, the DP planner (its plan has its
-    own start), pure-network mode (no exact closure to roll out), the paper's network (no free start), or no
+    or None where the start network's guess stands: ``control.start = "network"``, no search (_searches), or no
     candidate within the limits."""
-    control = config.control
-    if control.start != "searched" or control.planner != "network" or control.mode != "exact" \
-            or not isinstance(net, PolicyNet):  # fmt: skip
+    if config.control.start != "searched" or not _searches(net, config):
         return None
+    assert isinstance(net, PolicyNet)
     choice = search_start(net, service_path(source.trajectory, source.loop), leg)
     if choice is None:  # the path's own check (check_commanded) says next what is wrong with it, if anything
         log.debug("start of %r: no rollout within the limits; the start network's guess stands", source.trajectory.name)
@@ -36,3 +59,21 @@ def path_start(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config,
                  source.trajectory.name, math.degrees(choice.theta1), math.degrees(choice.network_theta1),
                  choice.candidates, choice.seconds, saved)  # fmt: skip
     return choice
+
+
+def path_trim(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, leg: Leg = LEG) -> AccelTrim | None:
+    """The acceleration trim for ``source`` from the start the cycle takes on it, checked at the control period, or
+    None: ``control.trim = "none"``, no search (_searches), or the untrimmed rollout leaves the limits."""
+    if config.control.trim != "searched" or not _searches(net, config):
+        return None
+    assert isinstance(net, PolicyNet)
+    trim = search_trim(net, service_path(source.trajectory, source.loop), source.start_theta1, leg,
+                       cycle_t=_cycle_times(source))  # fmt: skip
+    if trim is None:
+        log.debug("trim of %r: the network's own rollout leaves the limits; no trim", source.trajectory.name)
+    else:
+        log.info("trim of %r: %d of %d segments trimmed (peak %.1f rad/s²), %.1f %% less model-P energy than the "
+                 "network alone from the same start (%d rollouts in %.2f s)", source.trajectory.name,
+                 np.count_nonzero(trim.values), len(trim.values), float(np.max(np.abs(trim.values))),
+                 100 * trim.saving, trim.rollouts, trim.seconds)  # fmt: skip
+    return trim

@@ -38,11 +38,11 @@ def check_reachable(controller: Controller) -> None:
     its limits (the cycle would start and fault, output_invalid, there) or HDU speeds and accelerations beyond the
     limits at the control rate (a following-error fault). The same check as ``hil ctl load``, with the cycle's
     solver and the preview it gives it."""
-    from hil.service.control.paths import check_commanded
+    from hil.service.control.paths import check_planned
     from hil.trajectory import TrajectoryError
 
     try:
-        check_commanded(controller.trajectory, controller.solver, controller.leg)
+        check_planned(controller.trajectory, controller.solver, controller.leg)
     except TrajectoryError as exc:
         raise UsageError(f"[trajectory] kind {controller.config.trajectory.kind!r}, {exc}") from None
 

@@ -17,6 +17,7 @@ from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_
 
 if TYPE_CHECKING:
     from hil.eiknn.start_search import StartChoice
+    from hil.eiknn.trim_search import AccelTrim
 
 Array = NDArray[np.float64]
 TABLE8_DURATION = 2.0  # s per pass of a Table-8 line when the configuration gives none
@@ -46,8 +47,10 @@ class TrajectorySource:
     period: float
     loop: bool
     start_choice: StartChoice | None = None  # the policy network's start chosen for this path (hil.service.path_start)
+    accel_trim: AccelTrim | None = None  # its acceleration trim along the pass (set_trim)
 
     def __post_init__(self) -> None:
+        self._trims: list[float] | None = None
         n = max(2, int(np.floor(self.trajectory.duration / self.period)) + 1)
         self.samples: Array = self.trajectory.position(np.arange(n) * self.period)
         if self.loop and self.trajectory.cyclic:
@@ -64,6 +67,22 @@ class TrajectorySource:
     def start_theta1(self) -> float | None:
         """The hip angle the solver starts this path at (None: the start network's guess)."""
         return None if self.start_choice is None else self.start_choice.theta1
+
+    def set_trim(self, trim: AccelTrim | None, per_sample: Array | None = None) -> None:
+        """Trim the policy network along this path: ``per_sample`` (len(samples),) rad/s², the trim at each sample's
+        time along the pass (hil.service.path_start); None: no trim."""
+        if trim is not None and (per_sample is None or len(per_sample) != len(self.samples)):
+            raise ValueError(f"a trim needs one value per sample ({len(self.samples)})")
+        self.accel_trim = trim
+        self._trims = None if trim is None else [float(v) for v in per_sample]  # type: ignore[union-attr]
+
+    def trim(self, k: int) -> float:
+        """The policy network's acceleration trim (rad/s²) at sample k, as ``at`` plays the path (0: none)."""
+        trims = self._trims
+        if trims is None:
+            return 0.0
+        n = len(trims)
+        return trims[k % n] if self.loop else trims[min(max(k, 0), n - 1)]
 
     @property
     def travel(self) -> Array:

@@ -7,11 +7,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.leg import kinematics
-from hil.leg.drive import hdu_length
+from hil.leg.drive import hdu_displacement, hdu_length
 from hil.leg.params import DEG, LEG, Leg
 from hil.trajectory.foot import Array, FootTrajectory
 
 JOINT_NAMES = ("hip", "knee", "ankle")
+
+# The commanded HDU path's acceleration, by second differences of the rate-limited solve at the control rate, may
+# exceed a_max a little where the path itself is timed to it: the shipped random paths (timed to a_max by the band
+# reference) read up to 1.13·a_max through the cycle's solver. Beyond this the servo would lag (a following-error
+# fault); a path 10x too fast reads 30-40x.
+ACCEL_TOLERANCE = 1.25
+
+
+def setpoint_rates(theta: Array, period: float, leg: Leg = LEG) -> tuple[Array, Array]:
+    """|ṡ| (n − 1, 3) and |s̈| (n − 2, 3) of HDU setpoints from poses ``theta`` (n, 3) commanded every ``period`` s:
+    first and second differences, what the servo is asked to follow."""
+    s = hdu_displacement(theta, leg)
+    return np.abs(np.diff(s, axis=0)) / period, np.abs(np.diff(s, 2, axis=0)) / period**2
+
+
+def setpoints_within_rates(theta: Array, period: float, leg: Leg = LEG) -> bool:
+    """The setpoints keep the HDU speed limit and the acceleration limit (with ACCEL_TOLERANCE): what a path must
+    meet to be followed (hil.service.control.paths.check_commanded)."""
+    v, a = setpoint_rates(theta, period, leg)
+    return bool(np.all(v <= leg.limits.v_max) and np.all(a <= ACCEL_TOLERANCE * leg.limits.a_max))
 
 
 @dataclass(frozen=True, eq=False)

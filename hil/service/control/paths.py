@@ -8,6 +8,7 @@ solver used here is a separate one: the cycle's keeps its own state.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from typing import Any
 
@@ -15,15 +16,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.eiknn import EiknnSolver
-from hil.leg.drive import hdu_displacement
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config, ConfigError, parse_config
-from hil.service.path_start import path_start
+from hil.service.path_start import plan_path
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import FootTrajectory, TrajectoryError
 from hil.trajectory.csvfile import parse_trajectory_csv
+from hil.trajectory.joint import ACCEL_TOLERANCE, setpoint_rates
 
 Array = NDArray[np.float64]
+log = logging.getLogger("hil.service")
 
 
 def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
@@ -45,26 +47,21 @@ def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
         raise TrajectoryError(f"load --kind {kind}: {exc}") from None
 
 
-# The commanded HDU path's acceleration, by second differences of the rate-limited solve at the control rate, may
-# exceed a_max a little where the path itself is timed to it: the shipped random paths (timed to a_max by the band
-# reference) read up to 1.13·a_max through the cycle's solver. Beyond this the servo would lag (a following-error
-# fault); a path 10x too fast reads 30-40x.
-ACCEL_TOLERANCE = 1.25
-
-
 def commanded_poses(source: TrajectorySource, solver: EiknnSolver) -> Iterator[tuple[int, Array, bool]]:
     """The poses the cycle's solver gives along ``source``, step by step as the cycle takes them: the start pose
-    (step 0, X_0 to X_0), then X_{k−1} → X_k with the path ahead of X_k (a policy network's preview), and for a
-    looping path its wrap-around. Yields (k, θ, within limits); the solver is reset before and after."""
+    (step 0, X_0 to X_0), then X_{k−1} → X_k with the path ahead of X_k (a policy network's preview) and the trim at
+    sample k, and for a looping path its wrap-around. Yields (k, θ, within limits); the solver is reset before and
+    after."""
     X = source.samples
     n = len(X) if not source.loop else len(X) + 1
     solver.reset(source.start_theta1)
     try:
-        theta, ok, _ = solver.step(X[0, 0], X[0, 1], X[0, 0], X[0, 1], source.preview(0, solver.offsets))
+        theta, ok, _ = solver.step(X[0, 0], X[0, 1], X[0, 0], X[0, 1], source.preview(0, solver.offsets),
+                                   source.trim(0))  # fmt: skip
         yield 0, theta, ok
         for k in range(1, n):
             a, b = X[(k - 1) % len(X)], X[k % len(X)]
-            theta, ok, _ = solver.step(a[0], a[1], b[0], b[1], source.preview(k, solver.offsets))
+            theta, ok, _ = solver.step(a[0], a[1], b[0], b[1], source.preview(k, solver.offsets), source.trim(k))
             yield k, theta, ok
     finally:
         solver.reset()
@@ -85,9 +82,7 @@ def check_commanded(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LE
                                   "foot inside the leg's workspace")  # fmt: skip
         poses.append(pose)
     theta = np.array(poses)
-    s = hdu_displacement(theta, leg)
-    v = np.abs(np.diff(s, axis=0)) / T
-    acc = np.abs(np.diff(s, 2, axis=0)) / T**2
+    v, acc = setpoint_rates(theta, T, leg)
     v_peak, a_peak = (float(v.max()) if len(v) else 0.0), (float(acc.max()) if len(acc) else 0.0)
     if v_peak > leg.limits.v_max or a_peak > ACCEL_TOLERANCE * leg.limits.a_max:
         k = int(np.argmax(v.max(axis=1))) if v_peak > leg.limits.v_max else int(np.argmax(acc.max(axis=1)))
@@ -97,13 +92,27 @@ def check_commanded(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LE
             f"{leg.limits.v_max} m/s / {leg.limits.a_max} m/s²; slow it down (stretch t)")
 
 
+def check_planned(source: TrajectorySource, solver: EiknnSolver, leg: Leg = LEG) -> None:
+    """:func:`check_commanded`, and where the path fails it only with its trim, the path without the trim (logged):
+    the trim search keeps the limits at the control period already, on its own samples of the preview, so this is
+    the last word, not the usual way."""
+    try:
+        check_commanded(source, solver, leg)
+    except TrajectoryError as exc:
+        if source.accel_trim is None:
+            raise
+        source.set_trim(None)
+        check_commanded(source, solver, leg)  # the path's own error, if it fails without the trim too
+        log.warning("trim of %r dropped (the network alone drives it): %s", source.trajectory.name, exc)
+
+
 def loaded_source(request: dict[str, Any], config: Config, solver: EiknnSolver,
                   leg: Leg = LEG) -> TrajectorySource:  # fmt: skip
-    """The validated source a load request asks for, at the control rate, with the policy network's start chosen for
-    it (hil.service.path_start; raises TrajectoryError)."""
+    """The validated source a load request asks for, at the control rate, with the policy network's start and trim
+    chosen for it (hil.service.path_start; raises TrajectoryError)."""
     foot = foot_path(request, leg)
     loop = bool(request.get("loop", foot.cyclic))
     source = TrajectorySource(foot, config.control.period, loop)
-    source.start_choice = path_start(source, solver.net, config, leg)
-    check_commanded(source, solver, leg)
+    plan_path(source, solver.net, config, leg)
+    check_planned(source, solver, leg)
     return source

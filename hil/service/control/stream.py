@@ -51,6 +51,7 @@ class StreamSource:
     streamed = True
     loop = True  # never runs out of samples
     start_theta1 = None  # the path ahead is not known: the policy network starts at its start network's guess
+    accel_trim = None  # and is not trimmed (hil.eiknn.trim_search needs the path)
 
     def __init__(self, start: Array, period: float, solver: EiknnSolver, timeout: float, fraction: float = 0.5,
                  leg: Leg = LEG, counters: StreamCounters | None = None) -> None:  # fmt: skip
@@ -81,6 +82,10 @@ class StreamSource:
         """A streamed target has no path ahead: a policy network runs in its posture-only form (it says so:
         ``solver.preview_active``)."""
         return None
+
+    def trim(self, k: int) -> float:
+        """No trim on a stream (its path is not known ahead)."""
+        return 0.0
 
     @property
     def start(self) -> Array:

@@ -1,0 +1,235 @@
+"""A correction to the policy network's hip acceleration along a known path, chosen from the network's own rollouts.
+
+The policy network imitates the DP's policy with an error that integrates: a bias of a fraction of a rad/s² over a
+second leaves the hip a few degrees off the DP's posture, and on a path whose feasible band narrows ahead
+(heldout-403-1) it arrives at the band's edge, where the band clamp then drives the hip at many times the DP's
+power (docs/offline.md, "Where heldout-403-1's gap accrues"). Where the service knows the whole path (the same paths
+as the start search, hil.eiknn.start_search), it corrects that by rollout policy improvement (the network's own
+rollouts scored, a change kept where it lowers the cost): the path is cut into segments of SEGMENT_S, and segment
+by segment the network is rolled out with a change of its trim on that segment (±STEPS rad/s², added to its
+acceleration), the trims chosen so far on the others; candidates are ranked over the segment and HORIZON_S after
+it, and the best is kept where the whole rollout then spends less model-P energy (rollouts within the HDU speed and
+acceleration limits first, as in the start search) and the cycle can follow it (_Setpoints). Passes over the
+segments repeat until one changes nothing, MAX_PASSES at most. Each kept change lowers the whole rollout's energy,
+so the trimmed rollout never spends more than the untrimmed one on the model.
+
+The network still answers every step; the trim is added to its answer, at the sample's time along the pass
+(TrajectorySource.trim). A candidate's rollout goes on from the sample before its segment (the rollout before it is
+the same for every candidate), at RANK_PERIOD like the start search.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.eiknn.policy import PolicyNet, path_preview
+from hil.eiknn.solver import EiknnSolver
+from hil.eiknn.start_search import RANK_PERIOD
+from hil.energy.losses import trajectory_energy
+from hil.leg.params import LEG, Leg
+from hil.trajectory.foot import FootTrajectory
+from hil.trajectory.joint import JointTrajectory, limit_violation, setpoints_within_rates
+
+Array = NDArray[np.float64]
+TRIMS = ("searched", "none")  # control.trim and hil evaluate's --trim: the search, or the network alone
+SEGMENT_S = 0.25  # s of path per trim value at most
+MIN_SEGMENTS = 20  # a shorter path gets shorter segments (a 2 s line: 0.1 s; 0.25 s left S2T3 above DLS)
+STEPS = (0.5, 1.0, 2.0, 4.0)  # rad/s²: the changes tried on a segment's trim, each with both signs
+MAX_PASSES = 6  # passes over the segments at most
+# s after a segment over which its candidates are rolled out and ranked (None: to the path's end). 1 s: the same
+# energies as to the end on the default set (heldout-403-1 better, +2.7 % against +4.4 %), 3x faster on the 10 s
+# heldout-403-0 (8.3 s against 24 s); 0.5 s lost up to 0.5 points
+HORIZON_S: float | None = 1.0
+WARM_UP = 10  # samples of a rollout scored before the segment it changes (_Ranking.score)
+
+
+@dataclass(frozen=True)
+class AccelTrim:
+    """A piecewise-constant trim on the policy network's hip acceleration along one pass of a path."""
+
+    segment_s: float  # s of path per value
+    values: Array  # rad/s², one per segment (the last one runs to the pass's end)
+    energy_J: float  # model P of the trimmed ranking rollout
+    untrimmed_energy_J: float  # model P of the network's own ranking rollout from the same start
+    within_rate_limits: bool  # the trimmed ranking rollout keeps the HDU speed and acceleration limits too
+    rollouts: int
+    passes: int
+    seconds: float
+
+    def at(self, t: Array) -> Array:
+        """The trim (rad/s²) at times ``t`` along the pass."""
+        index = np.clip(np.floor(np.asarray(t, dtype=float) / self.segment_s + 1e-9), 0, len(self.values) - 1)
+        return self.values[index.astype(np.int64)]
+
+    @property
+    def saving(self) -> float:
+        """Fraction of the untrimmed rollout's energy the trim saves on the model."""
+        return 1.0 - self.energy_J / self.untrimmed_energy_J
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        return {"trim_segments": len(self.values), "trim_nonzero": int(np.count_nonzero(self.values)),
+                "trim_peak_rad_s2": float(np.max(np.abs(self.values))), "trim_saving": round(self.saving, 4),
+                "trim_within_rate_limits": self.within_rate_limits, "trim_rollouts": self.rollouts,
+                "trim_passes": self.passes, "trim_s": round(self.seconds, 3)}  # fmt: skip
+
+
+def _trim(segment_s: float, values: Array) -> AccelTrim:
+    """An AccelTrim to ask for its values (what the search has not yet measured is left at NaN / 0)."""
+    return AccelTrim(segment_s, values, math.nan, math.nan, False, 0, 0, 0.0)
+
+
+class _Ranking:
+    """Rollouts of one path at RANK_PERIOD from one start, scored as (outside the rate limits, model-P energy)."""
+
+    def __init__(self, net: PolicyNet, path: FootTrajectory, start_theta1: float | None, leg: Leg) -> None:
+        self.foot = foot = path.resample_dt(RANK_PERIOD)
+        self.leg, self.start_theta1 = leg, start_theta1
+        self.solver = EiknnSolver(net, "exact", leg, period=RANK_PERIOD)
+        self.preview = path_preview(foot, foot.t, net.offsets)
+        self.X_prev = np.concatenate([foot.X[:1], foot.X[:-1]])
+        self.rollouts = 0
+
+    def roll(self, trim: Array, theta: Array | None = None, k0: int = 0, k_end: int | None = None) -> Array:
+        """θ (k_end, 3) with ``trim`` per sample (k_end None: to the path's end): from the start, or from
+        ``theta``'s sample k0 − 1 on (its earlier samples kept); NaN from the first sample without a pose within
+        the limits."""
+        self.rollouts += 1
+        end = len(self.foot.t) if k_end is None else k_end
+        if theta is None or k0 == 0:
+            return self.solver.solve(self.X_prev[:end], self.foot.X[:end], self.preview[:end], trim=trim[:end],
+                                     start_theta1=self.start_theta1, stop_at_fault=True).theta  # fmt: skip
+        # the state the rollout had after sample k0 − 1: its pose and realised hip rate (bit for bit, at one
+        # substep per RANK_PERIOD)
+        rate = (theta[k0 - 1, 0] - theta[k0 - 2, 0]) / RANK_PERIOD if k0 >= 2 else 0.0
+        tail = self.solver.solve(self.X_prev[k0:end], self.foot.X[k0:end], self.preview[k0:end], stop_at_fault=True,
+                                 trim=trim[k0:end], state=[*theta[k0 - 1], rate]).theta  # fmt: skip
+        return np.concatenate([theta[:k0], tail])
+
+    def score(self, theta: Array, k0: int = 0, before_ok: bool = True) -> tuple[bool, float]:
+        """(outside a rate limit, model-P energy) of ``theta`` (its first len(theta) samples) from sample
+        k0 − WARM_UP on: rollouts that differ only from k0 on rank as they would over the same samples of the whole
+        path (the energy before is the same for all, but for the friction state at the window's start, which the
+        warm-up lets settle). ``before_ok``: the rates before the window are within the limits
+        (:meth:`rates_before`, the same for all)."""
+        foot, leg = self.foot, self.leg
+        w, end = self.window(k0), len(theta)
+        t, window = foot.t[w:end], theta[w:]
+        if not np.all(np.isfinite(window)) or limit_violation(t, window, foot.X[w:end], leg):
+            return True, math.inf
+        return not (before_ok and self._rates_ok(t, window)), float(trajectory_energy(t, window, leg).E_P)
+
+    @staticmethod
+    def window(k0: int) -> int:
+        return max(0, k0 - WARM_UP)
+
+    def rates_before(self, theta: Array, k0: int) -> bool:
+        """The HDU rates of ``theta`` before sample k0's scoring window are within the limits."""
+        w = self.window(k0)
+        return w == 0 or self._rates_ok(self.foot.t[: w + 2], theta[: w + 2])
+
+    def _rates_ok(self, t: Array, theta: Array) -> bool:
+        v_peak, a_peak = JointTrajectory(t=t, theta=theta, method="trim search").peak_hdu_rates()
+        return bool(np.all(v_peak <= self.leg.limits.v_max) and np.all(a_peak <= self.leg.limits.a_max))
+
+
+class _Setpoints:
+    """Whether a trim keeps, at the cycle's own period, the rate limits that the untrimmed network keeps there: the
+    HDU setpoint rates a path must keep to be followed (hil.trajectory.joint.setpoints_within_rates) and the peak
+    HDU speeds and accelerations that ``hil evaluate`` scores. Rollouts at RANK_PERIOD can pass beside the band's
+    edge where the cycle's finer steps touch it, and a clamp there bends θ1 within a step (heldout-403-2: 2.0 m/s²
+    at 1 kHz where the ranking rollout read 0.35). Asked only of a trim about to be kept."""
+
+    def __init__(self, net: PolicyNet, path: FootTrajectory, start_theta1: float | None, leg: Leg,
+                 cycle_t: Array) -> None:  # fmt: skip
+        # the cycle's own samples: a rollout on a grid 0.1 % apart can touch the band's edge where this one does not
+        self.t = t = np.asarray(cycle_t, dtype=float)
+        self.X = np.asarray(path.position(t), dtype=float)
+        period = float(np.median(np.diff(t)))
+        self.period, self.leg, self.start_theta1 = period, leg, start_theta1
+        self.solver = EiknnSolver(net, "exact", leg, period=period)
+        self.preview = path_preview(path, t, net.offsets)
+        self.X_prev = np.concatenate([self.X[:1], self.X[:-1]])
+        self.untrimmed = self._kept(None)
+
+    @property
+    def active(self) -> bool:
+        """The untrimmed network keeps any of the two at the cycle's period (else there is nothing to lose)."""
+        return any(self.untrimmed)
+
+    def keeps(self, trim: AccelTrim) -> bool:
+        return all(now or not before for now, before in zip(self._kept(trim), self.untrimmed, strict=True))
+
+    def _kept(self, trim: AccelTrim | None) -> tuple[bool, bool]:
+        solution = self.solver.solve(self.X_prev, self.X, self.preview, start_theta1=self.start_theta1,
+                                     stop_at_fault=True, trim=None if trim is None else trim.at(self.t))
+        theta = solution.theta
+        if not np.all(np.isfinite(theta)):
+            return False, False
+        v_peak, a_peak = JointTrajectory(t=self.t, theta=theta, method="trim check").peak_hdu_rates()
+        limits = self.leg.limits
+        return (setpoints_within_rates(theta, self.period, self.leg),
+                bool(np.all(v_peak <= limits.v_max) and np.all(a_peak <= limits.a_max)))
+
+
+def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None = None, leg: Leg = LEG,
+                cycle_t: Array | None = None, segment_s: float | None = None, steps: tuple[float, ...] = STEPS,
+                max_passes: int = MAX_PASSES, horizon_s: float | None = HORIZON_S) -> AccelTrim | None:  # fmt: skip
+    """The trim of ``net``'s exact-closure rollouts along ``path`` (one pass of what the cycle follows) from hip
+    angle ``start_theta1`` (None: the start network's guess), for a cycle that steps at times ``cycle_t`` along
+    the path (None: not checked at the cycle's samples, see _Setpoints); ``segment_s`` None: SEGMENT_S, shorter on
+    a path under MIN_SEGMENTS of it. None when the untrimmed rollout leaves the limits (the network alone then
+    stands, and the path's own check says what is wrong)."""
+    if not isinstance(net, PolicyNet):
+        raise TypeError("the trim search is for a policy network (the paper's network answers no acceleration)")
+    started = time.perf_counter()
+    ranking = _Ranking(net, path, start_theta1, leg)
+    t = ranking.foot.t
+    if segment_s is None:
+        segment_s = min(SEGMENT_S, max(t[-1], RANK_PERIOD) / MIN_SEGMENTS)
+    setpoints = None if cycle_t is None else _Setpoints(net, path, start_theta1, leg, cycle_t)
+    n_seg = max(1, math.ceil(t[-1] / segment_s - 1e-9))
+    segment = np.minimum(np.floor(t / segment_s + 1e-9).astype(np.int64), n_seg - 1)
+    first = np.searchsorted(segment, np.arange(n_seg))  # each segment's first sample
+    n = len(t)
+    horizon = None if horizon_s is None else max(1, round(horizon_s / RANK_PERIOD))
+    values = np.zeros(n_seg)
+    theta = ranking.roll(values[segment])
+    untrimmed = best = ranking.score(theta)
+    if not math.isfinite(untrimmed[1]):
+        return None
+    passes, changed = 0, True
+    while changed and passes < max_passes:
+        passes += 1
+        changed = False
+        for i in range(n_seg):
+            k0 = int(first[i])
+            k_end = n if horizon is None else min(n, int(first[i + 1]) + horizon if i + 1 < n_seg else n)
+            before_ok = ranking.rates_before(theta, k0)
+            current = ranking.score(theta[:k_end], k0, before_ok)
+            better: list[tuple[tuple[bool, float], float]] = []
+            for step in (s * sign for s in steps for sign in (1.0, -1.0)):
+                trial = values.copy()
+                trial[i] += step
+                scored = ranking.score(ranking.roll(trial[segment], theta, k0, k_end), k0, before_ok)
+                if scored < current:
+                    better.append((scored, trial[i]))
+            for _, value in sorted(better):
+                trial = values.copy()
+                trial[i] = value
+                # kept only where the whole rollout gains too (the horizon ranked it), and the cycle can follow it
+                whole = ranking.roll(trial[segment], theta, k0)
+                scored = ranking.score(whole)
+                if scored < best and (setpoints is None or not setpoints.active
+                                      or setpoints.keeps(_trim(segment_s, trial))):  # fmt: skip
+                    theta, values, best = whole, trial, scored
+                    changed = True
+                    break
+    best = ranking.score(theta)
+    return AccelTrim(segment_s=segment_s, values=values, energy_J=best[1], untrimmed_energy_J=untrimmed[1],
+                     within_rate_limits=not best[0], rollouts=ranking.rollouts, passes=passes,
+                     seconds=time.perf_counter() - started)  # fmt: skip
