@@ -170,6 +170,16 @@ def test_a_trim_the_path_cannot_follow_is_dropped_not_the_path(caplog: pytest.Lo
     assert "dropped" in caplog.text and "S1T2" in caplog.text
 
 
+def test_the_search_stops_at_its_budget_and_keeps_what_it_kept() -> None:
+    full = search_trim(NET, S2T3, -0.76)
+    assert full is not None and full.complete
+    cut = search_trim(NET, S2T3, -0.76, max_samples=20_000)  # a few segments' worth of rollouts
+    assert cut is not None and not cut.complete and cut.passes == 1
+    assert cut.rollouts < full.rollouts / 4
+    assert full.energy_J <= cut.energy_J <= cut.untrimmed_energy_J == full.untrimmed_energy_J
+    assert cut.as_dict()["trim_complete"] is False
+
+
 def test_the_trim_setting_is_checked() -> None:
     with pytest.raises(ConfigError, match=r"control\.trim"):
         parse_config({"control": {"trim": "always"}})

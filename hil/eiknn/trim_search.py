@@ -10,8 +10,9 @@ by segment the network is rolled out with a change of its trim on that segment (
 acceleration), the trims chosen so far on the others; candidates are ranked over the segment and HORIZON_S after
 it, and the best is kept where the whole rollout then spends less model-P energy (rollouts within the HDU speed and
 acceleration limits first, as in the start search) and the cycle can follow it (_Setpoints). Passes over the
-segments repeat until one changes nothing, MAX_PASSES at most. Each kept change lowers the whole rollout's energy,
-so the trimmed rollout never spends more than the untrimmed one on the model.
+segments repeat until one changes nothing, MAX_PASSES at most, within a budget of MAX_ROLLOUT_SAMPLES. Each kept
+change lowers the whole rollout's energy, so the trimmed rollout never spends more than the untrimmed one on the
+model.
 
 The network still answers every step; the trim is added to its answer, at the sample's time along the pass
 (TrajectorySource.trim). A candidate's rollout goes on from the sample before its segment (the rollout before it is
@@ -46,6 +47,13 @@ MAX_PASSES = 6  # passes over the segments at most
 # heldout-403-0 (8.3 s against 24 s); 0.5 s lost up to 0.5 points
 HORIZON_S: float | None = 1.0
 WARM_UP = 10  # samples of a rollout scored before the segment it changes (_Ranking.score)
+# The search's budget, in samples rolled out (at RANK_PERIOD; each costs ~7 µs on the 2-core build machine, scoring
+# included): on a long path each kept change rolls out the rest of it, so the cost grows faster than the path (1-3 s
+# for 2 s, 3.8 s for 10 s, 27 s for a 38 s random path). Past the budget the search stops before the next segment and
+# keeps what it has kept (each kept change lowered the energy): heldout-403-0 (10 s) uses a fifth of it (575 k), so
+# no path of the default set or of the 24 further held-out paths reaches it; the 38 s path stops after 4 passes in
+# 20 s, 8.6 % saved against 8.7 % without the budget, and `hil ctl load` answers within its 30 s wait.
+MAX_ROLLOUT_SAMPLES = 3_000_000
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,7 @@ class AccelTrim:
     rollouts: int
     passes: int
     seconds: float
+    complete: bool = True  # False: stopped by MAX_ROLLOUT_SAMPLES before a pass kept nothing
 
     def at(self, t: Array) -> Array:
         """The trim (rad/s²) at times ``t`` along the pass."""
@@ -75,7 +84,8 @@ class AccelTrim:
         return {"trim_segments": len(self.values), "trim_nonzero": int(np.count_nonzero(self.values)),
                 "trim_peak_rad_s2": float(np.max(np.abs(self.values))), "trim_saving": round(self.saving, 4),
                 "trim_within_rate_limits": self.within_rate_limits, "trim_rollouts": self.rollouts,
-                "trim_passes": self.passes, "trim_s": round(self.seconds, 3)}  # fmt: skip
+                "trim_passes": self.passes, "trim_complete": self.complete,
+                "trim_s": round(self.seconds, 3)}  # fmt: skip
 
 
 def _trim(segment_s: float, values: Array) -> AccelTrim:
@@ -92,7 +102,7 @@ class _Ranking:
         self.solver = EiknnSolver(net, "exact", leg, period=RANK_PERIOD)
         self.preview = path_preview(foot, foot.t, net.offsets)
         self.X_prev = np.concatenate([foot.X[:1], foot.X[:-1]])
-        self.rollouts = 0
+        self.rollouts = self.samples = 0
 
     def roll(self, trim: Array, theta: Array | None = None, k0: int = 0, k_end: int | None = None) -> Array:
         """θ (k_end, 3) with ``trim`` per sample (k_end None: to the path's end): from the start, or from
@@ -100,6 +110,7 @@ class _Ranking:
         the limits."""
         self.rollouts += 1
         end = len(self.foot.t) if k_end is None else k_end
+        self.samples += end - (0 if theta is None else k0)
         if theta is None or k0 == 0:
             return self.solver.solve(self.X_prev[:end], self.foot.X[:end], self.preview[:end], trim=trim[:end],
                                      start_theta1=self.start_theta1, stop_at_fault=True).theta  # fmt: skip
@@ -178,7 +189,8 @@ class _Setpoints:
 
 def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None = None, leg: Leg = LEG,
                 cycle_t: Array | None = None, segment_s: float | None = None, steps: tuple[float, ...] = STEPS,
-                max_passes: int = MAX_PASSES, horizon_s: float | None = HORIZON_S) -> AccelTrim | None:  # fmt: skip
+                max_passes: int = MAX_PASSES, horizon_s: float | None = HORIZON_S,
+                max_samples: int = MAX_ROLLOUT_SAMPLES) -> AccelTrim | None:  # fmt: skip
     """The trim of ``net``'s exact-closure rollouts along ``path`` (one pass of what the cycle follows) from hip
     angle ``start_theta1`` (None: the start network's guess), for a cycle that steps at times ``cycle_t`` along
     the path (None: not checked at the cycle's samples, see _Setpoints); ``segment_s`` None: SEGMENT_S, shorter on
@@ -202,11 +214,14 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     untrimmed = best = ranking.score(theta)
     if not math.isfinite(untrimmed[1]):
         return None
-    passes, changed = 0, True
-    while changed and passes < max_passes:
+    passes, changed, complete = 0, True, True
+    while changed and passes < max_passes and complete:
         passes += 1
         changed = False
         for i in range(n_seg):
+            if ranking.samples >= max_samples:
+                complete = False
+                break
             k0 = int(first[i])
             k_end = n if horizon is None else min(n, int(first[i + 1]) + horizon if i + 1 < n_seg else n)
             before_ok = ranking.rates_before(theta, k0)
@@ -232,4 +247,4 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     best = ranking.score(theta)
     return AccelTrim(segment_s=segment_s, values=values, energy_J=best[1], untrimmed_energy_J=untrimmed[1],
                      within_rate_limits=not best[0], rollouts=ranking.rollouts, passes=passes,
-                     seconds=time.perf_counter() - started)  # fmt: skip
+                     seconds=time.perf_counter() - started, complete=complete)  # fmt: skip

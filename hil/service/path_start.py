@@ -73,7 +73,8 @@ def path_trim(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, 
         log.debug("trim of %r: the network's own rollout leaves the limits; no trim", source.trajectory.name)
     else:
         log.info("trim of %r: %d of %d segments trimmed (peak %.1f rad/s²), %.1f %% less model-P energy than the "
-                 "network alone from the same start (%d rollouts in %.2f s)", source.trajectory.name,
+                 "network alone from the same start (%d rollouts in %.2f s%s)", source.trajectory.name,
                  np.count_nonzero(trim.values), len(trim.values), float(np.max(np.abs(trim.values))),
-                 100 * trim.saving, trim.rollouts, trim.seconds)  # fmt: skip
+                 100 * trim.saving, trim.rollouts, trim.seconds,
+                 "" if trim.complete else "; the search's budget ran out first")  # fmt: skip
     return trim
