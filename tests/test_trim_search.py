@@ -5,6 +5,7 @@ the cycle's period, and the service, `hil ctl load`, the live path energy and `h
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,10 @@ from hil.eiknn.trim_search import AccelTrim, search_trim
 from hil.offline.evaluate import EvaluateSettings, _previous, run_method, score
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import ConfigError, load_config, parse_config
+from hil.service.control import schemas
+from hil.service.control.core import path_plan
 from hil.service.control.paths import check_planned, loaded_source
+from hil.service.ctl import describe
 from hil.service.path_energy import path_energy, sample_times, service_path
 from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, random_set
@@ -154,6 +158,15 @@ def test_a_loaded_path_gets_a_trim_and_none_keeps_the_network_alone() -> None:
     assert source.trim(len(source.samples) + 3) == source.trim(3)  # looped: the next pass takes it again
     alone = replace(config, control=replace(config.control, trim="none"))
     assert loaded_source(request, alone, solver).accel_trim is None
+    # hil ctl status says what was chosen (the status reply's plan)
+    plan = path_plan(source)
+    assert plan["start_deg"] == pytest.approx(math.degrees(source.start_choice.theta1), abs=0.01)
+    assert plan["trim"]["trim_segments"] == len(source.accel_trim.values) and 0 < plan["trim"]["trim_saving"] < 1
+    assert path_plan(loaded_source(request, alone, solver))["trim"] is None
+    status = {"mode": "trajectory", "trajectory": "table8", "plan": plan}
+    assert not schemas.problems(schemas.STATUS, {**status, "state": "inactive", "fault": None, "armed_by": None})
+    line = describe({"command": "load", "ok": True, "state": "inactive", "status": status})
+    assert f"start hip {plan['start_deg']:.1f}°" in line and f"of {plan['trim']['trim_segments']} segments" in line
 
 
 def test_a_trim_the_path_cannot_follow_is_dropped_not_the_path(caplog: pytest.LogCaptureFixture) -> None:

@@ -179,6 +179,12 @@ def describe(reply: dict[str, Any]) -> str:
         line += f", {'holding at its end' if s.get('holding') else s['phase']}"
     if s.get("armed_by"):
         line += f", armed by {s['armed_by']}"
+    plan = (s.get("plan") or {}) if reply.get("command") in ("status", "load") else {}  # what a path was given
+    if plan.get("start_deg") is not None:
+        line += f"; start hip {plan['start_deg']:.1f}° (searched)"
+    if plan.get("trim"):
+        line += f", trim on {plan['trim']['trim_nonzero']} of {plan['trim']['trim_segments']} segments " \
+                f"({100 * plan['trim']['trim_saving']:.1f} % less model-P energy)"
     return line
 
 

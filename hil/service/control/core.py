@@ -23,6 +23,7 @@ lifecycle granted, ``fault`` with its reason when it did not).
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,6 +85,15 @@ class Target:
 
 
 REJECTION_NOTE_EVERY = 1.0  # s: a stream of bad targets is one /events record per second, not one per target
+
+
+def path_plan(source: TrajectorySource | StreamSource) -> dict[str, Any]:
+    """What was chosen for the policy network on ``source`` at load (hil.service.path_start): its start hip angle
+    (null: the start network's guess) and its acceleration trim (null: none; a stream has neither)."""
+    choice, trim = getattr(source, "start_choice", None), source.accel_trim
+    return {"start_deg": None if choice is None else round(math.degrees(choice.theta1), 2),
+            "trim": None if trim is None else {k: trim.as_dict()[k] for k in
+                                               ("trim_segments", "trim_nonzero", "trim_saving", "trim_complete")}}
 
 
 @dataclass
@@ -296,7 +306,7 @@ class ControlCore:
                 "mode": "stream" if isinstance(shown, StreamSource) else "trajectory", "phase": c.phase,
                 "holding": c.holding, "loop": bool(shown.loop),
                 "armed_by": (self.armed_by or "startup (control.arm or --arm)") if armed else None,
-                "cycle": c.cycle, "targets": self.target_counts()}  # fmt: skip
+                "cycle": c.cycle, "targets": self.target_counts(), "plan": path_plan(shown)}  # fmt: skip
 
     def target_counts(self) -> dict[str, Any]:
         k = self.counters

@@ -92,6 +92,10 @@ STATUS: dict[str, Any] = {
                                                                "not armed"},
         "cycle": {"type": "integer", "minimum": 0},
         "targets": {"type": "object", "description": "streamed targets: received, rejected, last_rejection"},
+        "plan": {"type": "object", "description": "chosen for the policy network on the path at load: start_deg "
+                                                  "(null: the start network's guess) and trim (null: none; else "
+                                                  "trim_segments, trim_nonzero, trim_saving: the fraction of model-P "
+                                                  "energy it saves, trim_complete)"},
     }, "required": ["state", "fault", "trajectory", "mode", "armed_by"]}
 
 REPLY: dict[str, Any] = {
@@ -117,7 +121,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
               "status": {"state": "active", "fault": None, "fault_detail": "", "trajectory": "table8",
                          "staged": False, "mode": "trajectory", "phase": "track", "holding": False, "loop": True,
                          "armed_by": "lab@pc pid 4242", "cycle": 5120,
-                         "targets": {"received": 0, "rejected": 0, "last_rejection": ""}}},
+                         "targets": {"received": 0, "rejected": 0, "last_rejection": ""},
+                         "plan": {"start_deg": -9.9, "trim": {"trim_segments": 40, "trim_nonzero": 17,
+                                                              "trim_saving": 0.031, "trim_complete": True}}}},
 }
 
 
