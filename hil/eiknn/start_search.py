@@ -29,7 +29,7 @@ from hil.energy.losses import trajectory_energy
 from hil.leg.kinematics import hip_band
 from hil.leg.params import DEG, LEG, Leg
 from hil.trajectory.foot import FootTrajectory
-from hil.trajectory.joint import JointTrajectory, limit_violation
+from hil.trajectory.joint import limit_violation, peak_rates_within
 
 STARTS = ("searched", "network")  # control.start and hil evaluate's --start: the search, or the start network's guess
 RANK_PERIOD = 0.005  # s between the samples of a ranking rollout (module docstring)
@@ -67,9 +67,7 @@ def _rollout(solver: EiknnSolver, foot: FootTrajectory, preview: np.ndarray, sta
     theta0 = float(theta[0, 0])
     if not (solution.within_limits.all() and np.all(np.isfinite(theta))) or limit_violation(foot.t, theta, X, leg):
         return None, False, theta0
-    v_peak, a_peak = JointTrajectory(t=foot.t, theta=theta, method="start search").peak_hdu_rates()
-    rates_ok = bool(np.all(v_peak <= leg.limits.v_max) and np.all(a_peak <= leg.limits.a_max))
-    return float(trajectory_energy(foot.t, theta, leg).E_P), rates_ok, theta0
+    return float(trajectory_energy(foot.t, theta, leg).E_P), peak_rates_within(foot.t, theta, leg), theta0
 
 
 def search_start(net: PolicyNet, path: FootTrajectory, leg: Leg = LEG, grid: float = START_GRID,

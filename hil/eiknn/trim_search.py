@@ -34,7 +34,7 @@ from hil.eiknn.start_search import RANK_PERIOD
 from hil.energy.losses import trajectory_energy
 from hil.leg.params import LEG, Leg
 from hil.trajectory.foot import FootTrajectory
-from hil.trajectory.joint import JointTrajectory, limit_violation, setpoints_within_rates
+from hil.trajectory.joint import limit_violation, peak_rates_within, setpoints_within_rates
 
 Array = NDArray[np.float64]
 TRIMS = ("searched", "none")  # control.trim and hil evaluate's --trim: the search, or the network alone
@@ -72,8 +72,7 @@ class AccelTrim:
 
     def at(self, t: Array) -> Array:
         """The trim (rad/s²) at times ``t`` along the pass."""
-        index = np.clip(np.floor(np.asarray(t, dtype=float) / self.segment_s + 1e-9), 0, len(self.values) - 1)
-        return self.values[index.astype(np.int64)]
+        return self.values[segment_index(t, self.segment_s, len(self.values))]
 
     @property
     def saving(self) -> float:
@@ -88,9 +87,10 @@ class AccelTrim:
                 "trim_s": round(self.seconds, 3)}  # fmt: skip
 
 
-def _trim(segment_s: float, values: Array) -> AccelTrim:
-    """An AccelTrim to ask for its values (what the search has not yet measured is left at NaN / 0)."""
-    return AccelTrim(segment_s, values, math.nan, math.nan, False, 0, 0, 0.0)
+def segment_index(t: Array, segment_s: float, n_segments: int) -> NDArray[np.int64]:
+    """The segment of each time ``t`` along the pass (the last one runs to the pass's end)."""
+    index = np.floor(np.asarray(t, dtype=float) / segment_s + 1e-9).astype(np.int64)
+    return np.clip(index, 0, n_segments - 1)
 
 
 class _Ranking:
@@ -132,7 +132,7 @@ class _Ranking:
         t, window = foot.t[w:end], theta[w:]
         if not np.all(np.isfinite(window)) or limit_violation(t, window, foot.X[w:end], leg):
             return True, math.inf
-        return not (before_ok and self._rates_ok(t, window)), float(trajectory_energy(t, window, leg).E_P)
+        return not (before_ok and peak_rates_within(t, window, leg)), float(trajectory_energy(t, window, leg).E_P)
 
     @staticmethod
     def window(k0: int) -> int:
@@ -141,11 +141,7 @@ class _Ranking:
     def rates_before(self, theta: Array, k0: int) -> bool:
         """The HDU rates of ``theta`` before sample k0's scoring window are within the limits."""
         w = self.window(k0)
-        return w == 0 or self._rates_ok(self.foot.t[: w + 2], theta[: w + 2])
-
-    def _rates_ok(self, t: Array, theta: Array) -> bool:
-        v_peak, a_peak = JointTrajectory(t=t, theta=theta, method="trim search").peak_hdu_rates()
-        return bool(np.all(v_peak <= self.leg.limits.v_max) and np.all(a_peak <= self.leg.limits.a_max))
+        return w == 0 or peak_rates_within(self.foot.t[: w + 2], theta[: w + 2], self.leg)
 
 
 class _Setpoints:
@@ -156,9 +152,10 @@ class _Setpoints:
     at 1 kHz where the ranking rollout read 0.35). Asked only of a trim about to be kept."""
 
     def __init__(self, net: PolicyNet, path: FootTrajectory, start_theta1: float | None, leg: Leg,
-                 cycle_t: Array) -> None:  # fmt: skip
+                 cycle_t: Array, segment_s: float, n_segments: int) -> None:  # fmt: skip
         # the cycle's own samples: a rollout on a grid 0.1 % apart can touch the band's edge where this one does not
         self.t = t = np.asarray(cycle_t, dtype=float)
+        self.segment = segment_index(t, segment_s, n_segments)
         self.X = np.asarray(path.position(t), dtype=float)
         period = float(np.median(np.diff(t)))
         self.period, self.leg, self.start_theta1 = period, leg, start_theta1
@@ -172,19 +169,17 @@ class _Setpoints:
         """The untrimmed network keeps any of the two at the cycle's period (else there is nothing to lose)."""
         return any(self.untrimmed)
 
-    def keeps(self, trim: AccelTrim) -> bool:
-        return all(now or not before for now, before in zip(self._kept(trim), self.untrimmed, strict=True))
+    def keeps(self, values: Array) -> bool:
+        """The trim of these per-segment ``values`` keeps what the untrimmed network keeps."""
+        return all(now or not before for now, before in zip(self._kept(values), self.untrimmed, strict=True))
 
-    def _kept(self, trim: AccelTrim | None) -> tuple[bool, bool]:
+    def _kept(self, values: Array | None) -> tuple[bool, bool]:
         solution = self.solver.solve(self.X_prev, self.X, self.preview, start_theta1=self.start_theta1,
-                                     stop_at_fault=True, trim=None if trim is None else trim.at(self.t))
+                                     stop_at_fault=True, trim=None if values is None else values[self.segment])
         theta = solution.theta
         if not np.all(np.isfinite(theta)):
             return False, False
-        v_peak, a_peak = JointTrajectory(t=self.t, theta=theta, method="trim check").peak_hdu_rates()
-        limits = self.leg.limits
-        return (setpoints_within_rates(theta, self.period, self.leg),
-                bool(np.all(v_peak <= limits.v_max) and np.all(a_peak <= limits.a_max)))
+        return setpoints_within_rates(theta, self.period, self.leg), peak_rates_within(self.t, theta, self.leg)
 
 
 def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None = None, leg: Leg = LEG,
@@ -203,9 +198,9 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     t = ranking.foot.t
     if segment_s is None:
         segment_s = min(SEGMENT_S, max(t[-1], RANK_PERIOD) / MIN_SEGMENTS)
-    setpoints = None if cycle_t is None else _Setpoints(net, path, start_theta1, leg, cycle_t)
     n_seg = max(1, math.ceil(t[-1] / segment_s - 1e-9))
-    segment = np.minimum(np.floor(t / segment_s + 1e-9).astype(np.int64), n_seg - 1)
+    setpoints = None if cycle_t is None else _Setpoints(net, path, start_theta1, leg, cycle_t, segment_s, n_seg)
+    segment = segment_index(t, segment_s, n_seg)
     first = np.searchsorted(segment, np.arange(n_seg))  # each segment's first sample
     n = len(t)
     horizon = None if horizon_s is None else max(1, round(horizon_s / RANK_PERIOD))
@@ -240,11 +235,10 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
                 whole = ranking.roll(trial[segment], theta, k0)
                 scored = ranking.score(whole)
                 if scored < best and (setpoints is None or not setpoints.active
-                                      or setpoints.keeps(_trim(segment_s, trial))):  # fmt: skip
+                                      or setpoints.keeps(trial)):  # fmt: skip
                     theta, values, best = whole, trial, scored
                     changed = True
                     break
-    best = ranking.score(theta)
     return AccelTrim(segment_s=segment_s, values=values, energy_J=best[1], untrimmed_energy_J=untrimmed[1],
                      within_rate_limits=not best[0], rollouts=ranking.rollouts, passes=passes,
                      seconds=time.perf_counter() - started, complete=complete)  # fmt: skip

@@ -79,6 +79,13 @@ class JointTrajectory:
         return np.max(np.abs(v), axis=0), np.max(np.abs(a), axis=0)
 
 
+def peak_rates_within(t: Array, theta: Array, leg: Leg = LEG) -> bool:
+    """The peak HDU speeds and accelerations of θ on ``t`` (:meth:`JointTrajectory.peak_hdu_rates`) are within
+    the limits, as the searches of the policy network's start and trim rank their rollouts."""
+    v_peak, a_peak = JointTrajectory(t=t, theta=theta, method="rate check").peak_hdu_rates()
+    return bool(np.all(v_peak <= leg.limits.v_max) and np.all(a_peak <= leg.limits.a_max))
+
+
 def limit_violation(t: Array, theta: Array, X: Array | None = None, leg: Leg = LEG) -> str:
     """Where the first sample without a solution or outside the HDU strokes is, and the worst excess, in words;
     "" when every sample is within limits."""
