@@ -33,7 +33,7 @@ from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
 from hil.service.mcap_log import McapLogger
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
-from hil.service.path_start import plan_path
+from hil.service.path_start import FOR_SIGNALS, plan_path
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
@@ -61,7 +61,7 @@ def build_controller(config: Config, leg: Leg = LEG) -> Controller:
         solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
         plan_path(source, net, config, leg)
     controller = Controller(config, solver, source, leg)  # type: ignore[arg-type]
-    if config.control.energy_comparison:
+    if config.control.energy_comparison and foot.source not in FOR_SIGNALS:
         planner = (PLANNER_METHOD,) if config.control.planner == "dp" else ()
         controller.path_energy = PathEnergyJob(source, net, PATH_METHODS + planner, leg)
     return controller

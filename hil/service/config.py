@@ -95,11 +95,12 @@ class ControlSettings:
 
 @dataclass(frozen=True)
 class TrajectorySettings:
-    kind: str = "table8"  # "table8" | "gait" | "random" | "file"
+    kind: str = "table8"  # "table8" | "gait" | "excite" | "random" | "file"
     loop: bool = True
     start: tuple[float, float] = (0.0, -0.6)  # m, foot position (table8)
     end: tuple[float, float] = (0.4, -0.7)  # m
-    duration: float | None = None  # s, one pass (table8: 2 s, gait: its own 4 s period); None: the kind's default
+    duration: float | None = None  # s, one pass (table8: 2 s, gait: its own 4 s period, excite: 60 s); None: the
+    # kind's default
     seed: int = 0  # random
     path: Path | None = None  # file
 
@@ -269,11 +270,12 @@ _ESTIMATOR = {"quantum": _positive(), "noise_sigma": _number(0, None), "accel_si
 _TRAJECTORY_KIND = {
     "table8": {"start": _point, "end": _point, "duration": _positive()},
     "gait": {"duration": _positive()},
+    "excite": {"duration": _positive()},
     "random": {"seed": _number(0, None, integer=True), "duration": _positive()},
     "file": {"path": _Path},
 }
 # kinds whose whole path is known at load (the DP planner needs it); a new kind is refused until it is listed here
-KNOWN_PATHS = ("table8", "gait", "random", "file")
+KNOWN_PATHS = ("table8", "gait", "excite", "random", "file")
 _MODEL = {"path": _Path}
 _LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True), "max_loss_s": _positive(),
             "rotate_bytes": _positive(integer=True), "rotate_seconds": _positive(),

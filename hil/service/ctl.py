@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.cli import UsageError
+from hil.service.control.schemas import KINDS
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 REPLY_TIMEOUT = 30.0  # s for the reply once the service is found (a load is validated before it answers: slow CPUs)
@@ -48,10 +49,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("stream", help="follow streamed foot targets (<prefix>/target)")
     load = sub.add_parser("load", help="load a path: a CSV file (t,x,y) or --kind with its parameters")
     load.add_argument("file", nargs="?", type=Path, metavar="FILE.csv")
-    load.add_argument("--kind", choices=("table8", "gait", "random"))
+    load.add_argument("--kind", choices=KINDS)
     load.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"), help="table8: start foot position, m")
     load.add_argument("--end", type=float, nargs=2, metavar=("X", "Y"), help="table8: end foot position, m")
-    load.add_argument("--duration", type=float, metavar="S", help="table8: s per pass; gait: its period")
+    load.add_argument("--duration", type=float, metavar="S",
+                      help="table8: s per pass; gait: its period; excite: its length")
     load.add_argument("--seed", type=int, help="random: the seed")
     loop = load.add_mutually_exclusive_group()
     loop.add_argument("--loop", dest="loop", action="store_true", default=None, help="repeat the path")
@@ -74,7 +76,7 @@ def load_request(args: argparse.Namespace) -> dict[str, Any]:
     """The load request from the command line (bad input: UsageError)."""
     request: dict[str, Any] = {}
     if (args.file is None) == (args.kind is None):
-        raise UsageError("load: give a CSV file (t,x,y) or --kind table8|gait|random, not both")
+        raise UsageError(f"load: give a CSV file (t,x,y) or --kind {'|'.join(KINDS)}, not both")
     params = {k: v for k, v in (("start", args.start), ("end", args.end), ("duration", args.duration),
                                 ("seed", args.seed)) if v is not None}  # fmt: skip
     if args.file is not None:

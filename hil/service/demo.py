@@ -53,7 +53,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=6.0, help="how long to run (default 6 s)")
     parser.add_argument("--rate", type=float, default=DEMO_RATE,
                         help=f"control rate, Hz (default {DEMO_RATE:g}: what rig and service sustain in one process)")
-    parser.add_argument("--trajectory", choices=("table8", "gait"), default="table8")
+    parser.add_argument("--trajectory", choices=("table8", "gait", "excite"), default="table8",
+                        help="the path: a Table-8 line (default), the gait, or the excite path for hil identify "
+                             "(trajectory.duration long, 60 s by default: give --seconds past it)")
     parser.add_argument("--config", type=Path, default=None, help="start from this TOML instead of the default")
     parser.add_argument("--log-dir", type=Path, default=Path("logs/demo"), help="MCAP folder (default logs/demo)")
     parser.add_argument("--port", type=int, default=None, help="Zenoh listen port on 127.0.0.1 (default 7447)")
@@ -82,6 +84,9 @@ def demo_config(args: argparse.Namespace) -> Config:
     trajectory = replace(config.trajectory, kind=args.trajectory, loop=args.trajectory == "gait")
     if args.trajectory == "gait":
         trajectory = replace(trajectory, duration=GAIT_PERIOD)
+    elif args.trajectory == "excite":  # the configuration's length if it runs the excite path, else its default
+        trajectory = replace(trajectory, duration=config.trajectory.duration if config.trajectory.kind == "excite"
+                             else None)
     logging = replace(config.logging, dir=args.log_dir)
     telemetry = config.telemetry
     if args.port is not None:

@@ -21,6 +21,13 @@ from hil.service.trajectory_source import TrajectorySource
 
 log = logging.getLogger("hil.service")
 
+# Paths whose motion serves something other than least energy: the excite path of hil identify, whose signals are
+# the point. The trim would only save energy, changing the motion the path was designed for, and its search hit
+# its budget on the default 60 s path (45 s here, beyond hil ctl load's 30 s wait); the methods' energy on the path
+# (control.energy_comparison) took 95 s for a figure with no use there. Neither runs for these; the start search
+# does (2 s): it is where the network starts, as on any path.
+FOR_SIGNALS = ("excite",)
+
 
 def plan_path(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, leg: Leg = LEG) -> None:
     """Choose ``source``'s start (:func:`path_start`) and then its trim from that start (:func:`path_trim`)."""
@@ -63,8 +70,9 @@ def path_start(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config,
 
 def path_trim(source: TrajectorySource, net: Eiknn | PolicyNet, config: Config, leg: Leg = LEG) -> AccelTrim | None:
     """The acceleration trim for ``source`` from the start the cycle takes on it, checked at the control period, or
-    None: ``control.trim = "none"``, no search (_searches), or the untrimmed rollout leaves the limits."""
-    if config.control.trim != "searched" or not _searches(net, config):
+    None: ``control.trim = "none"``, no search (_searches), a path FOR_SIGNALS, or the untrimmed rollout leaves the
+    limits."""
+    if config.control.trim != "searched" or not _searches(net, config) or source.trajectory.source in FOR_SIGNALS:
         return None
     assert isinstance(net, PolicyNet)
     trim = search_trim(net, service_path(source.trajectory, source.loop), source.start_theta1, leg,

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from hil.service.config import TrajectorySettings
 from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
+from hil.trajectory.excite import excite_path
 
 if TYPE_CHECKING:
     from hil.eiknn.start_search import StartChoice
@@ -31,12 +32,14 @@ def build_trajectory(settings: TrajectorySettings) -> FootTrajectory:
         return quintic_line(settings.start, settings.end, duration, name="table8", source="table8")
     if kind == "gait":  # its default period is the one within the HDU limits (a 2 s gait is not)
         return swing_gait() if settings.duration is None else swing_gait(period=settings.duration)
+    if kind == "excite":  # for identification (hil identify); its default lasts EXCITE_DURATION
+        return excite_path() if settings.duration is None else excite_path(settings.duration)
     if kind == "random":
         return random_piecewise(np.random.default_rng(settings.seed), name=f"random-{settings.seed}")
     if kind == "file":
         assert settings.path is not None  # the configuration requires it
         return read_trajectory_csv(settings.path)
-    raise ValueError(f"trajectory.kind {kind!r}: expected table8, gait, random or file")
+    raise ValueError(f"trajectory.kind {kind!r}: expected table8, gait, excite, random or file")
 
 
 @dataclass

@@ -19,8 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 Array = NDArray[np.float64]
-Source = Literal["table8", "random", "heldout", "gait", "file"]
-SOURCES: tuple[str, ...] = ("table8", "random", "heldout", "gait", "file")
+Source = Literal["table8", "random", "heldout", "gait", "excite", "file"]
+SOURCES: tuple[str, ...] = ("table8", "random", "heldout", "gait", "excite", "file")
 
 
 class TrajectoryError(ValueError):

@@ -153,6 +153,29 @@ def random_via_plan(
     return ViaPlan(np.array(points), np.array(hips), np.array(coefs), np.array(durations))
 
 
+def via_plan(
+    points: Array, margin: float = REFERENCE_MARGIN, limit_margin: float = LIMIT_MARGIN, leg: Leg = LEG
+) -> ViaPlan:
+    """The quickest in-limit timing of given via points (M, 2): :func:`random_via_plan`'s, for points the caller
+    chose (the excite path). Raises ValueError naming the first point or segment that cannot be used."""
+    points = np.asarray(points, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ValueError(f"a via plan needs at least two (x, y) points, got shape {points.shape}")
+    mid = float(hip_band_midpoint(points[0], margin, _BAND_RESOLUTION, leg))
+    if not np.isfinite(mid):
+        raise ValueError(f"via point {tuple(points[0])}: no feasible hip band (stroke margin {margin * 1e3:g} mm)")
+    hips, coefs, durations = [mid], [], []
+    for k in range(1, len(points)):
+        plan = _plan_segment(points[k - 1], points[k], hips[-1], margin, limit_margin, leg)
+        if plan is None:
+            raise ValueError(f"segment {tuple(points[k - 1])} -> {tuple(points[k])}: leaves the feasible hip band "
+                             f"or needs more than {MAX_DURATION:g} s within the HDU limits")
+        hips.append(plan[0])
+        coefs.append(plan[1])
+        durations.append(plan[2])
+    return ViaPlan(points, np.array(hips), np.array(coefs), np.array(durations))
+
+
 def random_piecewise(
     rng: np.random.Generator,
     n_points: int = 8,

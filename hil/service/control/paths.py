@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from hil.eiknn import EiknnSolver
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config, ConfigError, parse_config
+from hil.service.control.schemas import KINDS
 from hil.service.path_start import plan_path
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import FootTrajectory, TrajectoryError
@@ -32,7 +33,7 @@ def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
     """The foot trajectory a load request describes (raises TrajectoryError with what is wrong)."""
     has_csv, kind = "csv" in request, request.get("kind")
     if has_csv == (kind is not None):
-        raise TrajectoryError("load: give either csv (the file's content) or kind (table8, gait, random)")
+        raise TrajectoryError(f"load: give either csv (the file's content) or kind ({', '.join(KINDS)})")
     if has_csv:
         name = request.get("name") or "loaded"
         return parse_trajectory_csv(request["csv"], name, where=f"{name}.csv", leg=leg)

@@ -24,7 +24,8 @@ COMMANDS = ("status", "arm", "disarm", "rearm", "load", "stream")
 CONTROL = "/control"  # <prefix>/control/<command>
 TARGET = "/target"  # <prefix>/target
 MAX_REQUEST_BYTES = 4 * 1024 * 1024  # a CSV of ~100 000 samples; larger requests are refused unread
-KINDS = ("table8", "gait", "random")  # built-in trajectory kinds a load may name (a CSV is sent as its content)
+# built-in trajectory kinds a load may name (a CSV is sent as its content)
+KINDS = ("table8", "gait", "excite", "random")
 
 _CLIENT = {"type": "string", "description": "who sends it, for the log (e.g. user@host pid 1234); optional"}
 _STATE = {"type": "string", "enum": ["starting", "inactive", "active", "fault", "stopping"],
