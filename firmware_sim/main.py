@@ -30,11 +30,13 @@ from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.plant import PlantConfig
 from hil.bus import BusOpenError, open_bus
 from hil.leg.drive import joint_angle
+from hil.leg.legfile import load_leg
 from hil.leg.params import LEG
 from hil.warmup import warm_up_rig
 
 TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
-HOME = np.full(3, LEG.limits.L0 + 0.035)  # mid-stroke pin lengths: the rig's pose at power-up
+HOME_DISPLACEMENT = np.full(3, 0.035)  # mid-stroke: the rig's pistons at power-up
+HOME = LEG.limits.L0 + HOME_DISPLACEMENT  # its pin lengths on the nominal leg
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-period", type=float, default=None,
                    help="s between ground-truth samples (default 1 ms; longer is cheaper on a slow CPU)")
     p.add_argument("--plant-step", type=float, default=None, help="RK4 step of the plant, s (default 20 µs, ≤ 100 µs)")
+    p.add_argument("--leg", type=Path, default=None, metavar="FILE",
+                   help="the rig's leg: a leg file, TOML (docs/leg-file.md; default: the nominal leg)")
     p.add_argument("--when-late", choices=("skip", "slow"), default="skip",
                    help="a late period: skip ahead to the wall clock (default), or let the rig's clock fall behind")
     p.add_argument("--tick", type=float, default=None,
@@ -159,7 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.truth_period is not None:
             kwargs["truth_period"] = args.truth_period
         config = FirmwareConfig(**kwargs)
-        plant = PlantConfig(step=args.plant_step) if args.plant_step is not None else PlantConfig()
+        leg = load_leg(args.leg) if args.leg is not None else LEG  # a LegFileError is a ValueError: exit 2
+        plant = PlantConfig(leg=leg) if args.plant_step is None else PlantConfig(leg=leg, step=args.plant_step)
         if args.tick is not None and not 0.0 < args.tick <= 1.0 / config.rate + 1e-12:
             raise ValueError(f"--tick {args.tick:g}: must be positive and at most the frame period "
                              f"({1.0 / config.rate:g} s at --rate {config.rate:g})")
@@ -174,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
     stats: dict[str, float] = {}
-    rig = Rig(joint_angle(HOME), config, plant, faults=faults)
+    rig = Rig(joint_angle(HOME_DISPLACEMENT + leg.limits.L0, leg), config, plant, faults=faults)
     warm_up_rig(plant)  # the plant's kernels compiled or loaded before "running on", not in the first frames
     try:
         where = f"{args.interface}:{args.channel}"
@@ -185,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         if args.truth_out is not None:
-            rig.truth.write(args.truth_out, {"firmware": rig.counters(), "loop": stats})
+            rig.truth.write(args.truth_out, {"firmware": rig.counters(), "loop": stats, "leg": leg.digest()})
     return 0
 
 

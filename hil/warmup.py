@@ -90,7 +90,7 @@ def warm_up(config: Any = None) -> WarmUp:
     warm_config = replace(base, control=control, estimator=estimator)
     t0 = time.perf_counter()
     with CompileWatch(warn=False) as watch:
-        controller = build_controller(warm_config)
+        controller = build_controller(warm_config, warn=False)  # the service's own controller warns
         run_lockstep(warm_config, WARM_SECONDS, firmware=FirmwareConfig(rate=WARM_FEEDBACK_HZ, command_timeout=0.5),
                      controller=controller, plant=WARM_PLANT)  # fmt: skip
         _warm_load(controller)
@@ -120,11 +120,11 @@ def warm_up_rig(plant: Any = None) -> WarmUp:
     from firmware_sim.firmware import FirmwareConfig, Rig
     from firmware_sim.plant import DEFAULT_PLANT
     from hil.leg.drive import joint_angle
-    from hil.leg.params import LEG
 
+    plant = plant or DEFAULT_PLANT
     t0 = time.perf_counter()
     with CompileWatch(warn=False) as watch:
-        rig = Rig(joint_angle(np.full(3, 0.035) + LEG.limits.L0), FirmwareConfig(), plant or DEFAULT_PLANT)
+        rig = Rig(joint_angle(np.full(3, 0.035) + plant.leg.limits.L0, plant.leg), FirmwareConfig(), plant)
         rig.step_until(0.005)
         list(rig.frames_due(0.005))
     return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))

@@ -76,13 +76,11 @@ def model_file(folder: Path, case: str) -> Path:
     elif case == "a pickle":
         path.write_bytes(pickle.dumps({"W1": [[1.0]]}))
         return path
-    elif case == "other leg":
-        meta = bytes(arrays["meta"]).decode().replace('"params_digest": "', '"params_digest": "x')
-        arrays["meta"] = np.frombuffer(meta.encode(), dtype=np.uint8)
     np.savez(path, **arrays)  # object arrays are pickled by savez: what an attacker would ship
     return path
 
 
+# A model trained on another leg is not malformed: the service runs it with a warning (tests/test_leg_pipeline.py)
 MODELS = {
     "wrong tensor shape": "array W1 has shape",
     "wrong dtype": "array b2 has shape (3,) float32, expected (3,) float64",
@@ -91,7 +89,6 @@ MODELS = {
     "empty normalisation": "normalisation ranges are empty",
     "pickled array in an npz": "pickled objects are refused",
     "a pickle": "not an .npz archive (pickles and other formats are refused for safety)",
-    "other leg": "retrain with `hil dp` and `hil train`",
 }
 
 

@@ -47,4 +47,4 @@ def dls(
     t, theta = integrate_rk4(rate, foot, start, dt)
     ok, reason = feasibility(t, theta, foot.position(t), leg)
     method = "dls" if gain == 0.0 else f"clik(K={gain:g})"
-    return JointTrajectory(t=t, theta=theta, method=method, feasible=ok, reason=reason)
+    return JointTrajectory(t=t, theta=theta, method=method, feasible=ok, reason=reason, leg=leg)

@@ -42,7 +42,7 @@ def geometric(foot: FootTrajectory, leg: Leg = LEG) -> JointTrajectory:
     """The geometric method on the trajectory's own nodes."""
     theta = geometric_ik(foot.X, leg)
     ok, reason = feasibility(foot.t, theta, foot.X, leg)
-    return JointTrajectory(t=foot.t, theta=theta, method=METHOD, feasible=ok, reason=reason)
+    return JointTrajectory(t=foot.t, theta=theta, method=METHOD, feasible=ok, reason=reason, leg=leg)
 
 
 def geometric_start(foot: FootTrajectory, leg: Leg = LEG) -> Array:

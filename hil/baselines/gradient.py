@@ -70,7 +70,8 @@ def gradient_descent(
         reason = f"no convergence to δ = {delta * 1e3:.2f} mm at t = {foot.t[stuck]:.3f} s" + (
             f"; {reason}" if reason else ""
         )
-    return JointTrajectory(t=foot.t, theta=theta, method="gradient-descent", feasible=ok, reason=reason)
+    return JointTrajectory(t=foot.t, theta=theta, method="gradient-descent", feasible=ok, reason=reason,
+                           leg=leg)
 
 
 def joint_limit_gradient(theta: Array, leg: Leg = LEG) -> Array:
@@ -100,4 +101,5 @@ def null_space_projection(
 
     t, theta = integrate_rk4(rate, foot, start, dt)
     ok, reason = feasibility(t, theta, foot.position(t), leg)
-    return JointTrajectory(t=t, theta=theta, method="null-space-projection", feasible=ok, reason=reason)
+    return JointTrajectory(t=t, theta=theta, method="null-space-projection", feasible=ok, reason=reason,
+                           leg=leg)

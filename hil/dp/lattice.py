@@ -145,7 +145,7 @@ def dense_joint_trajectory(t_nodes: Array, theta1_nodes: Array, trajectory: Any,
     X = np.asarray(trajectory.position(t), dtype=float)
     theta = ik_hip(X, interpolate_hip(t_nodes, theta1_nodes, t, interpolation), leg=leg)
     ok, reason = feasibility(t, theta, X, leg)
-    return JointTrajectory(t=t, theta=theta, method=method, feasible=ok, reason=reason)
+    return JointTrajectory(t=t, theta=theta, method=method, feasible=ok, reason=reason, leg=leg)
 
 
 def interpolate_hip(t_nodes: Array, theta1_nodes: Array, t: Array, interpolation: str = "linear") -> Array:

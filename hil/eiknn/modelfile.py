@@ -7,6 +7,11 @@ Format 2, the policy network (hil.eiknn.policy): per MLP (``policy``, ``start``)
 <mlp>_b2 <mlp>_W3 <mlp>_b3 <mlp>_in_lo <mlp>_in_hi``; ``meta`` adds ``"kind": "policy"``, ``"inputs"`` and
 ``"start_inputs"`` (the feature names, in order), ``"preview_offsets_s"``, ``"hidden"`` {mlp: [h1, h2]} and
 ``"output_range"`` {mlp: [lo, hi]} (θ̇1 rad/s, θ1 rad).
+
+``params_digest`` is the :meth:`~hil.leg.params.Leg.digest` of the leg the network was trained on (the nominal one,
+or a leg file's: ``hil policy --leg``, ``hil train --leg``); every file written since the first records it, and
+the loaded network carries it as ``trained_leg``. Loading for another leg is refused unless the caller accepts it
+(``any_leg``: the service and ``hil evaluate``, which then warn).
 """
 
 from __future__ import annotations
@@ -72,8 +77,9 @@ def save_model(path: str | os.PathLike[str], net: Eiknn | PolicyNet, leg: Leg = 
     return path
 
 
-def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Eiknn | PolicyNet:
-    """Load and validate a model file (default: the shipped model). Raises :class:`ModelFileError`."""
+def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG, any_leg: bool = False) -> Eiknn | PolicyNet:
+    """Load and validate a model file (default: the shipped model). Raises :class:`ModelFileError`, also when the
+    network was trained on another leg than ``leg``, unless ``any_leg`` (then compare its ``trained_leg``)."""
     path = Path(DEFAULT_MODEL if path is None else path)
     where = f"model file {path}"
     if not path.is_file():
@@ -88,13 +94,15 @@ def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Ei
     if "meta" not in arrays:
         raise ModelFileError(f"{where}: missing arrays meta")
     meta = _metadata(arrays.pop("meta"), where)
-    if meta.get("params_digest") != leg.digest():
+    trained = meta.get("params_digest")
+    trained = trained if isinstance(trained, str) else None
+    if not any_leg and trained != leg.digest():
         raise ModelFileError(
-            f"{where}: trained for leg parameters {meta.get('params_digest')}, but this leg is {leg.digest()}; "
-            "retrain with `hil dp` and `hil train` (or `hil policy`) for these parameters"
+            f"{where}: trained for leg parameters {trained}, but this leg is {leg.digest()}; "
+            "retrain with `hil dp` and `hil train` (or `hil policy`) for these parameters (--leg FILE)"
         )
     if meta["format"] == POLICY_FORMAT:
-        return _load_policy(arrays, meta, where)
+        return _load_policy(arrays, meta, where, trained)
     missing = sorted(set(_SHAPES) - set(arrays))
     if missing:
         raise ModelFileError(f"{where}: missing arrays {', '.join(missing)}")
@@ -110,12 +118,13 @@ def load_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Ei
             raise ModelFileError(f"{where}: array {name} contains NaN or infinity")
     if np.any(arrays["in_hi"] <= arrays["in_lo"]) or np.any(arrays["out_hi"] <= arrays["out_lo"]):
         raise ModelFileError(f"{where}: normalisation ranges are empty (hi <= lo)")
-    return Eiknn(**{name: arrays[name] for name in _SHAPES}, provenance=dict(meta.get("provenance", {})))
+    return Eiknn(**{name: arrays[name] for name in _SHAPES}, provenance=dict(meta.get("provenance", {})),
+                 trained_leg=trained)
 
 
-def load_paper_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG) -> Eiknn:
+def load_paper_model(path: str | os.PathLike[str] | None = None, leg: Leg = LEG, any_leg: bool = False) -> Eiknn:
     """The paper's 4-input network (default: the shipped paper-faithful model)."""
-    net = load_model(PAPER_MODEL if path is None else path, leg)
+    net = load_model(PAPER_MODEL if path is None else path, leg, any_leg)
     if not isinstance(net, Eiknn):
         raise ModelFileError(f"model file {path}: a policy network, not the paper's 4-input network")
     return net
@@ -148,7 +157,7 @@ def _save_policy(path: Path, net: PolicyNet, leg: Leg) -> Path:
     return path
 
 
-def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str) -> PolicyNet:
+def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str, trained: str | None) -> PolicyNet:
     offsets = meta.get("preview_offsets_s")
     if (not isinstance(offsets, list) or len(offsets) > MAX_OFFSETS
             or not all(isinstance(o, int | float) and 0.0 < o <= MAX_PREVIEW_S for o in offsets)
@@ -195,7 +204,7 @@ def _load_policy(arrays: dict[str, np.ndarray], meta: dict[str, Any], where: str
                          biases=tuple(arrays[f"{name}_b{i}"] for i in (1, 2, 3)), in_lo=arrays[f"{name}_in_lo"],
                          in_hi=arrays[f"{name}_in_hi"], out_lo=float(out[0]), out_hi=float(out[1]))  # fmt: skip
     return PolicyNet(policy=mlps["policy"], start=mlps["start"], offsets=offsets_t, band=band,
-                     provenance=dict(meta.get("provenance", {})))
+                     provenance=dict(meta.get("provenance", {})), trained_leg=trained)
 
 
 def _metadata(raw: np.ndarray, where: str) -> dict[str, Any]:

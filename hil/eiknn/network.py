@@ -27,6 +27,7 @@ class Eiknn:
     out_lo: Array  # (3,) output range mapped from −1 … 1
     out_hi: Array
     provenance: dict[str, Any] = field(default_factory=dict)
+    trained_leg: str | None = None  # the leg digest its model file records (None: not from a file, or none there)
 
     @property
     def hidden(self) -> int:

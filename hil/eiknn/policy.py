@@ -83,6 +83,7 @@ class PolicyNet:
     offsets: tuple[float, ...]
     band: bool = False  # the policy also sees θ1's distance to the feasible band's edges (band_distances)
     provenance: dict[str, Any] = field(default_factory=dict)
+    trained_leg: str | None = None  # the leg digest its model file records (None: not from a file, or none there)
 
     kind = "policy"
 

@@ -2,10 +2,11 @@
 
     hil dp --out labels.npz [--trajectories 32] [--seed 1] [--n-theta 1024] [--nodes N | --node-step 0.0161]
            [--margin 0.0] [--model P|S] [--trajectory FILE.csv ...] [--workers N] [--points 8]
-           [--guide MODEL.npz --guide-weight 20]
+           [--guide MODEL.npz --guide-weight 20] [--leg LEG.toml]
 
 Random training trajectories come from ``random_set(seed, count)``; CSV files (``t,x,y``) are labelled instead
-when given (and as well, when --trajectories is given explicitly too).
+when given (and as well, when --trajectories is given explicitly too). ``--leg``: label the leg of that leg file
+(its digest is in the labels' provenance, and ``hil train`` takes them only for that leg).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from typing import Any
 
 from hil.cli import UsageError
 from hil.dp.lattice import LatticeSettings
+from hil.leg.params import Leg
+from hil.leg_option import add_leg_option, leg_of
 from hil.offline.dataset import NODE_STEP, DatasetError, generate_labels, save_dataset
 
 DEFAULT_TRAJECTORIES = 32  # × ~450 nodes ≈ 14k samples: ample for a ~100-parameter 4→h→3 network
@@ -45,9 +48,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="guided labels: a posture prior towards this network's exact-closure hip angle")
     parser.add_argument("--guide-weight", type=float, default=20.0,
                         help="weight of the posture prior, J per rad² per s (default 20; with --guide)")
+    add_leg_option(parser, what="the leg to label")
 
 
-def _trajectories(args: argparse.Namespace) -> list[Any]:
+def _trajectories(args: argparse.Namespace, leg: Leg) -> list[Any]:
     from hil.trajectory.csvfile import read_trajectory_csv
     from hil.trajectory.foot import TrajectoryError
     from hil.trajectory.random_paths import random_set
@@ -60,12 +64,12 @@ def _trajectories(args: argparse.Namespace) -> list[Any]:
     found: list[Any] = []
     for name in args.trajectory:
         try:
-            found.append(read_trajectory_csv(name))
+            found.append(read_trajectory_csv(name, leg=leg))
         except TrajectoryError as exc:
             raise UsageError(str(exc)) from None
     if count:
         try:
-            found.extend(random_set(args.seed, count, n_points=args.points))
+            found.extend(random_set(args.seed, count, n_points=args.points, leg=leg))
         except ValueError as exc:
             raise UsageError(f"--seed {args.seed}: {exc}") from None
     if not found:
@@ -82,6 +86,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--node-step must be > 0 s, got {args.node_step}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
+    leg = leg_of(args.leg)
     guide = None
     if args.guide is not None:
         from hil.eiknn import ModelFileError, load_paper_model
@@ -89,7 +94,8 @@ def main(args: argparse.Namespace) -> int:
         if not args.guide_weight > 0:
             raise UsageError(f"--guide-weight must be > 0, got {args.guide_weight}")
         try:
-            guide = load_paper_model(args.guide)  # guided labels are for the 4-input network
+            # guided labels are for the 4-input network; its posture is only a prior, so any leg's network serves
+            guide = load_paper_model(args.guide, leg, any_leg=True)
         except ModelFileError as exc:
             raise UsageError(str(exc)) from None
     try:
@@ -97,12 +103,12 @@ def main(args: argparse.Namespace) -> int:
                                    model=args.model, reference_weight=args.guide_weight if guide else 0.0)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    trajectories = _trajectories(args)
+    trajectories = _trajectories(args, leg)
     node_step = None if args.nodes is not None else args.node_step
     started = time.perf_counter()
     with tqdm(total=len(trajectories), desc="DP", unit="traj", file=sys.stderr, disable=None) as bar:
         labels = generate_labels(trajectories, settings, node_step, seed=args.seed, workers=args.workers,
-                                 progress=bar.update, guide=guide)
+                                 progress=bar.update, guide=guide, leg=leg)
     elapsed = time.perf_counter() - started
     counts = labels.provenance["counts"]
     if counts["samples"] == 0:

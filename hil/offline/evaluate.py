@@ -252,7 +252,8 @@ def run_method(
     the policy network's start in exact mode, ``trim`` its trim (see _eiknn; None: ``settings.start``,
     ``settings.trim``)."""
     if method.startswith("paper_"):
-        net, method = (load_paper_model(leg=leg) if paper is None else paper), method.removeprefix("paper_")
+        net = load_paper_model(leg=leg, any_leg=True) if paper is None else paper
+        method = method.removeprefix("paper_")
     if method in ("eiknn", "eiknn_exact"):
         if net is None:
             raise ValueError(f"method {method} needs a trained network")
@@ -300,7 +301,7 @@ def score(
     stroke_reason = limit_violation(t, theta, foot.X, leg)
     within = finite and stroke_reason == ""
     joint = JointTrajectory(t=t, theta=theta, method=method, feasible=feasible and within,
-                            reason=reason or stroke_reason)  # fmt: skip
+                            reason=reason or stroke_reason, leg=leg)  # fmt: skip
     nan3 = [math.nan] * 3
     if not finite:
         return MethodRun(joint, MethodScore(

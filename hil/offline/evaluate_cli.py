@@ -2,11 +2,14 @@
 
     hil evaluate [--model FILE] [--table8] [--trajectory FILE.csv ...] [--random N --seed S]
                  [--heldout N --heldout-seed S] [--n-theta 1024] [--joints-out DIR] [--out DIR] [--json]
+                 [--leg LEG.toml]
 
 Without a selection the default set is evaluated: the five Table-8 lines, :data:`DEFAULT_RANDOM` random paths
 of seed :data:`DEFAULT_RANDOM_SEED` and :data:`DEFAULT_HELDOUT` held-out paths of seed :data:`DEFAULT_HELDOUT_SEED`
 (one of ``HELDOUT_SEEDS``, never used for training). Everything is read and validated before anything is computed,
-and outputs are written only once every trajectory is done, each file atomically.
+and outputs are written only once every trajectory is done, each file atomically. ``--leg``: every method runs and
+is scored on that leg file's leg (the DP, limits, energy); a network trained on another leg is scored all the same,
+with a warning (how the nominal network does on an identified leg).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from typing import Any
 
 from hil.cli import UsageError
 from hil.eiknn import ModelFileError, load_model, load_paper_model
+from hil.leg.params import Leg
+from hil.leg_option import add_leg_option, leg_of, leg_provenance
 from hil.offline.evaluate import METHODS, STARTS, TRIMS, EvaluateSettings, Evaluation, check_preview, evaluate
 from hil.trajectory import HELDOUT_SEEDS, FootTrajectory, TrajectoryError, random_set, read_trajectory_csv
 from hil.trajectory.table8 import table8_lines
@@ -59,9 +64,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="write t,theta1,theta2,theta3 CSVs, one per trajectory and method")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write results.md and PNG plots")
     parser.add_argument("--json", action="store_true", help="print one JSON object with every score")
+    add_leg_option(parser, what="the leg to run and score every method on")
 
 
-def _trajectories(args: argparse.Namespace) -> list[FootTrajectory]:
+def _trajectories(args: argparse.Namespace, leg: Leg) -> list[FootTrajectory]:
     chosen = args.table8 or args.trajectory or args.random is not None or args.heldout is not None
     table8 = args.table8 or not chosen
     n_random = args.random if args.random is not None else (0 if chosen else DEFAULT_RANDOM)
@@ -73,16 +79,16 @@ def _trajectories(args: argparse.Namespace) -> list[FootTrajectory]:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # a fast foot is scored (limits say so), not refused
-                found.append(read_trajectory_csv(path))
+                found.append(read_trajectory_csv(path, leg=leg))
         except TrajectoryError as exc:
             raise UsageError(str(exc)) from None
     if table8:
         found.extend(table8_lines())
     try:
         if n_random:
-            found.extend(random_set(args.seed, n_random))
+            found.extend(random_set(args.seed, n_random, leg=leg))
         if n_heldout:
-            found.extend(random_set(args.heldout_seed, n_heldout, heldout=True))
+            found.extend(random_set(args.heldout_seed, n_heldout, heldout=True, leg=leg))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     names = [f.name for f in found]
@@ -169,15 +175,20 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--n-theta {args.n_theta}: need at least 16 (1024 recommended)")
     _check_folder(args.out, "--out")
     _check_folder(args.joints_out, "--joints-out")
+    leg = leg_of(args.leg)
     net = paper = None
     try:
         if any(m.startswith("eiknn") for m in methods):
-            net = load_model(args.model)
+            net = load_model(args.model, leg, any_leg=True)
         if any(m.startswith("paper_eiknn") for m in methods):
-            paper = load_paper_model(args.paper_model)
+            paper = load_paper_model(args.paper_model, leg, any_leg=True)
     except ModelFileError as exc:
         raise UsageError(str(exc)) from None
-    trajectories = _trajectories(args)
+    for flag, model in (("--model", net), ("--paper-model", paper)):
+        if model is not None and model.trained_leg != leg.digest():
+            print(f"hil evaluate: warning: the {flag} network was trained on leg {model.trained_leg}, it is scored "
+                  f"on {leg.digest()}", file=sys.stderr)
+    trajectories = _trajectories(args, leg)
     for foot in trajectories:
         try:
             if net is not None:
@@ -188,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
     evaluations = []
     for foot in trajectories:
         print(f"evaluating {foot.name} ({foot.duration:.2f} s, {len(foot)} samples)", file=sys.stderr)
-        evaluations.append(evaluate(foot, net, settings, paper=paper))
+        evaluations.append(evaluate(foot, net, settings, leg, paper=paper))
 
     stages: list[tuple[Path, Path]] = []
     try:
@@ -204,7 +215,7 @@ def main(args: argparse.Namespace) -> int:
             staging = _stage(args.out)
             stages.append((staging, args.out))
             (staging / "results.md").write_text(results_markdown(evaluations), encoding="utf-8")
-            (staging / "results.json").write_text(json.dumps(_report(evaluations, args), indent=1))
+            (staging / "results.json").write_text(json.dumps(_report(evaluations, args, leg), indent=1))
             for ev in evaluations:
                 evaluation_figures(ev, staging)
         for staging, target in stages:
@@ -214,14 +225,15 @@ def main(args: argparse.Namespace) -> int:
             shutil.rmtree(staging, ignore_errors=True)
 
     if args.json:
-        print(json.dumps(_report(evaluations, args)))
+        print(json.dumps(_report(evaluations, args, leg)))
     else:
         print(results_markdown(evaluations))
     return 0
 
 
-def _report(evaluations: list[Evaluation], args: argparse.Namespace) -> dict[str, Any]:
+def _report(evaluations: list[Evaluation], args: argparse.Namespace, leg: Leg) -> dict[str, Any]:
     model = str(args.model) if args.model is not None else "shipped default"
     paper = str(args.paper_model) if args.paper_model is not None else "shipped paper model"
     return _json_safe({"model": model, "paper_model": paper, "n_theta": args.n_theta,
+                       "leg": leg_provenance(args.leg, leg),
                        "trajectories": [ev.as_dict() for ev in evaluations]})

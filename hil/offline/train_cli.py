@@ -2,9 +2,11 @@
 
     hil train --labels labels.npz --out model.npz [--hidden 13 | --hidden 4-13 | --hidden 6,9,13]
               [--seed 0] [--restarts 4] [--epochs 1000] [--fk-weight 20] [--labels-extra more.npz ...]
+              [--leg LEG.toml]
 
 Several hidden sizes are trained one after another on the same split and the one with the lowest validation MSE
-is kept (paper Eq. 53: h ∈ 4…13); the comparison is printed and stored in the provenance.
+is kept (paper Eq. 53: h ∈ 4…13); the comparison is printed and stored in the provenance. ``--leg``: the leg the
+labels were made on (``hil dp --leg``); labels of another leg are refused, and the model file records its digest.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from hil.cli import UsageError
 from hil.eiknn import save_model
 from hil.eiknn.modelfile import MAX_HIDDEN
 from hil.eiknn.train import TrainReport, TrainSettings, train
-from hil.leg.params import LEG
+from hil.leg_option import add_leg_option, leg_of, leg_provenance
 from hil.offline.dataset import DatasetError, load_dataset
 
 
@@ -55,6 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              f"the paper (default {defaults.fk_weight:g})")
     parser.add_argument("--labels-extra", type=Path, nargs="*", default=[],
                         help="more label files to train on together with --labels (same leg parameters)")
+    add_leg_option(parser, what="the leg the labels were made on (hil dp --leg)")
 
 
 def file_digest(path: Path) -> str:
@@ -75,14 +78,15 @@ def main(args: argparse.Namespace) -> int:
     if args.out.suffix != ".npz":
         raise UsageError(f"--out {args.out}: model files are .npz")
     try:
-        dataset = load_dataset(args.labels)
+        leg = leg_of(args.leg)
+        dataset = load_dataset(args.labels, leg)
     except DatasetError as exc:
         raise UsageError(str(exc)) from None
     inputs, targets = dataset.inputs, dataset.targets
     extra = []
     for path in args.labels_extra:
         try:
-            more = load_dataset(path)
+            more = load_dataset(path, leg)
         except DatasetError as exc:
             raise UsageError(str(exc)) from None
         inputs, targets = np.concatenate([inputs, more.inputs]), np.concatenate([targets, more.targets])
@@ -91,7 +95,8 @@ def main(args: argparse.Namespace) -> int:
         "dataset": {"file": args.labels.name, "sha256": file_digest(args.labels), "samples": len(dataset.inputs),
                     **dataset.provenance},
         "datasets_extra": extra,
-        "params_digest": LEG.digest(),
+        "params_digest": leg.digest(),
+        "leg": leg_provenance(args.leg, leg),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
     started = time.perf_counter()
@@ -101,7 +106,7 @@ def main(args: argparse.Namespace) -> int:
         settings = TrainSettings(hidden=h, epochs=args.epochs, restarts=args.restarts, seed=args.seed,
                                  fk_weight=args.fk_weight)
         try:
-            net, report = train(inputs, targets, settings, provenance, LEG)
+            net, report = train(inputs, targets, settings, provenance, leg)
         except ValueError as exc:
             raise UsageError(f"{args.labels}: {exc}") from None
         table.append(_row(h, report))
@@ -115,7 +120,7 @@ def main(args: argparse.Namespace) -> int:
     if len(sizes) > 1:
         net.provenance["hidden_selection"] = {"by": "validation MSE", "candidates": table}
     net.provenance["training"]["total_seconds"] = time.perf_counter() - started
-    path = save_model(args.out, net, LEG)
+    path = save_model(args.out, net, leg)
     rmse = ", ".join(f"{name} {value:.3f}°" for name, value in zip(("θ1", "θ2", "θ3"), report.rmse_test_deg,
                                                                       strict=True))
     print(f"wrote {path} (hidden {net.hidden}, {net.n_parameters} weights, {len(inputs)} samples)")

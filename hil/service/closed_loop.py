@@ -9,6 +9,7 @@ deadline misses, and where the log is.
 from __future__ import annotations
 
 import gc
+import logging
 import threading
 import time
 import uuid
@@ -28,9 +29,10 @@ from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.drive import joint_angle
-from hil.leg.params import LEG, Leg
+from hil.leg.params import Leg
 from hil.service.config import Config
 from hil.service.controller import Controller, CycleOutput
+from hil.service.leg_check import LegCheck
 from hil.service.mcap_log import McapLogger
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
 from hil.service.path_start import plan_path
@@ -40,13 +42,21 @@ from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
 # Where the simulated rig's pistons rest at power-up: mid-stroke, so the approach move is a real move
 HOME_DISPLACEMENT = np.array([0.035, 0.035, 0.035])
+log = logging.getLogger("hil.service")
 PATH_WAIT_S = 300.0  # s the result waits at most for the methods' energy on the path (seconds on an idle machine)
 
 
-def build_controller(config: Config, leg: Leg = LEG) -> Controller:
-    """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part)."""
-    net = load_model(config.model.path or SERVICE_MODEL, leg)
-    foot = build_trajectory(config.trajectory)
+def build_controller(config: Config, leg: Leg | None = None, warn: bool = True) -> Controller:
+    """Controller from a configuration: the model file, the EIKNN mode, the trajectory (errors name the part).
+    ``leg``: what the service believes (None: the configured one, ``[model] leg``); a model trained on another
+    leg is logged as a warning (unless not ``warn``: the warm-up's controller) and kept in ``leg_check``."""
+    leg = config.leg if leg is None else leg
+    model = config.model.path or SERVICE_MODEL
+    net = load_model(model, leg, any_leg=True)
+    check = LegCheck(leg.digest(), config.model.leg if leg is config.leg else None, net.trained_leg)
+    if warn and (warning := check.warning(str(model))) is not None:
+        log.warning("%s", warning)
+    foot = build_trajectory(config.trajectory, leg)
     horizon = getattr(net, "preview_horizon", 0.0)
     if horizon > foot.duration:
         raise ValueError(f"model {config.model.path or 'shipped default'} previews {horizon:g} s of path, but the "
@@ -61,10 +71,16 @@ def build_controller(config: Config, leg: Leg = LEG) -> Controller:
         solver = EiknnSolver(net, config.control.mode, leg, period=config.control.period)  # type: ignore[arg-type]
         plan_path(source, net, config, leg)
     controller = Controller(config, solver, source, leg)  # type: ignore[arg-type]
+    controller.leg_check = check
     if config.control.energy_comparison:
         planner = (PLANNER_METHOD,) if config.control.planner == "dp" else ()
         controller.path_energy = PathEnergyJob(source, net, PATH_METHODS + planner, leg)
     return controller
+
+
+def rig_home(leg: Leg) -> np.ndarray:
+    """The simulated rig's joint angles at power-up (HOME_DISPLACEMENT on its own leg)."""
+    return joint_angle(HOME_DISPLACEMENT + leg.limits.L0, leg)
 
 
 @dataclass
@@ -197,7 +213,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
     controller = build_controller(config) if controller is None else controller
     if controller.path_energy is not None:  # simulated time: waiting costs none, and every run then sees it alike
         controller.path_energy.wait(PATH_WAIT_S)
-    theta0 = joint_angle(HOME_DISPLACEMENT + LEG.limits.L0) if theta0 is None else theta0
+    theta0 = rig_home(plant.leg) if theta0 is None else theta0
     rig = Rig(theta0, firmware or FirmwareConfig(), plant, faults=faults)
     stepper = LockstepRig(rig, bus_rig)
     if arm:
@@ -288,7 +304,7 @@ def run_realtime(config: Config, seconds: float, firmware: FirmwareConfig | None
     # would be more work for that interpreter just when it is behind. Here the rig sends the newest sample after a
     # stall, as it did before its transmit FIFO (firmware_sim.firmware.TX_FIFO_SAMPLES: with the FIFO,
     # tests/test_realtime.py's feedback-trigger run failed in 2 of 6 full suites; not shown to be the cause).
-    rig = Rig(joint_angle(HOME_DISPLACEMENT + LEG.limits.L0), replace(firmware or FirmwareConfig(), tx_fifo=1), plant)
+    rig = Rig(rig_home(plant.leg), replace(firmware or FirmwareConfig(), tx_fifo=1), plant)
     stop_rig = threading.Event()
     # the rig wakes once per frame period, not every millisecond: each wake-up is the service waiting for the
     # interpreter (it still handles each command on arrival; at 100 Hz: 0 misses in 4 demos against 0-1). The ticks

@@ -4,7 +4,7 @@
 Every error is a :class:`ConfigError` naming the field (``telemetry.rate_hz``), the bad value and what is allowed;
 unknown keys get a did-you-mean suggestion; a missing file or bad TOML syntax says so with the line. Absent fields
 take the defaults of the dataclasses they map onto, so the defaults live in one place (the owning module).
-Relative input paths (model, trajectory file, Zenoh config file) are relative to the config file's folder; the
+Relative input paths (model, leg file, trajectory file, Zenoh config file) are relative to the config file's folder; the
 log folder, an output, is relative to the working directory (systemd's ``WorkingDirectory``).
 """
 
@@ -20,7 +20,8 @@ from typing import Any
 
 import can
 
-from hil.leg.params import LEG
+from hil.leg.legfile import LegFileError, load_leg
+from hil.leg.params import LEG, Leg
 from hil.service.lifecycle import LifecycleSettings
 from hil.service.mcap_log import LogSettings
 from hil.service.realtime import RealtimeSettings
@@ -107,6 +108,10 @@ class TrajectorySettings:
 @dataclass(frozen=True)
 class ModelSettings:
     path: Path | None = None  # None: the shipped model
+    # The leg the service believes (hil.leg.legfile): servo inversion, estimator, kinematics and limits, energy
+    # accounting, path checks and searches all take it. None: the nominal leg (hil.leg.params.LEG)
+    leg: Path | None = None
+    params: Leg = LEG  # the leg file's leg, read when the configuration is
 
 
 @dataclass(frozen=True)
@@ -122,10 +127,15 @@ class Config:
     source: Path | None = None
 
     @property
+    def leg(self) -> Leg:
+        """The leg every part of the service takes ([model] leg; nominal without one)."""
+        return self.model.params
+
+    @property
     def lifecycle(self) -> LifecycleSettings:
         c = self.control
         # a zero-order-held setpoint may lead the estimate by one period at full speed (the paper's 5 Hz: 20 mm)
-        following = max(c.following_error, LEG.limits.v_max * c.period)
+        following = max(c.following_error, self.leg.limits.v_max * c.period)
         return LifecycleSettings(c.stale_periods, c.invalid_count, c.invalid_window_s, following)
 
 
@@ -274,7 +284,7 @@ _TRAJECTORY_KIND = {
 }
 # kinds whose whole path is known at load (the DP planner needs it); a new kind is refused until it is listed here
 KNOWN_PATHS = ("table8", "gait", "random", "file")
-_MODEL = {"path": _Path}
+_MODEL = {"path": _Path, "leg": _Path}
 _LOGGING = {"dir": _Path, "enabled": _bool, "chunk_size": _positive(integer=True), "max_loss_s": _positive(),
             "rotate_bytes": _positive(integer=True), "rotate_seconds": _positive(),
             "queue": _positive(integer=True), "compression": _choice("zstd", "lz4", "none"), "fsync": _bool}
@@ -339,6 +349,20 @@ def _owned(name: str, owner: type, values: dict[str, Any], renames: Mapping[str,
         raise ConfigError(f"[{name}]: {exc}") from None
 
 
+def _model(table: Any, base: Path) -> ModelSettings:
+    values = _section("model", table, _MODEL, base)
+    path, leg = values.get("path"), values.get("leg")
+    if path is not None and not path.is_file():
+        raise ConfigError(f"model.path = {str(path)!r}: no such file (leave it out to use the shipped model)")
+    if leg is None:
+        return ModelSettings(path=path)
+    try:
+        params = load_leg(leg)
+    except LegFileError as exc:
+        raise ConfigError(f"model.leg: {exc} (leave it out for the nominal leg)") from None
+    return ModelSettings(path=path, leg=leg, params=params)
+
+
 def _logging(table: Any, base: Path) -> LogSettings:
     values = _section("logging", table, _LOGGING, base)
     if "dir" in values and not Path(table["dir"]).expanduser().is_absolute():
@@ -361,10 +385,10 @@ def parse_config(data: Mapping[str, Any], base: Path = Path("."), source: Path |
     bus = BusSettings(**_section("bus", data.get("bus", {}), _BUS, base))
     control = _control(data.get("control", {}), base)
     servo = ServoGains(**_section("servo", data.get("servo", {}), _SERVO, base))
-    estimator = EstimatorSettings(**_section("estimator", data.get("estimator", {}), _ESTIMATOR, base))
-    model = ModelSettings(**_section("model", data.get("model", {}), _MODEL, base))
-    if model.path is not None and not model.path.is_file():
-        raise ConfigError(f"model.path = {str(model.path)!r}: no such file (leave it out to use the shipped model)")
+    model = _model(data.get("model", {}), base)
+    # the filter's defaults that are the leg's limits follow the configured leg (tuning.py: the nominal ones)
+    limits = {"accel_sigma": model.params.limits.a_max, "v_sigma0": model.params.limits.v_max}
+    estimator = EstimatorSettings(**{**limits, **_section("estimator", data.get("estimator", {}), _ESTIMATOR, base)})
     config = Config(bus=bus, control=control, servo=servo, estimator=estimator,
                     trajectory=_trajectory(data.get("trajectory", {}), base), model=model,
                     logging=_logging(data.get("logging", {}), base), telemetry=_telemetry(data.get("telemetry", {}),

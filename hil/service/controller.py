@@ -44,7 +44,7 @@ from hil.codec import (
 )
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
-from hil.leg.params import LEG, Leg
+from hil.leg.params import Leg
 from hil.service.accounting import EnergyAccountant
 from hil.service.config import Config
 from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
@@ -55,6 +55,7 @@ from hil.service.servo import LegServo, Setpoint
 from hil.service.trajectory_source import TrajectorySource
 
 if TYPE_CHECKING:
+    from hil.service.leg_check import LegCheck
     from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
@@ -140,7 +141,9 @@ class Approach:
 class Controller:
     """The controller's pure core. ``step(now, frames)`` once per period; ``arm``/``disarm``/``rearm``/``stop``."""
 
-    def __init__(self, config: Config, solver: EiknnSolver, trajectory: TrajectorySource, leg: Leg = LEG) -> None:
+    def __init__(self, config: Config, solver: EiknnSolver, trajectory: TrajectorySource,
+                 leg: Leg | None = None) -> None:  # fmt: skip
+        leg = config.leg if leg is None else leg  # the configured leg ([model] leg), unless told another
         self.config, self.solver, self.trajectory, self.leg = config, solver, trajectory, leg
         self.period = config.control.period
         self.receiver = FrameReceiver(CODEC, CONTROLLER)
@@ -203,6 +206,8 @@ class Controller:
         self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
         # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
         self.path_energy: PathEnergyJob | None = None
+        # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
+        self.leg_check: LegCheck | None = None
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:

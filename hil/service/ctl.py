@@ -185,6 +185,11 @@ def describe(reply: dict[str, Any]) -> str:
     if plan.get("trim"):
         line += f", trim on {plan['trim']['trim_nonzero']} of {plan['trim']['trim_segments']} segments " \
                 f"({100 * plan['trim']['trim_saving']:.1f} % less model-P energy)"
+    leg = s.get("leg") or {}
+    if leg.get("file"):
+        line += f"; leg {leg['file']} ({leg['digest']})"
+    if leg.get("mismatch"):
+        line += f"; warning: its model was trained on leg {leg['model_digest']}, not on the service's {leg['digest']}"
     return line
 
 

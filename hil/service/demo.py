@@ -20,6 +20,7 @@ from firmware_sim.plant import PlantConfig
 from hil.cli import UsageError
 from hil.dp.planner import PlanError, PlannedSolver
 from hil.leg.params import LEG
+from hil.leg_option import add_leg_option, leg_of
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from hil.service.controller import Controller
@@ -64,6 +65,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start inactive and wait for `hil ctl arm` (the lab workflow; README tutorial)")
     parser.add_argument("--planner", choices=("network", "dp"), default=None,
                         help="who picks the hip angle: the network (default) or the DP planned over the known path")
+    add_leg_option(parser, "--rig-leg", "the simulated rig's leg")
+    add_leg_option(parser, "--model-leg", "the leg the service believes (else the config's [model] leg)")
 
 
 def demo_config(args: argparse.Namespace) -> Config:
@@ -83,6 +86,9 @@ def demo_config(args: argparse.Namespace) -> Config:
     if args.trajectory == "gait":
         trajectory = replace(trajectory, duration=GAIT_PERIOD)
     logging = replace(config.logging, dir=args.log_dir)
+    model = config.model
+    if args.model_leg is not None:
+        model = replace(model, leg=args.model_leg, params=leg_of(args.model_leg, "--model-leg"))
     telemetry = config.telemetry
     if args.port is not None:
         if not 1 <= args.port <= 65535:
@@ -90,7 +96,7 @@ def demo_config(args: argparse.Namespace) -> Config:
         telemetry = replace(telemetry, listen=(f"tcp/127.0.0.1:{args.port}",))
     telemetry = replace(telemetry, enabled=telemetry.enabled and not args.no_telemetry)
     return ride_through_pauses(replace(config, control=control, trajectory=trajectory, logging=logging,
-                                       telemetry=telemetry))  # fmt: skip
+                                       telemetry=telemetry, model=model))  # fmt: skip
 
 
 def ride_through_pauses(config: Config) -> Config:
@@ -99,7 +105,7 @@ def ride_through_pauses(config: Config) -> Config:
     speed limit, each at least as configured."""
     c, e = config.control, config.estimator
     estimator = replace(e, max_age_s=max(e.max_age_s, DEMO_PAUSE_S, 2.5 / c.rate_hz))
-    control = replace(c, following_error=max(c.following_error, LEG.limits.v_max * DEMO_PAUSE_S))
+    control = replace(c, following_error=max(c.following_error, config.leg.limits.v_max * DEMO_PAUSE_S))
     return replace(config, control=control, estimator=estimator)
 
 
@@ -110,8 +116,14 @@ def demo_firmware(rate_hz: float) -> FirmwareConfig:
     return FirmwareConfig(rate=frames_hz, command_timeout=max(DEMO_PAUSE_S, 5.0 / rate_hz))
 
 
+def demo_plant(args: argparse.Namespace) -> PlantConfig:
+    """The demo rig's plant: DEMO_PLANT on the leg of --rig-leg (the nominal one without)."""
+    return replace(DEMO_PLANT, leg=leg_of(args.rig_leg, "--rig-leg"))
+
+
 def main(args: argparse.Namespace) -> int:
     config = demo_config(args)
+    plant = demo_plant(args)
     firmware = demo_firmware(config.control.rate_hz)
     # the rig's and the service's kernels compiled (first run after setup) or loaded before the leg is armed
     warm = warm_up(config)
@@ -122,14 +134,14 @@ def main(args: argparse.Namespace) -> int:
         sys.setswitchinterval(0.0005)  # the rig thread and the cycle take turns at most 0.5 ms apart
         with CompileWatch() as compiles:
             if args.lockstep and args.wait_arm:  # paced to the wall clock, commands from hil ctl (control.paced)
-                result, ctl = _paced(config, args.seconds, firmware, logger, telemetry)
+                result, ctl = _paced(config, args.seconds, firmware, logger, telemetry, plant)
             elif args.lockstep:
                 result, ctl, _ = run_lockstep(config, args.seconds, firmware=firmware, logger=logger,
-                                              telemetry=telemetry, plant=DEMO_PLANT)  # fmt: skip
+                                              telemetry=telemetry, plant=plant)  # fmt: skip
             else:
                 result, ctl, _ = run_realtime(config, args.seconds, firmware=firmware, logger=logger,
                                               telemetry=telemetry, arm=config.control.arm,
-                                              plant=DEMO_PLANT)  # fmt: skip
+                                              plant=plant)  # fmt: skip
     except (LogSetupError, TelemetrySetupError) as exc:
         print(f"hil demo: error: {exc}", file=sys.stderr)
         return 1
@@ -137,17 +149,22 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     planner = planner_summary(ctl)
     kernels = {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)}
+    legs = {"rig": plant.leg.digest(), "service": config.leg.digest(), "nominal": LEG.digest(),
+            "model": ctl.leg_check.model_digest if ctl.leg_check is not None else None}
     if args.json:
-        print(json.dumps({**result.as_dict(), "planner": planner, "kernels": kernels}, default=str))
+        print(json.dumps({**result.as_dict(), "planner": planner, "kernels": kernels, "leg": legs}, default=str))
     else:
         print(format_result(result, planner))
+        if legs["rig"] != legs["nominal"] or legs["service"] != legs["nominal"]:
+            print(f"  leg: rig {legs['rig']}, service {legs['service']} (nominal {legs['nominal']})")
         print(f"  numba kernels: {kernels['compiled']} compiled before arming ({warm.seconds:.1f} s), "
               f"{kernels['compiled_while_running']} while running")
     return 0 if result.fault is None else 1
 
 
 def _paced(config: Config, seconds: float, firmware: FirmwareConfig, logger: McapLogger,
-           telemetry: TelemetryPublisher | None) -> tuple[ClosedLoopResult, Controller]:  # fmt: skip
+           telemetry: TelemetryPublisher | None,
+           plant: PlantConfig) -> tuple[ClosedLoopResult, Controller]:  # fmt: skip
     from hil.service.closed_loop import build_controller
     from hil.service.control.paced import PacedControl
 
@@ -159,7 +176,7 @@ def _paced(config: Config, seconds: float, firmware: FirmwareConfig, logger: Mca
     try:
         result, _, _ = run_lockstep(config, seconds, firmware=firmware, logger=logger, telemetry=telemetry,
                                     arm=False, on_cycle=paced, controller=controller, stop=stop,
-                                    plant=DEMO_PLANT)  # fmt: skip
+                                    plant=plant)  # fmt: skip
     finally:
         paced.stop()
         for s, h in old.items():

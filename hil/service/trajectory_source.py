@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.leg.params import LEG, Leg
 from hil.service.config import TrajectorySettings
 from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
 
@@ -23,19 +24,20 @@ Array = NDArray[np.float64]
 TABLE8_DURATION = 2.0  # s per pass of a Table-8 line when the configuration gives none
 
 
-def build_trajectory(settings: TrajectorySettings) -> FootTrajectory:
-    """The foot trajectory the configuration names (raises TrajectoryError / ValueError with the reason)."""
+def build_trajectory(settings: TrajectorySettings, leg: Leg = LEG) -> FootTrajectory:
+    """The foot trajectory the configuration names, checked on ``leg`` (raises TrajectoryError / ValueError with the
+    reason)."""
     kind = settings.kind
     if kind == "table8":
         duration = TABLE8_DURATION if settings.duration is None else settings.duration
         return quintic_line(settings.start, settings.end, duration, name="table8", source="table8")
     if kind == "gait":  # its default period is the one within the HDU limits (a 2 s gait is not)
-        return swing_gait() if settings.duration is None else swing_gait(period=settings.duration)
+        return swing_gait(leg=leg) if settings.duration is None else swing_gait(period=settings.duration, leg=leg)
     if kind == "random":
-        return random_piecewise(np.random.default_rng(settings.seed), name=f"random-{settings.seed}")
+        return random_piecewise(np.random.default_rng(settings.seed), name=f"random-{settings.seed}", leg=leg)
     if kind == "file":
         assert settings.path is not None  # the configuration requires it
-        return read_trajectory_csv(settings.path)
+        return read_trajectory_csv(settings.path, leg=leg)
     raise ValueError(f"trajectory.kind {kind!r}: expected table8, gait, random or file")
 
 

@@ -47,11 +47,12 @@ class JointTrajectory:
     method: str
     feasible: bool = True
     reason: str = ""
+    leg: Leg = LEG  # whose joint angles: its pin lengths and rates follow from this leg's drive geometry
 
     @property
     def hdu_lengths(self) -> Array:
         """Pin lengths s (N, 3), m."""
-        return hdu_length(self.theta)
+        return hdu_length(self.theta, self.leg)
 
     @property
     def hdu_travel(self) -> Array:
@@ -82,7 +83,7 @@ class JointTrajectory:
 def peak_rates_within(t: Array, theta: Array, leg: Leg = LEG) -> bool:
     """The peak HDU speeds and accelerations of θ on ``t`` (:meth:`JointTrajectory.peak_hdu_rates`) are within
     the limits, as the searches of the policy network's start and trim rank their rollouts."""
-    v_peak, a_peak = JointTrajectory(t=t, theta=theta, method="rate check").peak_hdu_rates()
+    v_peak, a_peak = JointTrajectory(t=t, theta=theta, method="rate check", leg=leg).peak_hdu_rates()
     return bool(np.all(v_peak <= leg.limits.v_max) and np.all(a_peak <= leg.limits.a_max))
 
 

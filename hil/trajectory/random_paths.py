@@ -73,7 +73,7 @@ class ViaPlan:
                 self.points[k], self.points[k + 1], self.hips[k], self.hips[k + 1], self.coefficients[k], tau, leg
             )
         ok, reason = feasibility(t, theta, None, leg)
-        return JointTrajectory(t, theta, "via-reference", feasible=ok, reason=reason)
+        return JointTrajectory(t, theta, "via-reference", feasible=ok, reason=reason, leg=leg)
 
 
 def _plan_segment(

@@ -36,13 +36,13 @@ def band_reference(
         k = int(np.argmin(np.isfinite(mid)))
         theta = np.full((len(foot), 3), np.nan)
         reason = f"no feasible hip band (stroke margin {margin * 1e3:g} mm) at t = {t_fit[k]:.3f} s"
-        return JointTrajectory(foot.t, theta, "band-reference", feasible=False, reason=reason)
+        return JointTrajectory(foot.t, theta, "band-reference", feasible=False, reason=reason, leg=leg)
     if foot.cyclic:
         mid[-1] = mid[0]
     theta1 = CubicSpline(t_fit, mid, bc_type="periodic" if foot.cyclic else "not-a-knot")(foot.t)
     theta = kinematics.ik_hip(foot.X, theta1, leg=leg)
     ok, reason = feasibility(foot.t, theta, foot.X, leg)
-    return JointTrajectory(foot.t, theta, "band-reference", feasible=ok, reason=reason)
+    return JointTrajectory(foot.t, theta, "band-reference", feasible=ok, reason=reason, leg=leg)
 
 
 def foot_speed_bound(X: ArrayLike, direction: ArrayLike, n_hip: int = 16, leg: Leg = LEG) -> Array:

@@ -306,7 +306,8 @@ class ControlCore:
                 "mode": "stream" if isinstance(shown, StreamSource) else "trajectory", "phase": c.phase,
                 "holding": c.holding, "loop": bool(shown.loop),
                 "armed_by": (self.armed_by or "startup (control.arm or --arm)") if armed else None,
-                "cycle": c.cycle, "targets": self.target_counts(), "plan": path_plan(shown)}  # fmt: skip
+                "cycle": c.cycle, "targets": self.target_counts(), "plan": path_plan(shown),
+                "leg": None if c.leg_check is None else c.leg_check.as_status()}  # fmt: skip
 
     def target_counts(self) -> dict[str, Any]:
         k = self.counters

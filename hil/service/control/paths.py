@@ -42,7 +42,7 @@ def foot_path(request: dict[str, Any], leg: Leg = LEG) -> FootTrajectory:
     except ConfigError as exc:
         raise TrajectoryError(f"load --kind {kind}: {exc}") from None
     try:
-        return build_trajectory(settings)
+        return build_trajectory(settings, leg)
     except ValueError as exc:
         raise TrajectoryError(f"load --kind {kind}: {exc}") from None
 

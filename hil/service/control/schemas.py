@@ -96,6 +96,11 @@ STATUS: dict[str, Any] = {
                                                   "(null: the start network's guess) and trim (null: none; else "
                                                   "trim_segments, trim_nonzero, trim_saving: the fraction of model-P "
                                                   "energy it saves, trim_complete)"},
+        "leg": {"type": ["object", "null"], "description": "the leg the service runs ([model] leg): digest (its "
+                                                          "Leg.digest()), file (null: the nominal leg), "
+                                                          "model_digest (the leg its model was trained on; null: "
+                                                          "not recorded) and mismatch (true: trained on another "
+                                                          "leg, also a warning in the service's log)"},
     }, "required": ["state", "fault", "trajectory", "mode", "armed_by"]}
 
 REPLY: dict[str, Any] = {
@@ -123,7 +128,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                          "armed_by": "lab@pc pid 4242", "cycle": 5120,
                          "targets": {"received": 0, "rejected": 0, "last_rejection": ""},
                          "plan": {"start_deg": -9.9, "trim": {"trim_segments": 40, "trim_nonzero": 17,
-                                                              "trim_saving": 0.031, "trim_complete": True}}}},
+                                                              "trim_saving": 0.031, "trim_complete": True}},
+                         "leg": {"digest": "3c0e6f0a51d29b7e", "file": "/etc/eiknn-hil/leg.toml",
+                                 "model_digest": "f5afe366df453064", "mismatch": True}}},
 }
 
 
