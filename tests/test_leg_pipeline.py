@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from firmware_sim.main import main as firmware_main
 from hil import cli
@@ -122,6 +123,9 @@ def test_demo_runs_the_rig_on_its_leg_and_the_service_on_its_own(
     assert both["leg"]["rig"] == both["leg"]["service"] == digest and both["leg"]["model"] == LEG.digest()
     assert e2["ground_truth"] == pytest.approx(e["ground_truth"], rel=1e-3)
     assert e2["accounted_model_P"] == pytest.approx(e2["ground_truth"], rel=0.01)
+    with open(both["mcap"], "rb") as f:  # the log says which legs it was made with
+        run = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "run")
+    assert run["leg"] == run["rig_leg"] == digest
 
 
 def test_a_config_names_the_leg_relative_to_its_folder(tmp_path: Path) -> None:

@@ -52,6 +52,15 @@ def test_the_issue_example_sets_those_fields_and_keeps_the_rest(tmp_path: Path) 
     assert leg.digest() != LEG.digest()
 
 
+def test_the_documented_example_loads_to_the_digest_its_header_gives() -> None:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "leg-file.md").read_text()
+    example = doc.split("```toml\n")[1].split("```")[0]
+    leg = leg_from_mapping(tomllib.loads(example), "docs/leg-file.md")
+    assert f"digest {leg.digest()};" in example.splitlines()[0]
+    assert leg_from_mapping(tomllib.loads(leg_to_toml(leg))).digest() == leg.digest()
+    assert "p_s = 9e+06" in leg_to_toml(leg)  # a round number is written short
+
+
 def test_integers_are_numbers_and_give_the_same_digest_as_floats() -> None:
     as_ints = leg_from_mapping({"masses": {"m": [6, 2, 1]}, "hdu": {"p_s": 9000000}})
     as_floats = leg_from_mapping({"masses": {"m": [6.0, 2.0, 1.0]}, "hdu": {"p_s": 9.0e6}})

@@ -196,9 +196,14 @@ def load_leg(path: str | Path) -> Leg:
 
 
 def _toml_value(v: Any) -> str:
+    """A TOML float that reads back to exactly ``v``: repr (the shortest that round-trips: 1e-06, 2.5), or for
+    large round numbers the shortest exponent form (9e+06, not 9000000.0)."""
     if isinstance(v, tuple):
         return "[" + ", ".join(_toml_value(c) for c in v) + "]"
-    return repr(float(v))  # repr round-trips a float exactly, and is a TOML float (1e-06, 2.5, 10000000.0)
+    text = repr(float(v))
+    if abs(v) >= 1e5 and "e" not in text:
+        text = next(t for n in range(17) if float(t := f"{v:.{n}e}") == v)
+    return text
 
 
 def _changed(part: Any, nominal: Any) -> dict[str, Any]:

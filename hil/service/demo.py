@@ -127,7 +127,8 @@ def main(args: argparse.Namespace) -> int:
     firmware = demo_firmware(config.control.rate_hz)
     # the rig's and the service's kernels compiled (first run after setup) or loaded before the leg is armed
     warm = warm_up(config)
-    logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz})
+    logger = McapLogger(config.logging, metadata={"job": "hil demo", "rate_hz": config.control.rate_hz,
+                                                  "leg": config.leg.digest(), "rig_leg": plant.leg.digest()})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
     try:
         gc.freeze()  # what start-up allocated is never collected: a collection in the loop costs milliseconds

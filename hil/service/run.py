@@ -95,7 +95,8 @@ def main(args: argparse.Namespace) -> int:
     log.info("numba kernels ready in %.1f s (%d compiled, the rest from %s)", warm.seconds, len(warm.compiled),
              warm.cache)  # fmt: skip
     bus = bus_open()
-    logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz})
+    logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz,
+                                                  "leg": config.leg.digest(), "leg_file": str(config.model.leg)})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
     service = Service(controller, bus, logger, telemetry)
     if config.control.arm:
