@@ -179,6 +179,60 @@ def test_the_service_warns_and_status_says_when_its_model_was_trained_on_another
     assert f"warning: its model was trained on leg {LEG.digest()}" in describe(replies["other"])
 
 
+# A leg that differs from the nominal one in every table, a little: the service's leg in the trace below
+EVERY_PART = {"geometry": {"l3": 0.3591}, "limits": {"v_max": 0.1001}, "hdu": {"A0": 3.0e-6, "p_s": 9.9e6},
+              "friction": {"F_c": 41.0}, "oil": {"nu": 4.7e-5}, "masses": {"m": [5.01, 2.0, 0.6]},
+              "lines": {"hose": {"length": 2.01}, "passage1": {"zeta": 1.51}, "passage2": {"zeta": 1.52}}}
+
+
+def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) -> None:
+    """Every call the service makes on its way (build, lockstep run on a rig of the same leg, a loaded path, the other
+    trajectory kinds) is traced; an argument that is the nominal leg or one of its parts means a call that took the
+    module default instead of the configured leg."""
+    import sys
+
+    from firmware_sim.plant import PlantConfig
+    from hil.eiknn import EiknnSolver
+    from hil.leg.legfile import leg_from_mapping
+    from hil.service.closed_loop import run_lockstep
+    from hil.service.control.paths import loaded_source
+    from hil.service.demo import demo_firmware, ride_through_pauses
+    from hil.service.trajectory_source import build_trajectory
+
+    leg = leg_from_mapping(EVERY_PART)
+    nominal = {id(LEG): "LEG", **{id(getattr(LEG, f)): f"LEG.{f}" for f in LEG.__dataclass_fields__},
+               **{id(getattr(LEG.lines, f)): f"LEG.lines.{f}" for f in LEG.lines.__dataclass_fields__}}
+    found: set[str] = set()
+
+    def trace(frame: Any, event: str, arg: Any) -> None:
+        code = frame.f_code
+        if event != "call" or not ("/hil/" in code.co_filename or "/firmware_sim/" in code.co_filename):
+            return
+        for name in code.co_varnames[:code.co_argcount + code.co_kwonlyargcount]:
+            value = frame.f_locals.get(name)
+            if value is not None and id(value) in nominal and not (code.co_name == "digest" and value is LEG):
+                caller = frame.f_back
+                found.add(f"{code.co_name}({name}={nominal[id(value)]}) from "
+                          f"{caller.f_code.co_filename}:{caller.f_lineno}" if caller else "?")
+
+    config = load_config(None)
+    config = ride_through_pauses(replace(config, model=replace(config.model, params=leg),
+                                         control=replace(config.control, rate_hz=100.0, energy_comparison=False)))
+    sys.setprofile(trace)
+    try:
+        controller = build_controller(config)
+        result, _, _ = run_lockstep(config, 0.3, firmware=demo_firmware(100.0), controller=controller,
+                                    plant=PlantConfig(leg=leg, step=5e-5))  # fmt: skip
+        solver = EiknnSolver(controller.solver.net, controller.solver.mode, controller.leg, period=controller.period)
+        loaded_source({"csv": "t,x,y\n0,0.10,-0.65\n2,0.16,-0.65\n", "name": "f"}, config, solver, controller.leg)
+        for kind in ("gait", "random"):
+            build_trajectory(replace(config.trajectory, kind=kind), leg)
+    finally:
+        sys.setprofile(None)
+    assert result.state == "active" and controller.leg is leg
+    assert not found, sorted(found)
+
+
 def test_labels_training_and_evaluation_on_a_leg_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     nu3 = _write(tmp_path, "nu3.toml", NU3)
     leg = load_leg(nu3)
