@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("hil.service.monitor", "show live telemetry from Zenoh"),
     "ctl": ("hil.service.ctl", "operate the running service: status, arm, disarm, rearm, load, stream, target"),
     "report": ("hil.service.report", "summarise an MCAP log and plot it"),
+    "identify": ("hil.identify.cli", "identify the rig's leg from its MCAP logs; write a leg file"),
     "bench": ("hil.bench", "measure the headline performance figures"),
 }
 

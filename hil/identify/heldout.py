@@ -1,0 +1,149 @@
+"""Identification measured on simulated rigs whose legs differ from nominal: ``python -m hil.identify.heldout``.
+
+Each rig leg is drawn from the ranges of issue 22 (valve area ×0.7-1.3, supply 8-11 MPa, F_c, F_s, B_p ×0.5-2 each,
+link masses ×0.8-1.5 each, leakage ×1-5, viscosity ×0.5-3). The supply stays below 11 MPa: above it the simulated
+firmware raises FaultOverPressure at once (FirmwareConfig.relief_pressure is not part of the leg). The nominal
+service drives the excite path on that rig in lockstep (hil demo's rig and limits, 100 Hz, its MCAP log), and
+``hil identify``'s core fits the log. A parameter passes when its estimate is within 10 % of the truth or its
+95 % interval holds the truth. The tests draw their rigs from TEST_SEEDS, this campaign from HELDOUT_SEEDS: the
+sets are disjoint, so no held-out rig is one the tests saw.
+
+    python -m hil.identify.heldout [--seeds 2201 2202 ...] [--duration 60] [--out DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.identify.leg_fit import Identification, identify
+from hil.identify.signals import read_signals
+from hil.leg.params import LEG, Leg
+
+TEST_SEEDS = (1, 2)  # the rigs of tests/test_identify.py
+HELDOUT_SEEDS = tuple(range(2201, 2209))  # the campaign's; never used by a test
+RELATIVE_TOLERANCE = 0.10
+RATE_HZ = 100.0  # hil demo's rate: rig and service in one interpreter
+
+
+def draw_rig_leg(seed: int, leg: Leg = LEG) -> Leg:
+    """A rig leg from the ranges of the module doc, deterministic for ``seed``."""
+    rng = np.random.default_rng(seed)
+    h, f, o, m = leg.hdu, leg.friction, leg.oil, leg.masses
+    log_uniform = lambda lo, hi: float(np.exp(rng.uniform(np.log(lo), np.log(hi))))  # noqa: E731
+    hdu = replace(h, A0=h.A0 * rng.uniform(0.7, 1.3), p_s=rng.uniform(8.0e6, 11.0e6), C_ip=h.C_ip * rng.uniform(1, 5),
+                  B_p=h.B_p * log_uniform(0.5, 2.0))  # fmt: skip
+    friction = replace(f, F_c=f.F_c * log_uniform(0.5, 2.0), F_s=f.F_s * log_uniform(0.5, 2.0))
+    masses = replace(m, m=tuple(float(v * rng.uniform(0.8, 1.5)) for v in m.m))
+    return replace(leg, hdu=hdu, friction=friction, oil=replace(o, nu=o.nu * rng.uniform(0.5, 3.0)), masses=masses)
+
+
+def truth_of(name: str, leg: Leg) -> float:
+    """The value of an estimate's parameter in ``leg``."""
+    if name in ("m1", "m2", "m3"):
+        return leg.masses.m[int(name[1]) - 1]
+    for part in (leg.hdu, leg.friction, leg.oil):
+        if hasattr(part, name):
+            return float(getattr(part, name))
+    raise KeyError(name)
+
+
+def excite_log(rig: Leg, log_dir: Path, duration: float) -> dict[str, Any]:
+    """Run the nominal service on the excite path against a rig of leg ``rig`` (lockstep); the log's path and how
+    the run ended."""
+    from hil.service.closed_loop import run_lockstep
+    from hil.service.config import load_config
+    from hil.service.demo import DEMO_PLANT, demo_firmware, ride_through_pauses
+    from hil.service.mcap_log import McapLogger
+
+    config = load_config()
+    config = ride_through_pauses(replace(
+        config, control=replace(config.control, rate_hz=RATE_HZ, arm=True, energy_comparison=False),
+        trajectory=replace(config.trajectory, kind="excite", loop=False, duration=duration),
+        logging=replace(config.logging, dir=log_dir), telemetry=replace(config.telemetry, enabled=False)))
+    logger = McapLogger(config.logging, metadata={"job": "hil.identify.heldout", "rig_leg": rig.digest()})
+    result, _, _ = run_lockstep(config, duration + 4.0, firmware=demo_firmware(RATE_HZ), logger=logger,
+                                plant=replace(DEMO_PLANT, leg=rig))  # fmt: skip
+    return {"mcap": result.mcap, "state": result.state, "fault": result.fault, "peak_error_pct": result.peak_error_pct}
+
+
+@dataclass(frozen=True)
+class Scored:
+    name: str
+    truth: float
+    estimate: float
+    low: float | None
+    high: float | None
+    identified: bool
+    passed: bool  # within RELATIVE_TOLERANCE of the truth or inside the interval (identified ones only)
+
+
+def score(result: Identification, rig: Leg) -> list[Scored]:
+    out = []
+    for e in result.estimates:
+        truth = truth_of(e.name, rig)
+        lo, hi = e.interval if e.identified else (None, None)
+        close = abs(e.value - truth) <= RELATIVE_TOLERANCE * abs(truth)
+        inside = lo is not None and hi is not None and lo <= truth <= hi
+        out.append(Scored(e.name, truth, e.value, lo, hi, e.identified, e.identified and (close or inside)))
+    return out
+
+
+def run(seeds: tuple[int, ...], duration: float, out: Path, progress: bool = True) -> list[dict[str, Any]]:
+    rows = []
+    for seed in seeds:
+        rig = draw_rig_leg(seed)
+        began = time.perf_counter()
+        log = excite_log(rig, out / f"rig-{seed}", duration)
+        simulated = time.perf_counter() - began
+        began = time.perf_counter()
+        signals = read_signals([Path(log["mcap"])])
+        result = identify(signals, LEG)
+        rows.append({"seed": seed, "run": log, "simulate_s": simulated, "identify_s": time.perf_counter() - began,
+                     "scores": [s.__dict__ for s in score(result, rig)]})  # fmt: skip
+        if progress:
+            print(f"rig {seed}: {log['state']} {log['fault'] or ''}, identified in {rows[-1]['identify_s']:.1f} s",
+                  file=sys.stderr)
+    return rows
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    """The table of docs/identify.md: per rig and parameter, truth, estimate, interval, pass."""
+    lines = ["| rig | run | parameter | truth | estimate | 95 % interval | error | pass |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        run_ = row["run"]["fault"] or row["run"]["state"]
+        for s in row["scores"]:
+            interval = f"[{s['low']:.4g}, {s['high']:.4g}]" if s["identified"] else "not identified (nominal kept)"
+            error = f"{100 * (s['estimate'] / s['truth'] - 1):+.1f} %"
+            verdict = ("yes" if s["passed"] else "**no**") if s["identified"] else "-"
+            lines.append(f"| {row['seed']} | {run_} | {s['name']} | {s['truth']:.4g} | {s['estimate']:.4g} | "
+                         f"{interval} | {error} | {verdict} |")  # fmt: skip
+            run_ = ""
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hil.identify.heldout", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(HELDOUT_SEEDS))
+    parser.add_argument("--duration", type=float, default=60.0, help="s of excite path per rig (default 60)")
+    parser.add_argument("--out", type=Path, default=Path("logs/identify-heldout"), help="folder of the logs")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    if set(args.seeds) & set(TEST_SEEDS):
+        parser.error(f"seeds {sorted(set(args.seeds) & set(TEST_SEEDS))} are the tests' rigs; a held-out rig is not")
+    rows = run(tuple(args.seeds), args.duration, args.out)
+    print(json.dumps(rows) if args.json else markdown(rows))
+    identified = [s for row in rows for s in row["scores"] if s["identified"]]
+    return 0 if all(s["passed"] for s in identified) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
