@@ -4,8 +4,11 @@ service believes (`[model] leg`, `hil demo --model-leg`), the offline pipeline o
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import sys
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +22,7 @@ from hil import cli
 from hil.eiknn import ModelFileError, load_model
 from hil.eiknn.policy import PolicyNet
 from hil.eiknn.policy_train import MlpSettings
-from hil.leg.legfile import load_leg
+from hil.leg.legfile import leg_from_mapping, load_leg, write_leg
 from hil.leg.params import LEG
 from hil.offline.dataset import load_dataset
 from hil.offline.policy_dagger import DaggerSettings
@@ -185,28 +188,19 @@ EVERY_PART = {"geometry": {"l3": 0.3591}, "limits": {"v_max": 0.1001}, "hdu": {"
               "lines": {"hose": {"length": 2.01}, "passage1": {"zeta": 1.51}, "passage2": {"zeta": 1.52}}}
 
 
-def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) -> None:
-    """Every call the service makes on its way (build, lockstep run on a rig of the same leg, a loaded path, the other
-    trajectory kinds) is traced; an argument that is the nominal leg or one of its parts means a call that took the
-    module default instead of the configured leg."""
-    import sys
-
-    from firmware_sim.plant import PlantConfig
-    from hil.eiknn import EiknnSolver
-    from hil.leg.legfile import leg_from_mapping
-    from hil.service.closed_loop import run_lockstep
-    from hil.service.control.paths import loaded_source
-    from hil.service.demo import demo_firmware, ride_through_pauses
-    from hil.service.trajectory_source import build_trajectory
-
-    leg = leg_from_mapping(EVERY_PART)
+@contextlib.contextmanager
+def nominal_leg_calls() -> Iterator[set[str]]:
+    """Every call into hil/ and firmware_sim/ in the block is traced; an argument that is the nominal leg or one of its
+    parts means a call that took the module default instead of the leg it was given (the leg file's own reading,
+    which starts from the nominal parts, and the digest comparisons are not counted)."""
     nominal = {id(LEG): "LEG", **{id(getattr(LEG, f)): f"LEG.{f}" for f in LEG.__dataclass_fields__},
                **{id(getattr(LEG.lines, f)): f"LEG.lines.{f}" for f in LEG.lines.__dataclass_fields__}}
     found: set[str] = set()
 
     def trace(frame: Any, event: str, arg: Any) -> None:
         code = frame.f_code
-        if event != "call" or not ("/hil/" in code.co_filename or "/firmware_sim/" in code.co_filename):
+        if event != "call" or not ("/hil/" in code.co_filename or "/firmware_sim/" in code.co_filename) or \
+                code.co_filename.endswith("legfile.py"):
             return
         for name in code.co_varnames[:code.co_argcount + code.co_kwonlyargcount]:
             value = frame.f_locals.get(name)
@@ -215,11 +209,28 @@ def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) ->
                 found.add(f"{code.co_name}({name}={nominal[id(value)]}) from "
                           f"{caller.f_code.co_filename}:{caller.f_lineno}" if caller else "?")
 
+    sys.setprofile(trace)
+    try:
+        yield found
+    finally:
+        sys.setprofile(None)
+
+
+def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) -> None:
+    """The service's way (build, a lockstep run on a rig of the same leg, a loaded path, the other trajectory kinds)
+    on a leg that differs in every table, traced (nominal_leg_calls)."""
+    from firmware_sim.plant import PlantConfig
+    from hil.eiknn import EiknnSolver
+    from hil.service.closed_loop import run_lockstep
+    from hil.service.control.paths import loaded_source
+    from hil.service.demo import demo_firmware, ride_through_pauses
+    from hil.service.trajectory_source import build_trajectory
+
+    leg = leg_from_mapping(EVERY_PART)
     config = load_config(None)
     config = ride_through_pauses(replace(config, model=replace(config.model, params=leg),
                                          control=replace(config.control, rate_hz=100.0, energy_comparison=False)))
-    sys.setprofile(trace)
-    try:
+    with nominal_leg_calls() as found:
         controller = build_controller(config)
         result, _, _ = run_lockstep(config, 0.3, firmware=demo_firmware(100.0), controller=controller,
                                     plant=PlantConfig(leg=leg, step=5e-5))  # fmt: skip
@@ -227,14 +238,20 @@ def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) ->
         loaded_source({"csv": "t,x,y\n0,0.10,-0.65\n2,0.16,-0.65\n", "name": "f"}, config, solver, controller.leg)
         for kind in ("gait", "random"):
             build_trajectory(replace(config.trajectory, kind=kind), leg)
-    finally:
-        sys.setprofile(None)
     assert result.state == "active" and controller.leg is leg
     assert not found, sorted(found)
 
 
+def _thick_oil_every_part(folder: Path) -> Path:
+    """A leg file of EVERY_PART with the oil three times as viscous: a run on it that touched a nominal part is a
+    leak (nominal_leg_calls), and its energy differs measurably."""
+    path = folder / "nu3.toml"
+    write_leg(path, leg_from_mapping({**EVERY_PART, "oil": {"nu": 1.38e-4}}), comment="tests/test_leg_pipeline.py")
+    return path
+
+
 def test_labels_training_and_evaluation_on_a_leg_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    nu3 = _write(tmp_path, "nu3.toml", NU3)
+    nu3 = _thick_oil_every_part(tmp_path)
     leg = load_leg(nu3)
     labels, model = tmp_path / "labels.npz", tmp_path / "paper.npz"
     assert cli.main(["dp", "--out", str(labels), "--trajectories", "1", "--points", "2", "--n-theta", "64",
@@ -256,8 +273,10 @@ def test_labels_training_and_evaluation_on_a_leg_file(tmp_path: Path, capsys: py
     scores = {}
     for legs in ([], ["--leg", str(nu3)]):
         capsys.readouterr()
-        assert cli.main(["evaluate", "--trajectory", str(csv), "--methods", "geometric,eiknn_exact", "--start",
-                         "network", "--trim", "none", "--json", *legs]) == 0  # fmt: skip
+        with nominal_leg_calls() as found:
+            assert cli.main(["evaluate", "--trajectory", str(csv), "--methods", "geometric,eiknn_exact", "--start",
+                             "network", "--trim", "none", "--json", *legs]) == 0  # fmt: skip
+        assert bool(found) != bool(legs), sorted(found)  # the nominal leg's run is seen; none of the other's
         out = capsys.readouterr()
         report = json.loads(out.out)
         scores[bool(legs)] = report["trajectories"][0]["methods"]
@@ -274,10 +293,12 @@ def test_hil_policy_trains_on_the_leg_file_and_records_it(tmp_path: Path, monkey
                     refit_steps=10, start=MlpSettings(hidden=(3, 3), steps=20), rollout_dt=4e-3)
     monkeypatch.setattr(dagger, "DaggerSettings", lambda **kw: replace(small, **{k: v for k, v in kw.items()
                                                                                  if k != "n_theta"}))
-    nu3 = _write(tmp_path, "nu3.toml", NU3)
+    nu3 = _thick_oil_every_part(tmp_path)
     out = tmp_path / "policy.npz"
-    assert cli.main(["policy", "--out", str(out), "--trajectories", "0", "--lines", "4", "--preview", "0.25",
-                     "--rounds", "0", "--workers", "1", "--leg", str(nu3)]) == 0  # fmt: skip
+    with nominal_leg_calls() as found:  # paths, DP, labels, fits and DAgger rollouts all on the leg file's leg
+        assert cli.main(["policy", "--out", str(out), "--trajectories", "0", "--lines", "4", "--preview", "0.25",
+                         "--rounds", "1", "--workers", "1", "--leg", str(nu3)]) == 0  # fmt: skip
+    assert not found, sorted(found)
     net = load_model(out, load_leg(nu3))
     assert isinstance(net, PolicyNet) and net.trained_leg == load_leg(nu3).digest()
     assert net.provenance["leg"]["file"] == str(nu3) and np.isfinite(net.policy.weights[0]).all()

@@ -151,7 +151,7 @@ def _band(settings: DaggerSettings, leg: Leg = LEG) -> BandMap | None:
 
 
 def optimum_labels(foot: Any, policy: DpPolicy, settings: DaggerSettings,
-                   rng: np.random.Generator) -> tuple[Array, Array]:  # fmt: skip
+                   rng: np.random.Generator, leg: Leg = LEG) -> tuple[Array, Array]:  # fmt: skip
     """Round 0: features and DP rates along the optimum and at perturbed states around it."""
     X, V, ahead = _node_context(foot, policy, settings.offsets)
     k, theta1, rate = policy.optimal_states()
@@ -164,7 +164,7 @@ def optimum_labels(foot: Any, policy: DpPolicy, settings: DaggerSettings,
     lo, hi = policy.grid[0], policy.grid[-1]
     tt = np.clip(tt, lo, hi)
     labels = policy.next_accel(kk, tt, rr)
-    return features(tt, rr, X[kk], V[kk], ahead[kk], _band(settings)), labels
+    return features(tt, rr, X[kk], V[kk], ahead[kk], _band(settings, leg)), labels
 
 
 def rollout(net: PolicyNet, foot: Any, dt: float, leg: Leg = LEG) -> tuple[Array, Array]:
@@ -214,7 +214,7 @@ def train_policy(trajectories: Sequence[Any], settings: DaggerSettings = DaggerS
     rng = np.random.default_rng(settings.seed)
     data = _Samples()
     for foot, pol in pairs:
-        data.add(*optimum_labels(foot, pol, settings, rng))
+        data.add(*optimum_labels(foot, pol, settings, rng, leg))
     t0 = time.perf_counter()
     X0 = np.array([pol.X[0] for _, pol in pairs])
     ahead0 = np.concatenate([preview_displacements(pol.X[:1], np.zeros((1, 2)),
