@@ -40,9 +40,10 @@ from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
+log = logging.getLogger("hil.service")
+
 # Where the simulated rig's pistons rest at power-up: mid-stroke, so the approach move is a real move
 HOME_DISPLACEMENT = np.array([0.035, 0.035, 0.035])
-log = logging.getLogger("hil.service")
 PATH_WAIT_S = 300.0  # s the result waits at most for the methods' energy on the path (seconds on an idle machine)
 
 
