@@ -108,6 +108,8 @@ BAD = [
     ("[oil]\nnu = 0.0\n", "oil.nu = 0.0: expected a number > 0 m²/s"),
     ("[geometry]\nbeta = 65.0\n", "radians, not degrees"),
     ("[limits]\ntheta_min = [0.0, -2.0, 0.0]\ntheta_max = [-0.1, -0.5, 1.6]\n", "limits.theta_min[0]"),
+    ("[limits]\nstroke = 0.12\n", "the hip HDU's levers geometry.OA = 0.085 m and geometry.OB = 0.245 m cannot"),
+    ("[geometry]\nGD = 0.03\n", "the knee HDU's levers"),
     ("hdu = 3\n", "hdu = 3: expected a table of parameters"),
     ("[hdu\n", "TOML syntax error"),
 ]

@@ -147,6 +147,13 @@ def _check_together(source: str, leg: Leg) -> None:
     if h.p_max < h.p_s:
         raise LegFileError(f"{source}: hdu.p_s = {h.p_s:g} Pa is above hdu.p_max = {h.p_max:g} Pa, the ceiling of "
                            f"the chamber pressures; lower p_s or raise p_max")
+    names = (("hip", "OA", "OB"), ("knee", "GC", "GD"), ("ankle", "HE", "HF"))
+    for (joint, na, nb), (a, b) in zip(names, leg.geometry.levers, strict=True):
+        if not abs(a - b) < lim.s_min or not lim.s_max < a + b:  # the HDU's triangle must close over its stroke
+            raise LegFileError(f"{source}: the {joint} HDU's levers geometry.{na} = {a:g} m and geometry.{nb} = "
+                               f"{b:g} m cannot make its pin lengths limits.L0 = {lim.L0:g} m to L0 + stroke = "
+                               f"{lim.s_max:g} m (needs |{na} − {nb}| < L0 and L0 + stroke < {na} + {nb}); fix the "
+                               "levers or the limits")
     for i, (lo, hi) in enumerate(zip(lim.theta_min, lim.theta_max, strict=True)):
         if lo >= hi:
             raise LegFileError(f"{source}: limits.theta_min[{i}] = {lo:g} rad is not below limits.theta_max[{i}] = "
