@@ -27,7 +27,7 @@ from hil.leg.params import LEG
 from hil.offline.dataset import load_dataset
 from hil.offline.policy_dagger import DaggerSettings
 from hil.service.closed_loop import build_controller
-from hil.service.config import ConfigError, load_config
+from hil.service.config import ConfigError, load_config, with_leg
 from hil.service.control import schemas
 from hil.service.control.core import ControlCore
 from hil.service.ctl import describe
@@ -137,6 +137,10 @@ def test_a_config_names_the_leg_relative_to_its_folder(tmp_path: Path) -> None:
     assert config.model.leg == tmp_path / "leg.toml" and config.leg == load_leg(tmp_path / "leg.toml")
     assert config.leg.oil.nu == 1.38e-4 and config.estimator.accel_sigma == 0.4  # the filter's default follows
     assert load_config(None).leg is LEG
+    believing = with_leg(load_config(None), config.leg, tmp_path / "leg.toml")  # hil demo --model-leg
+    assert believing.leg == config.leg and believing.estimator.accel_sigma == 0.4
+    tuned = load_config(_write(tmp_path, "tuned.toml", "[estimator]\naccel_sigma = 0.7\n"))
+    assert with_leg(tuned, config.leg, None).estimator.accel_sigma == 0.7  # a configured value stays
     _write(tmp_path, "bad.toml", '[model]\nleg = "nowhere.toml"\n')
     with pytest.raises(ConfigError, match=r"^model.leg: leg file '.*nowhere.toml': not found"):
         load_config(tmp_path / "bad.toml")

@@ -14,7 +14,7 @@ import difflib
 import math
 import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -361,6 +361,15 @@ def _model(table: Any, base: Path) -> ModelSettings:
     except LegFileError as exc:
         raise ConfigError(f"model.leg: {exc} (leave it out for the nominal leg)") from None
     return ModelSettings(path=path, leg=leg, params=params)
+
+
+def with_leg(config: Config, leg: Leg, path: Path | None) -> Config:
+    """``config`` believing another leg (``hil demo --model-leg``): [model] leg replaced, and the filter's defaults that
+    are the leg's limits with it where they were left at the old leg's."""
+    old, e = config.leg.limits, config.estimator
+    estimator = replace(e, accel_sigma=leg.limits.a_max if e.accel_sigma == old.a_max else e.accel_sigma,
+                        v_sigma0=leg.limits.v_max if e.v_sigma0 == old.v_max else e.v_sigma0)
+    return replace(config, model=replace(config.model, leg=path, params=leg), estimator=estimator)
 
 
 def _logging(table: Any, base: Path) -> LogSettings:

@@ -22,7 +22,7 @@ from hil.dp.planner import PlanError, PlannedSolver
 from hil.leg.params import LEG
 from hil.leg_option import add_leg_option, leg_of
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
-from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config, with_leg
 from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.path_energy import energy_line
@@ -86,9 +86,8 @@ def demo_config(args: argparse.Namespace) -> Config:
     if args.trajectory == "gait":
         trajectory = replace(trajectory, duration=GAIT_PERIOD)
     logging = replace(config.logging, dir=args.log_dir)
-    model = config.model
     if args.model_leg is not None:
-        model = replace(model, leg=args.model_leg, params=leg_of(args.model_leg, "--model-leg"))
+        config = with_leg(config, leg_of(args.model_leg, "--model-leg"), args.model_leg)
     telemetry = config.telemetry
     if args.port is not None:
         if not 1 <= args.port <= 65535:
@@ -96,7 +95,7 @@ def demo_config(args: argparse.Namespace) -> Config:
         telemetry = replace(telemetry, listen=(f"tcp/127.0.0.1:{args.port}",))
     telemetry = replace(telemetry, enabled=telemetry.enabled and not args.no_telemetry)
     return ride_through_pauses(replace(config, control=control, trajectory=trajectory, logging=logging,
-                                       telemetry=telemetry, model=model))  # fmt: skip
+                                       telemetry=telemetry))  # fmt: skip
 
 
 def ride_through_pauses(config: Config) -> Config:
