@@ -4,7 +4,7 @@ One ODE over the full coupled state, written once (:func:`plant_rhs`) as plain s
 ``numba.njit`` compiles it; the fixed-step RK4 loop (:func:`rk4_advance`) runs compiled, and the stiff reference
 (scipy Radau) calls the very same function. State vector ``y`` (``N_STATE`` floats):
 
-    θ (3) | θ̇ (3) | p1 (3) | p2 (3) | z (3, LuGre bristle) | x_v (3, spool) | E_drawn (3, ∫ p_s q_s − p_0 q_t dt)
+    θ (3) | θ̇ (3) | p1 (3) | p2 (3) | z (3, LuGre bristle) | x_v (3, spool) | E_drawn (3, ∫ p_s q_s dt)
 
 Rigid coupling: the joints *are* the piston states, x_i = s_i(θ_i) − L0, v_i = J_s,i θ̇_i. Per HDU
 
@@ -166,12 +166,11 @@ def plant_rhs(y: Array, u: Array, P: Array, D: Array, dy: Array, work: Array) ->
         if (p2 <= 0.0 and dp2 < 0.0) or (p2 >= p_max and dp2 > 0.0):
             dp2 = 0.0
         dy[P1 + i], dy[P2 + i], dy[Z + i] = dp1, dp2, z_dot
-        # supply flow q_s and return flow q_t through the valve (x_v ≥ 0: P→A, B→T; x_v < 0: P→B, A→T)
-        if x_v >= 0.0:
-            q_s, q_t = q1, q2
-        else:
-            q_s, q_t = -q2, -q1
-        dy[E_DRAWN + i] = p_s * q_s - p_0 * q_t
+        # the energy drawn from the supply, p_s·q_s, through the supply-side edge (x_v ≥ 0: P→A; x_v < 0: P→B). The
+        # return flow at p_0 is not credited: its back-pressure is spent in the return line on the way to the tank,
+        # and no pump gets it back (docs/model.md §2.6, the service's accounting counts the same)
+        q_s = q1 if x_v >= 0.0 else -q2
+        dy[E_DRAWN + i] = p_s * q_s
         F = p1 * A1 - p2 * A2 - P[I_BP] * v - P[I_K] * x - F_f + F_stop
         # reuse row 0 of work as the joint-space right-hand side
         work[0, i] = J * F - P[I_MT] * J * H * omega[i] ** 2 - Cw[i] - G[i]
@@ -286,7 +285,7 @@ class PlantState:
     p2: Array
     F_f: Array  # LuGre friction force, N
     x_v: Array  # spool position, m (the static valve's value under the last command)
-    E_drawn: Array  # ∫ (p_s q_s − p_0 q_t) dt per HDU, J
+    E_drawn: Array  # ∫ p_s q_s dt per HDU (energy drawn from the supply), J
 
 
 class Plant:

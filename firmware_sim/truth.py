@@ -4,8 +4,8 @@ Per HDU, accumulated by the trapezoidal rule over the recorder's samples (the ri
 - model P (paper, docs/model.md §2.6) on the true piston velocity and the true LuGre friction force, split into
   valve / pipe / friction, via ``hil.energy.losses.model_p_power``;
 - model S on the true velocity with the swing load F_L = G(θ)/J_s of the true pose, ``model_s_power``;
-- the hydraulic energy actually drawn, ∫ (p_s q_s − p_0 q_t) dt from the true valve flows: integrated exactly
-  inside the plant's RK4 (state ``E_drawn``), not sampled.
+- the hydraulic energy drawn from the supply, ∫ p_s q_s dt from the true valve flows (the return's p_0 not credited:
+  firmware_sim/plant.py says why): integrated exactly inside the plant's RK4 (state ``E_drawn``), not sampled.
 """
 
 from __future__ import annotations

@@ -109,6 +109,19 @@ def test_accounted_energy_matches_the_rig_ground_truth(line_run: dict) -> None:
     assert abs(e["accounted_model_P"] - e["ground_truth"]) <= 0.05 * e["ground_truth"], e
 
 
+def test_accounted_drawn_energy_matches_the_rig_ground_truth(line_run: dict) -> None:
+    """The energy drawn from the supply, from the valve law at the held commands and the measured pressures, against
+    the rig's ∫ p_s q_s dt of the true flows over the same window: within 5 % in total and per HDU (measured on the
+    nominal leg: -0.03 % at 100 Hz, docs/model.md §2.6)."""
+    e = line_run["result"].energy_J
+    assert e["ground_truth_drawn"] > 100.0  # the metering edges' share: tens of times model P
+    assert abs(e["accounted_drawn"] - e["ground_truth_drawn"]) <= 0.05 * e["ground_truth_drawn"], e
+    for acc, true in zip(e["accounted_drawn_hdu"], e["ground_truth_drawn_hdu"], strict=True):
+        assert abs(acc - true) <= 0.05 * abs(true), e
+    log = read_log(sorted(Path(line_run["log_dir"]).glob("*.mcap"))[0])["/energy"]
+    assert log[-1][1]["e_drawn"] == pytest.approx(line_run["controller"].accounting.totals.drawn.tolist())
+
+
 def test_mcap_log_has_every_channel(line_run: dict) -> None:
     files = sorted(Path(line_run["log_dir"]).glob("*.mcap"))
     assert len(files) == 1 and is_finished(files[0])

@@ -10,6 +10,7 @@ import pytest
 from hil.leg.drive import drive_constants, hdu_displacement, joint_angle
 from hil.leg.kinematics import foot_position
 from hil.leg.params import LEG
+from hil.leg.valve import supply_flow
 from hil.service import cycle_kernels
 from hil.service.accounting import EnergyAccountant
 from hil.service.closed_loop import run_lockstep
@@ -52,24 +53,29 @@ def test_energy_kernel_is_the_model_and_falls_back_beyond_the_table() -> None:
     for k in range(2000):
         v = RNG.uniform(-0.3, 0.3, 3) if k % 100 else np.array([0.7, -0.1, 0.0])  # 0.7 m/s: beyond the table
         p1, p2 = RNG.uniform(1e6, 9e6, 3), RNG.uniform(1e6, 9e6, 3)
+        if k % 13 == 0:
+            p1[k % 3] = 1.1e7  # above p_s: the supply edge's flow reverses
+        u = RNG.uniform(-12.0, 12.0, 3)  # beyond ±u_max now and then
         ok = k % 17 != 0
-        got = fast.update(v, p1, p2, 1e-3, ok)
-        # the numpy path: what update did before the kernel
-        p_valve, p_pipe, p_fric, p_supply = slow._losses(v, 1e-3)
+        got = fast.update(v, p1, p2, u, 1e-3, ok)
+        # the numpy path: what update did before the kernel, and the valve law's supply edge
+        p_valve, p_pipe, p_fric = slow._losses(v, 1e-3)
         tot = slow.totals
         p_piston = (p1 * LEG.hdu.A1 - p2 * LEG.hdu.A2) * v if ok else np.full(3, np.nan)
+        p_drawn = LEG.hdu.p_s * supply_flow(u, p1, p2) if ok else np.full(3, np.nan)
         if ok:
             tot.piston += p_piston * 1e-3
-        for total, power in ((tot.valve, p_valve), (tot.pipe, p_pipe), (tot.friction, p_fric),
-                             (tot.supply, p_supply)):  # fmt: skip
+            tot.drawn += p_drawn * 1e-3
+        for total, power in ((tot.valve, p_valve), (tot.pipe, p_pipe), (tot.friction, p_fric)):
             total += power * 1e-3
         for key, want in (("p_valve", p_valve), ("p_pipe", p_pipe), ("p_fric", p_fric), ("p_hyd_meas", p_piston),
-                          ("p_supply", p_supply)):  # fmt: skip
+                          ("p_drawn", p_drawn)):  # fmt: skip
             np.testing.assert_allclose(got[key], want, rtol=1e-9, atol=1e-9, err_msg=key)
     np.testing.assert_allclose(fast.z, slow.z, rtol=1e-12)
-    for name in ("valve", "pipe", "friction", "piston", "supply"):
+    for name in ("valve", "pipe", "friction", "piston", "drawn"):
         np.testing.assert_allclose(getattr(fast.totals, name), getattr(slow.totals, name), rtol=1e-9)
     assert fast.totals.model_p == pytest.approx(slow.totals.model_p, rel=1e-9)
+    assert fast.totals.drawn_total > 0.0
 
 
 def test_foot_kernel_is_forward_kinematics_of_the_drive_map() -> None:

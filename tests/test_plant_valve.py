@@ -12,6 +12,7 @@ from hil.leg.valve import (
     flow_gain,
     no_load_speeds,
     spool_position,
+    supply_flow,
     valve_command_for_flow,
     valve_flow_kernel,
     valve_flows,
@@ -80,3 +81,25 @@ def test_null_command_gives_no_flow_and_saturation() -> None:
     assert valve_flows(0.0, 3e6, 2e6) == (0.0, 0.0)
     np.testing.assert_allclose(valve_flows(25.0, 3e6, 2e6), valve_flows(H.u_max, 3e6, 2e6))
     assert flow_gain() == pytest.approx(1.98e-5, rel=2e-3)
+
+
+def test_supply_flow_is_the_supply_edge_and_what_the_plant_draws() -> None:
+    """The accounting's q_s (hil.service.accounting) and the rig's true drawn power (firmware_sim.plant's E_drawn
+    rate) are the same p_s·q_s: P→A's q1 when extending, −q2 through P→B when retracting."""
+    from firmware_sim.plant import E_DRAWN, N_STATE, P1, P2, PlantConfig, plant_arrays, plant_rhs_jit
+    from hil.leg.kinematics import joint_limits
+
+    rng = np.random.default_rng(3)
+    u, p1, p2 = rng.uniform(-12, 12, 500), rng.uniform(0.0, 1.2e7, 500), rng.uniform(0.0, 1.2e7, 500)
+    q1, q2 = valve_flows(u, p1, p2)
+    np.testing.assert_allclose(supply_flow(u, p1, p2), np.where(u >= 0.0, q1, -q2), rtol=1e-12, atol=0.0)
+    assert np.all(supply_flow(u, p1, p2)[(p1 < H.p_s) & (p2 < H.p_s)] >= 0.0)  # below p_s it only draws
+    P, D = plant_arrays(PlantConfig())
+    lo, hi = joint_limits()
+    y, dy, work = np.zeros(N_STATE), np.zeros(N_STATE), np.empty((7, 3))
+    for k in range(0, 498, 3):
+        y[:3] = 0.5 * (lo + hi)
+        y[P1:P1 + 3], y[P2:P2 + 3] = p1[k:k + 3], p2[k:k + 3]
+        plant_rhs_jit(y, u[k:k + 3], P, D, dy, work)
+        np.testing.assert_allclose(dy[E_DRAWN:E_DRAWN + 3], H.p_s * supply_flow(u[k:k + 3], p1[k:k + 3], p2[k:k + 3]),
+                                   rtol=1e-12)  # fmt: skip

@@ -36,7 +36,7 @@ def log_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
         logger.submit("/foot", t, {"cycle": i, "desired": desired, "actual": actual})
         e = {k: [scale * i * 1e-3 for scale in (1.0, 2.0, 3.0)] for k in ("e_valve", "e_pipe", "e_fric")}
         logger.submit("/energy", t, {**schemas.EXAMPLES["/energy"], "cycle": i, **e,
-                                     "e_hyd_meas": [0.1 * i, 0.1 * i, 0.1 * i]})
+                                     "e_hyd_meas": [0.1 * i, 0.1 * i, 0.1 * i], "e_drawn": [0.3 * i] * 3})
         logger.submit("/timing", t, {**schemas.EXAMPLES["/timing"], "cycle": i, "period_us": 1000.0,
                                      "compute_us": 500.0 if i % 50 == 0 else 100.0, "overruns": i // 1000})
         logger.submit("/health", t, {**schemas.EXAMPLES["/health"], "cycle": i,
@@ -53,7 +53,8 @@ def test_report_prints_the_figures_and_writes_plots(log_file: Path, tmp_path: Pa
     assert f"duration 1.999 s, {CYCLES} cycles" in out
     assert f"/foot {CYCLES}" in out and "/events 2" in out
     # energy gained between the first and last record: 1.999 J x (1, 2, 3) per part and HDU
-    assert "hip       1.999   1.999     1.999           5.997               199.900" in out
+    assert "hip       1.999   1.999     1.999           5.997               199.900            599.700" in out
+    assert "total loss 35.982 J, drawn from the supply 1799.100 J" in out
     assert "ankle     5.997   5.997     5.997          17.991               199.900" in out
     assert "peak 2.000 mm at 1.234 s" in out
     assert "compute  p50     100.0 us  p99     500.0 us  max     500.0 us" in out

@@ -15,8 +15,9 @@ p_s·A2 − p_0·A1 (retraction). With the rig's B_p = 2000 N·s/m the same bala
 with the plausible LuGre Coulomb force as well +0.379 / −0.296 m/s.
 
 :func:`valve_flow_kernel` is plain scalar ``math`` arithmetic on floats so that ``numba.njit`` compiles it for the
-plant; :func:`valve_flows` is the vectorised numpy form of the same law; :func:`valve_command_for_flow` is its
-inverse for the controller's feed-forward.
+plant; :func:`valve_flows` is the vectorised numpy form of the same law; :func:`supply_flow` its supply-side edge
+(what the service's energy accounting draws from the supply); :func:`valve_command_for_flow` is its inverse for the
+controller's feed-forward.
 """
 
 from __future__ import annotations
@@ -73,6 +74,17 @@ def valve_flows(
     d1 = np.where(ext, hdu.p_s - p1, p1 - hdu.p_0)
     d2 = np.where(ext, p2 - hdu.p_0, hdu.p_s - p2)
     return K_q * x_v * _signed_sqrt(d1), K_q * x_v * _signed_sqrt(d2)
+
+
+def supply_flow(u: ArrayLike, p1: ArrayLike, p2: ArrayLike, hdu: Hdu = LEG.hdu, oil: Oil = LEG.oil) -> Array:
+    """q_s in m³/s: the flow out of the supply, through the supply-side metering edge of :func:`valve_flows`.
+
+    x_v ≥ 0: P→A, q_s = q1 = K_q x_v √*(p_s − p1);  x_v < 0: P→B, q_s = −q2 = K_q |x_v| √*(p_s − p2).
+    Negative only where the chamber is above p_s (flow pushed back into the supply line). Broadcasts.
+    """
+    x_v = spool_position(u, hdu)
+    drop = np.where(x_v >= 0.0, hdu.p_s - np.asarray(p1, dtype=float), hdu.p_s - np.asarray(p2, dtype=float))
+    return flow_gain(hdu, oil) * np.abs(x_v) * _signed_sqrt(drop)
 
 
 def valve_command_for_flow(

@@ -101,7 +101,7 @@ class ClosedLoopResult:
     deadline_misses: int
     peak_error_pct: dict[str, float]
     peak_error_m: dict[str, float]
-    energy_J: dict[str, float]
+    energy_J: dict[str, Any]
     state: str
     fault: str | None
     mcap: str | None
@@ -118,20 +118,24 @@ def _unique_channel() -> str:
     return f"eiknn-{uuid.uuid4().hex[:8]}"
 
 
-def _energy(controller: Controller, rig: Rig, window: tuple[float, float, float, float] | None,
-            path: tuple[dict[str, float | None], list[float]] | None = None) -> dict[str, float]:
-    """Accounted vs ground-truth model-P energy, J, over the tracked window when there is one, else the whole run."""
-    accounted_total = controller.accounting.totals.model_p
-    truth_total = float(np.sum(rig.truth.E_P))
-    if window is None:
-        return {"accounted_model_P": accounted_total, "ground_truth": truth_total, "window": "run"}  # type: ignore
-    a0, t0, a1, t1 = window
-    out = {"accounted_model_P": a1 - a0, "ground_truth": t1 - t0, "window": "tracking",
-           "accounted_model_P_run": accounted_total, "ground_truth_run": truth_total,
-           "ground_truth_drawn_run": float(np.sum(rig.truth.E_drawn))}  # fmt: skip
+def _energy(controller: Controller, rig: Rig, window: _Window,
+            path: tuple[dict[str, float | None], list[float]] | None = None) -> dict[str, Any]:
+    """Accounted vs ground-truth energy, J, over the tracked window when there is one, else the whole run: model P
+    (``accounted_model_P``, ``ground_truth``) and the hydraulic energy drawn from the supply (``accounted_drawn``,
+    ``ground_truth_drawn``; per HDU in ``*_drawn_hdu``)."""
+    run = _Snapshot.of(controller, rig)
+    if window.start is None or window.end is None:
+        return {"accounted_model_P": run.model_p, "ground_truth": run.truth_model_p, **run.drawn(), "window": "run"}
+    a, b = window.start, window.end
+    out: dict[str, Any] = {
+        "accounted_model_P": b.model_p - a.model_p, "ground_truth": b.truth_model_p - a.truth_model_p,
+        **b.drawn(a), "window": "tracking",
+        "accounted_model_P_run": run.model_p, "ground_truth_run": run.truth_model_p,
+        "accounted_drawn_run": float(np.sum(run.drawn_hdu)),
+        "ground_truth_drawn_run": float(np.sum(run.truth_drawn_hdu))}  # fmt: skip
     if path is not None:  # the methods on the same foot path over the window (hil.service.path_energy)
         out["path_model_P"], out["path_window_s"] = path  # type: ignore[assignment]
-    return out  # type: ignore[return-value]
+    return out
 
 
 def _path_figures(controller: Controller, window: _Window) -> tuple[dict[str, float | None], list[float]] | None:
@@ -151,30 +155,47 @@ def _path_figures(controller: Controller, window: _Window) -> tuple[dict[str, fl
     return figures, [k0 * controller.period, k1 * controller.period]
 
 
+@dataclass(frozen=True)
+class _Snapshot:
+    """The accounted and the rig's true energy totals at one cycle: model P (J) and drawn per HDU (J)."""
+
+    model_p: float
+    truth_model_p: float
+    drawn_hdu: np.ndarray
+    truth_drawn_hdu: np.ndarray
+
+    @classmethod
+    def of(cls, controller: Controller, rig: Rig) -> _Snapshot:
+        totals = controller.accounting.totals
+        return cls(totals.model_p, float(np.sum(rig.truth.E_P)), totals.drawn.copy(), rig.truth.E_drawn.copy())
+
+    def drawn(self, since: _Snapshot | None = None) -> dict[str, Any]:
+        """The drawn energy since ``since`` (None: since the start), accounted and true, total and per HDU."""
+        acc = self.drawn_hdu - (0.0 if since is None else since.drawn_hdu)
+        true = self.truth_drawn_hdu - (0.0 if since is None else since.truth_drawn_hdu)
+        return {"accounted_drawn": float(np.sum(acc)), "ground_truth_drawn": float(np.sum(true)),
+                "accounted_drawn_hdu": acc.tolist(), "ground_truth_drawn_hdu": true.tolist()}
+
+
 class _Window:
-    """Snapshots of both energy totals when tracking starts and at its last cycle."""
+    """Snapshots of the energy totals when tracking starts and at its last cycle."""
 
     def __init__(self, controller: Controller, rig: Rig) -> None:
         self.controller, self.rig = controller, rig
-        self.start: tuple[float, float] | None = None
-        self.end: tuple[float, float] | None = None
+        self.start: _Snapshot | None = None
+        self.end: _Snapshot | None = None
         self.samples: tuple[int, int] | None = None  # the trajectory samples of the first and the last tracked cycle
 
     def add(self, out: CycleOutput) -> None:
         foot = out.records.get("/foot")
         if foot is None or not foot.get("tracking"):
             return
-        snap = (self.controller.accounting.totals.model_p, float(np.sum(self.rig.truth.E_P)))
+        snap = _Snapshot.of(self.controller, self.rig)
         if self.start is None:
             self.start = snap
         self.end = snap
         k = self.controller.tracked_sample
         self.samples = (k, k) if self.samples is None else (self.samples[0], k)
-
-    def value(self) -> tuple[float, float, float, float] | None:
-        if self.start is None or self.end is None:
-            return None
-        return (self.start[0], self.start[1], self.end[0], self.end[1])
 
 
 def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None = None,
@@ -338,7 +359,7 @@ def _result(mode: str, config: Config, controller: Controller, rig: Rig, trackin
     return ClosedLoopResult(
         mode=mode, rate_hz=config.control.rate_hz, achieved_hz=achieved, cycles=cycles, deadline_misses=misses,
         peak_error_pct=tracking.peak_pct, peak_error_m={"x": float(tracking.peak[0]), "y": float(tracking.peak[1])},
-        energy_J=_energy(controller, rig, window.value(), _path_figures(controller, window)),
+        energy_J=_energy(controller, rig, window, _path_figures(controller, window)),
         state=(controller.state_before_stop or state).value,
         fault=lc.fault.value if lc.fault else None, mcap=str(files[-1]) if files else None,
         tracked_cycles=tracking.samples, frames=frames, timing=timing,

@@ -184,7 +184,11 @@ class Controller:
         self._firmware_restarted = False  # a restart seen; cleared once the firmware stops saying Booting
         self._accounted_to: float | None = None
         self._energy_ns = 0  # time spent in the accounting during this cycle's filter stage
-        self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, True)
+        # the valve command the rig holds since this service's last cycle (null until it sends one): what the
+        # accounting's drawn power takes for the interval up to each displacement frame of the next cycle
+        self._u_held = np.zeros(3)
+        self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3),
+                                                                     self._u_held, 0.0, True)  # fmt: skip
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
         self._cue = getattr(solver, "cue", None)  # a planner's (hil.dp.planner): the sample its next step is for
@@ -245,6 +249,7 @@ class Controller:
         if self.state_before_stop is None:
             self.state_before_stop = self.lifecycle.state
         self.lifecycle.stop(reason)
+        self._u_held[:] = NULL_COMMAND
         return CycleOutput(self._frames(False, NULL_COMMAND, self._t(), force_heartbeat=True), State.STOPPING, {},
                            self._events(), {})  # fmt: skip
 
@@ -316,6 +321,7 @@ class Controller:
         self._v_cmd = _finite_or_zero(out.v_star - out.integral) if active else np.zeros(3)
         u = tuple(out.u.tolist()) if active else NULL_COMMAND
         sent = self._frames(active, u, now)
+        self._u_held[:] = u
         t_write = clock()
 
         records = self._records(now, est, x_ref, v_ref, theta, X_des, u, active, self._energy_record)
@@ -371,8 +377,8 @@ class Controller:
             est = self.estimator.step(now, t, dx, valid, periods, arrival)
             if self._accounted_to is not None and t > self._accounted_to:
                 t_energy = time.perf_counter_ns()  # timed apart from the filter: two stages in the /timing record
-                self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, t - self._accounted_to,
-                                                             pressures_ok)  # fmt: skip
+                self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, self._u_held,
+                                                             t - self._accounted_to, pressures_ok)  # fmt: skip
                 self._energy_ns += time.perf_counter_ns() - t_energy
             self._accounted_to = t if self._accounted_to is None else max(t, self._accounted_to)
         fb.dx_frames.clear()

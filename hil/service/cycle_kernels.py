@@ -91,15 +91,17 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
 
 
 @numba.njit(cache=True)
-def energy_kernel(v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool, grid: Array, tables: Array,
-                  z: Array, lugre: Array, hdu: Array, totals: Array, out: Array) -> bool:  # fmt: skip
-    """One accounting step of length dt > 0 at velocity v: the tabulated flow losses (linear interpolation on the
-    uniform ``grid``, as ``np.interp``), the LuGre step (``z`` in place), friction and measured piston power; adds
-    power·dt to ``totals`` (5, 3: valve, pipe, friction, piston, supply) and writes the powers to ``out`` (same
-    rows). Returns False, touching nothing, when some |v| is beyond the table (the caller evaluates the model).
+def energy_kernel(v: Array, p1: Array, p2: Array, u: Array, dt: float, pressures_ok: bool, grid: Array,
+                  tables: Array, z: Array, lugre: Array, hdu: Array, totals: Array, out: Array) -> bool:  # fmt: skip
+    """One accounting step of length dt > 0 at velocity v under valve command u: the tabulated flow losses (linear
+    interpolation on the uniform ``grid``, as ``np.interp``), the LuGre step (``z`` in place), friction, the measured
+    piston power and the power drawn from the supply (:func:`hil.leg.valve.supply_flow` at the measured pressures);
+    adds power·dt to ``totals`` (5, 3: valve, pipe, friction, piston, drawn) and writes the powers to ``out`` (same
+    rows; NaN in the measured rows when not ``pressures_ok``). Returns False, touching nothing, when some |v| is
+    beyond the table (the caller evaluates the model).
 
-    tables (3, n): valve, pipe, supply loss power on the grid; lugre: v_s, F_c, F_s, σ0, σ1, σ2; hdu: A1, A2, the
-    viscous coefficient counted with friction (B_p when σ2 = 0, else 0).
+    tables (2, n): valve, pipe loss power on the grid; lugre: v_s, F_c, F_s, σ0, σ1, σ2; hdu: A1, A2, the viscous
+    coefficient counted with friction (B_p when σ2 = 0, else 0), K_q, K_xv, u_max, p_s.
     """
     n = grid.shape[0]
     v0, dv = grid[0], (grid[n - 1] - grid[0]) / (n - 1)
@@ -107,7 +109,7 @@ def energy_kernel(v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool,
         if not abs(v[i]) <= grid[n - 1]:
             return False
     v_s, F_c, F_s, sigma0, sigma1, sigma2 = lugre[0], lugre[1], lugre[2], lugre[3], lugre[4], lugre[5]
-    A1, A2, viscous = hdu[0], hdu[1], hdu[2]
+    A1, A2, viscous, K_q, K_xv, u_max, p_s = hdu[0], hdu[1], hdu[2], hdu[3], hdu[4], hdu[5], hdu[6]
     for i in range(3):
         vi = v[i]
         k = int((vi - v0) / dv)
@@ -118,7 +120,6 @@ def energy_kernel(v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool,
         f = (vi - grid[k]) / (grid[k + 1] - grid[k])
         for row in range(2):
             out[row, i] = tables[row, k] + f * (tables[row, k + 1] - tables[row, k])
-        out[4, i] = tables[2, k] + f * (tables[2, k + 1] - tables[2, k])
         # lugre_step_kernel, inline
         r = vi / v_s
         g = (F_c + (F_s - F_c) * math.exp(-r * r)) / sigma0
@@ -127,9 +128,22 @@ def energy_kernel(v: Array, p1: Array, p2: Array, dt: float, pressures_ok: bool,
         F_f = sigma0 * z_next + sigma1 * (z_next - z[i]) / dt + sigma2 * vi
         z[i] = z_next
         out[2, i] = F_f * vi + viscous * vi * vi
-        out[3, i] = (p1[i] * A1 - p2[i] * A2) * vi if pressures_ok else np.nan
+        if pressures_ok:
+            out[3, i] = (p1[i] * A1 - p2[i] * A2) * vi
+            # supply_flow: the supply-side edge, P→A (x_v ≥ 0) or P→B, signed square root of its drop
+            ui = u[i]
+            if ui < -u_max:
+                ui = -u_max
+            if ui > u_max:
+                ui = u_max
+            x_v = K_xv * ui
+            drop = p_s - p1[i] if x_v >= 0.0 else p_s - p2[i]
+            out[4, i] = p_s * K_q * abs(x_v) * math.copysign(math.sqrt(abs(drop)), drop)
+        else:
+            out[3, i] = np.nan
+            out[4, i] = np.nan
         for row in range(5):
-            if row != 3 or pressures_ok:
+            if row < 3 or pressures_ok:
                 totals[row, i] += out[row, i] * dt
     return True
 
@@ -178,7 +192,7 @@ def warm_up() -> None:
     hdu = np.ones(12)
     servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), 1e-3, np.ones(7), hdu, np.zeros((4, 3)))
     grid = np.linspace(-1.0, 1.0, 3)
-    energy_kernel(v3, v3, v3, 1e-3, True, grid, np.zeros((3, 3)), np.zeros(3), np.ones(6), np.ones(3),
+    energy_kernel(v3, v3, v3, v3, 1e-3, True, grid, np.zeros((2, 3)), np.zeros(3), np.ones(6), np.ones(7),
                   np.zeros((5, 3)), out)  # fmt: skip
     foot_kernel(v3, 0.2, np.ones((4, 3)), np.ones(3), np.zeros(2))
     displacement_kernel(v3, 0.2, np.ones((4, 3)), np.zeros(3))

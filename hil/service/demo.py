@@ -178,6 +178,10 @@ def planner_summary(controller: Controller) -> dict[str, Any]:
             "n_nodes": plan.n_nodes, "node_cost_J": plan.cost_J}  # fmt: skip
 
 
+def _pct(accounted: float, truth: float) -> str:
+    return f"{100.0 * (accounted - truth) / truth:+.2f} %" if truth else "no ground truth"
+
+
 def format_result(r: ClosedLoopResult, planner: dict[str, Any] | None = None) -> str:
     e = r.energy_J
     acc, truth = e["accounted_model_P"], e["ground_truth"]
@@ -189,6 +193,8 @@ def format_result(r: ClosedLoopResult, planner: dict[str, Any] | None = None) ->
         f"({1e3 * r.peak_error_m['x']:.2f} mm), y {r.peak_error_pct['y']:.3f} % ({1e3 * r.peak_error_m['y']:.2f} mm)"
         " of travel",
         f"  energy model P ({e.get('window')}): accounted {acc:.3f} J, rig ground truth {truth:.3f} J ({diff:+.2f} %)",
+        f"  energy drawn from supply ({e.get('window')}): accounted {e['accounted_drawn']:.1f} J, rig ground truth "
+        f"{e['ground_truth_drawn']:.1f} J ({_pct(e['accounted_drawn'], e['ground_truth_drawn'])})",
         f"  frames sent {r.frames['sent']}, received {r.frames['received']}, rejected "
         f"{sum(v for k, v in r.rejected.items() if k not in ('accepted', 'counter_skips', 'lost_frames', 'resyncs'))}",
         f"  state at the end: {r.state}" + (f" (fault: {r.fault})" if r.fault else ""),

@@ -77,9 +77,12 @@ def summarise(log: Log) -> dict[str, Any]:
             return np.asarray(last[key], dtype=float) - np.asarray(first[key], dtype=float)
 
         loss = {k: gained(k) for k in ("e_valve", "e_pipe", "e_fric")}
+        # logs written before the drawn energy was accounted have no e_drawn: NaN, printed as such
+        drawn = gained("e_drawn") if "e_drawn" in first and "e_drawn" in last else np.full(3, np.nan)
         summary["energy_J"] = {hdu: {"valve": loss["e_valve"][i], "pipe": loss["e_pipe"][i],
                                      "friction": loss["e_fric"][i], "loss": sum(v[i] for v in loss.values()),
-                                     "hydraulic_measured": gained("e_hyd_meas")[i]} for i, hdu in enumerate(HDUS)}
+                                     "hydraulic_measured": gained("e_hyd_meas")[i], "drawn": float(drawn[i])}
+                               for i, hdu in enumerate(HDUS)}  # fmt: skip
     if foot := log.get("/foot"):
         # the move to the path's start (commanded, not yet tracking) is not tracking error; nor is the distance from
         # the path's start while nothing is commanded (that was a 320 mm "peak" at t = 0 of a demo log). Logs
@@ -108,12 +111,13 @@ def format_summary(summary: dict[str, Any], unfinished: list[Path]) -> str:
     lines += [f"unfinished file (read up to its last complete chunk): {p}" for p in unfinished]
     lines.append("messages: " + ", ".join(f"{ch} {n}" for ch, n in summary["messages"].items()))
     if "energy_J" in summary:
-        lines.append("energy [J]   valve    pipe  friction  loss (model P)  hydraulic (measured)")
+        lines.append("energy [J]   valve    pipe  friction  loss (model P)  hydraulic (measured)  drawn from supply")
         for hdu, e in summary["energy_J"].items():
             lines.append(f"  {hdu:<6} {e['valve']:8.3f} {e['pipe']:7.3f} {e['friction']:9.3f} {e['loss']:15.3f}"
-                         f" {e['hydraulic_measured']:21.3f}")
+                         f" {e['hydraulic_measured']:21.3f} {e['drawn']:18.3f}")
         total = sum(e["loss"] for e in summary["energy_J"].values())
-        lines.append(f"  total loss {total:.3f} J")
+        drawn = sum(e["drawn"] for e in summary["energy_J"].values())
+        lines.append(f"  total loss {total:.3f} J, drawn from the supply {drawn:.3f} J")
     for key, what in (("tracking_mm", "foot tracking error"), ("approach_mm", "approach to the path's start")):
         if key in summary:
             tr = summary[key]

@@ -119,6 +119,7 @@ def main(args: argparse.Namespace) -> int:
                "frames": {"sent": service.sent_frames, "received": service.received_frames},
                "bus_errors": service.bus_errors, "rejected": controller.receiver.counters.as_dict(),
                "timing": service.timing.summary(), "energy_model_P_J": controller.accounting.totals.model_p,
+               "energy_drawn_J": controller.accounting.totals.drawn_total,
                "kernels": {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)},
                "mcap": [str(p) for p in logger.stats().files],
                "realtime": service.realtime.as_dict() if service.realtime is not None else None}  # fmt: skip

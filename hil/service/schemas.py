@@ -67,15 +67,19 @@ CHANNELS: dict[str, dict[str, Any]] = {
                   "description": "hold: the setpoint computed without commanding (desired is the path's start); "
                                  "approach/settle: the move to the path's start; track: following it"},
     }, ["desired", "actual"]),
-    "/energy": _object("eiknn.Energy", "energy accounting per HDU (docs/model.md §2.6: model P and measured power)", {
+    "/energy": _object("eiknn.Energy", "energy accounting per HDU (docs/model.md §2.6: model P, measured power, "
+                                       "drawn from the supply)", {
         "p_valve": _per_hdu("model-P loss power in the valve metering edges", "W"),
         "p_pipe": _per_hdu("model-P loss power in hoses and passages (local + along-path)", "W"),
         "p_fric": _per_hdu("model-P friction loss power", "W"),
         "p_hyd_meas": _per_hdu("hydraulic power from the measured chamber pressures", "W"),
+        "p_drawn": _per_hdu("power drawn from the supply, p_s·q_s: the valve law's supply-edge flow at the held "
+                            "command and the measured pressures (return p_0 not credited; docs/model.md §2.6)", "W"),
         "e_valve": _per_hdu("cumulative valve loss energy since start", "J"),
         "e_pipe": _per_hdu("cumulative pipe loss energy since start", "J"),
         "e_fric": _per_hdu("cumulative friction loss energy since start", "J"),
         "e_hyd_meas": _per_hdu("cumulative hydraulic energy from measured pressures since start", "J"),
+        "e_drawn": _per_hdu("cumulative energy drawn from the supply since start", "J"),
         "path_model_P": {"type": "object", "properties": {
             m: {"type": ["number", "null"], "description": f"{m} [J]; null where it leaves the limits"}
             for m in ("eiknn_exact", "geometric", "dls", "dp", "dp_planner")},
@@ -86,7 +90,8 @@ CHANNELS: dict[str, dict[str, Any]] = {
                            "absent otherwise"},
         "path_t": {"type": "number", "description": "time along the path of this cycle's sample [s], since the "
                                                     "motion started (with path_model_P)"},
-    }, ["p_valve", "p_pipe", "p_fric", "p_hyd_meas", "e_valve", "e_pipe", "e_fric", "e_hyd_meas"]),
+    }, ["p_valve", "p_pipe", "p_fric", "p_hyd_meas", "p_drawn", "e_valve", "e_pipe", "e_fric", "e_hyd_meas",
+        "e_drawn"]),
     "/timing": _object("eiknn.Timing", "cycle timing", {
         "period_us": {"type": "number", "description": "time since the previous cycle started [us]"},
         "jitter_us": {"type": "number", "description": "start of this cycle minus its deadline [us]"},
@@ -148,8 +153,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
     "/foot": {"cycle": 1200, "t": 1.2, "desired": [0.15, -0.62], "actual": [0.1502, -0.6198], "tracking": True,
               "phase": "track"},
     "/energy": {"cycle": 1200, "t": 1.2, "p_valve": [0.28, 0.31, 0.02], "p_pipe": [0.97, 1.1, 0.05],
-                "p_fric": [1.6, 1.9, 0.3], "p_hyd_meas": [115.0, 98.0, 60.0], "e_valve": [0.3, 0.35, 0.02],
-                "e_pipe": [1.1, 1.2, 0.06], "e_fric": [1.9, 2.1, 0.4], "e_hyd_meas": [130.0, 110.0, 70.0],
+                "p_fric": [1.6, 1.9, 0.3], "p_hyd_meas": [115.0, 98.0, 60.0], "p_drawn": [310.0, 420.0, 150.0],
+                "e_valve": [0.3, 0.35, 0.02], "e_pipe": [1.1, 1.2, 0.06], "e_fric": [1.9, 2.1, 0.4],
+                "e_hyd_meas": [130.0, 110.0, 70.0], "e_drawn": [260.0, 390.0, 140.0],
                 "path_model_P": {"eiknn_exact": 4.1, "geometric": 5.2, "dls": 4.4, "dp": 4.0}, "path_t": 1.1},
     "/timing": {"cycle": 1200, "t": 1.2, "period_us": 1000.4, "jitter_us": 12.5, "compute_us": 180.0,
                 "stages_us": {"read": 30.0, "estimate": 40.0, "ik": 60.0, "servo": 20.0, "write": 30.0},
