@@ -215,6 +215,8 @@ def test_pressure_sensor_failure_degrades_accounting_and_says_so() -> None:
     assert all(not run.energy[i]["pressures_valid"] for i in during)
     assert all(run.health[i]["degraded_causes"] == ["pressures"] for i in during)
     assert all(np.isnan(run.energy[i]["p_hyd_meas"]).all() for i in during)  # unknown, not zero
+    assert all(np.isnan(run.energy[i]["p_drawn"]).all() for i in during)  # likewise, and not totalled:
+    assert run.energy[during[-1]]["e_drawn"] == run.energy[during[0]]["e_drawn"]
     assert run.health[-1]["degraded_causes"] == [] and any("recovered" in text for _, text in run.events)
 
 
