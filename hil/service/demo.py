@@ -203,7 +203,7 @@ def format_result(r: ClosedLoopResult, planner: dict[str, Any] | None = None) ->
     if "path_model_P" in e:  # the IK methods on the same foot path over the same window (hil.service.path_energy)
         t0, t1 = e["path_window_s"]
         ours = "dp_planner" if "dp_planner" in e["path_model_P"] else "eiknn_exact"
-        lines.insert(3, f"  path energy (model P, same foot path, t = {t0:.2f}..{t1:.2f} s of it): "
+        lines.insert(4, f"  path energy (model P, same foot path, t = {t0:.2f}..{t1:.2f} s of it): "
                         f"{energy_line(e['path_model_P'], ours)}")  # fmt: skip
     if r.timing:
         t = r.timing
