@@ -154,7 +154,8 @@ def test_cli_json_shape_and_outputs(short_line, tmp_path, capsys):
     values = np.loadtxt(joints / "short_eiknn_exact.csv", delimiter=",", skiprows=1)
     assert values.shape == (501, 4) and np.allclose(values[:, 0], np.linspace(0.0, 1.0, 501))
     assert (out / "results.md").read_text().startswith("# EIKNN offline evaluation")
-    assert {p.name for p in out.glob("*.png")} == {f"short_{k}.png" for k in ("tracking", "energy", "joints")}
+    pictures = {f"short_{k}.png" for k in ("tracking", "energy", "joints")} | {"energy_bars.png"}
+    assert {p.name for p in out.glob("*.png")} == pictures
 
 
 def _bad_model(tmp_path, kind):

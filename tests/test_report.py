@@ -60,7 +60,7 @@ def test_report_prints_the_figures_and_writes_plots(log_file: Path, tmp_path: Pa
     assert "compute  p50     100.0 us  p99     500.0 us  max     500.0 us" in out
     assert "overruns 1" in out
     assert "faults: feedback stale; feedback stale for 20 ms" in out
-    for name in ("tracking.png", "energy.png", "timing.png"):
+    for name in ("tracking.png", "energy.png", "path_energy.png", "timing.png"):  # path_model_P: in the records
         image = matplotlib.image.imread(tmp_path / name)
         assert image.shape[0] > 100 and image.shape[1] > 100
 

@@ -199,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
                 for method, run in ev.runs.items():
                     (staging / f"{ev.foot.name}_{method}.csv").write_text(_joint_csv(run.joint.theta, ev.foot.t))
         if args.out is not None:
-            from hil.offline.plots import evaluation_figures
+            from hil.offline.plots import energy_bars_figure, evaluation_figures
 
             staging = _stage(args.out)
             stages.append((staging, args.out))
@@ -207,6 +207,7 @@ def main(args: argparse.Namespace) -> int:
             (staging / "results.json").write_text(json.dumps(_report(evaluations, args), indent=1))
             for ev in evaluations:
                 evaluation_figures(ev, staging)
+            energy_bars_figure(evaluations, staging / "energy_bars.png")
         for staging, target in stages:
             _publish(staging, target)
     finally:

@@ -1,12 +1,18 @@
 """PNG figures of an evaluation (matplotlib, Agg backend; no display needed).
 
 - tracking: desired vs actual foot path per method, and the foot error over time;
-- energy: cumulative model-P loss energy over time per method (like the paper's Figures 19/21/24);
-- joints: θ1, θ2, θ3 over time per method (Figures 22-23).
+- energy: cumulative model-P loss energy over time per method (like the paper's Figures 19/21/24), and beside it the
+  energy of each method within the limits as sorted bars;
+- joints: θ1, θ2, θ3 over time per method (Figures 22-23);
+- energy_bars.png: the bars of every trajectory of the run, one panel each.
+
+Every method keeps its colour, style and legend position in all of them (:mod:`hil.offline.method_styles`): EIKNN in
+exact closure and the DP on top and thicker, methods outside the limits faded and labelled so.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,17 +20,7 @@ import numpy as np
 from hil.leg import kinematics
 from hil.leg.params import DEG
 from hil.offline.evaluate import Evaluation
-
-STYLE = {
-    "eiknn": ("tab:red", "-"),
-    "eiknn_exact": ("tab:orange", "-"),
-    "dp": ("black", "--"),
-    "geometric": ("tab:blue", "-"),
-    "dls": ("tab:green", "-"),
-    "dls_clik": ("tab:olive", ":"),
-    "gradient_projection": ("tab:purple", "-."),
-    "least_power": ("tab:brown", "--"),
-}
+from hil.offline.method_styles import bar_entries, draw_energy_bars, line_kwargs, ordered
 
 
 def _pyplot():
@@ -36,24 +32,24 @@ def _pyplot():
     return plt
 
 
-def _style(method: str) -> dict[str, str]:
-    color, line = STYLE.get(method, ("gray", "-"))
-    return {"color": color, "linestyle": line}
+def _methods(evaluation: Evaluation) -> list[tuple[str, bool]]:
+    """(method, within limits) in the legend order."""
+    return [(m, evaluation.runs[m].score.within_limits) for m in ordered(evaluation.runs)]
 
 
 def tracking_figure(evaluation: Evaluation, path: Path) -> Path:
     plt = _pyplot()
     foot = evaluation.foot
     fig, (ax, ax_err) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ax.plot(foot.X[:, 0], foot.X[:, 1], color="lightgray", linewidth=6, label="desired")
-    for method, run in evaluation.runs.items():
-        theta = run.joint.theta
+    ax.plot(foot.X[:, 0], foot.X[:, 1], color="lightgray", linewidth=6, label="desired", zorder=1)
+    for method, within in _methods(evaluation):
+        theta = evaluation.runs[method].joint.theta
         if not np.all(np.isfinite(theta)):
             continue
         X = kinematics.foot_position(theta)
-        ax.plot(X[:, 0], X[:, 1], linewidth=1, label=method, **_style(method))
+        ax.plot(X[:, 0], X[:, 1], **line_kwargs(method, within))
         err = np.linalg.norm(X - foot.X, axis=1)
-        ax_err.semilogy(foot.t, np.maximum(err, 1e-12) * 1e3, linewidth=1, label=method, **_style(method))
+        ax_err.semilogy(foot.t, np.maximum(err, 1e-12) * 1e3, **line_kwargs(method, within))
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{foot.name}: foot path")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7)
@@ -64,18 +60,30 @@ def tracking_figure(evaluation: Evaluation, path: Path) -> Path:
     return path
 
 
+def _bars(evaluation: Evaluation) -> tuple[list[tuple[str, float]], list[str]]:
+    """The bar chart's entries and the methods it leaves out."""
+    runs = evaluation.runs
+    energies = {m: r.score.energy_J["model_P"] for m, r in runs.items()}
+    within = {m: r.score.within_limits for m, r in runs.items()}
+    entries = bar_entries(energies, within)
+    shown = {m for m, _ in entries}
+    return entries, [m for m in runs if m not in shown]
+
+
 def energy_figure(evaluation: Evaluation, path: Path) -> Path:
     plt = _pyplot()
     foot = evaluation.foot
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for method, run in evaluation.runs.items():
+    fig, (ax, ax_bars) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": (1.6, 1.0)})
+    for method, within in _methods(evaluation):
+        run = evaluation.runs[method]
         if run.cumulative_energy_P is None:
             continue
-        marker = "" if run.score.within_limits else " (out of limits)"
-        ax.plot(foot.t, run.cumulative_energy_P, label=f"{method}{marker}", **_style(method))
+        ax.plot(foot.t, run.cumulative_energy_P, **line_kwargs(method, within))
     ax.set(xlabel="t (s)", ylabel="cumulative loss energy, model P (J)", title=f"{foot.name}: energy")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
+    entries, left_out = _bars(evaluation)
+    draw_energy_bars(ax_bars, entries, "within the limits, lowest first", left_out)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -88,14 +96,33 @@ def joints_figure(evaluation: Evaluation, path: Path) -> Path:
     fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
     lo, hi = kinematics.joint_limits()
     for i, (ax, name) in enumerate(zip(axes, ("θ1 hip", "θ2 knee", "θ3 ankle"), strict=True)):
-        for method, run in evaluation.runs.items():
-            ax.plot(foot.t, run.joint.theta[:, i] / DEG, linewidth=1, label=method, **_style(method))
+        for method, within in _methods(evaluation):
+            ax.plot(foot.t, evaluation.runs[method].joint.theta[:, i] / DEG, **line_kwargs(method, within))
         for bound in (lo[i], hi[i]):
             ax.axhline(bound / DEG, color="gray", linewidth=0.5)
         ax.set_ylabel(f"{name} (deg)")
     axes[0].set_title(f"{foot.name}: joint positions")
     axes[0].legend(fontsize=7, ncol=2)
     axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def energy_bars_figure(evaluations: list[Evaluation], path: Path) -> Path:
+    """One panel per trajectory: the methods within the limits, sorted by model-P energy."""
+    plt = _pyplot()
+    cols = min(4, len(evaluations))
+    rows = math.ceil(len(evaluations) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.6 * rows), squeeze=False)
+    for ax, evaluation in zip(axes.flat, evaluations, strict=False):
+        entries, left_out = _bars(evaluation)
+        draw_energy_bars(ax, entries, evaluation.foot.name, left_out)
+    for ax in list(axes.flat)[len(evaluations):]:
+        ax.set_visible(False)
+    fig.suptitle("model-P energy per method, within the limits only, lowest first (bold: EIKNN exact and the DP)",
+                 fontsize=10)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

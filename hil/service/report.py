@@ -2,7 +2,8 @@
 
 Prints duration, cycles, messages per channel, energy per HDU, peak foot tracking error (and, apart from it, the
 foot error of the approach to the path's start), timing percentiles and the faults/events; writes tracking.png,
-energy.png and timing.png. Works on unfinished (crashed) files: it reads every complete chunk. Several files (a
+energy.png, path_energy.png (the methods on the running path) and timing.png (:mod:`hil.service.report_plots`).
+Works on unfinished (crashed) files: it reads every complete chunk. Several files (a
 rotated run) are read as one log.
 """
 
@@ -18,7 +19,8 @@ from hil.cli import UsageError
 from hil.service.mcap_log import MAGIC, is_finished, read_log
 from hil.service.schemas import HDUS
 
-Log = dict[str, list[tuple[int, dict[str, Any]]]]
+Records = list[tuple[int, dict[str, Any]]]
+Log = dict[str, Records]
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -44,18 +46,31 @@ def load(paths: list[Path]) -> Log:
     return merged
 
 
-def _column(records: list[tuple[int, dict[str, Any]]], field: str) -> np.ndarray:
+def column(records: Records, field: str) -> np.ndarray:
     """A field of every record as a float array (None, the JSON form of NaN, becomes NaN)."""
     return np.array([[np.nan if v is None else v for v in np.atleast_1d(r.get(field, np.nan))]
-                     for _, r in records], dtype=float)
+                     for _, r in records], dtype=float)  # fmt: skip
 
 
-def _times(records: list[tuple[int, dict[str, Any]]], t0: int) -> np.ndarray:
+def times(records: Records, t0: int) -> np.ndarray:
+    """Log times of the records in s since ``t0`` (ns)."""
     return (np.array([t for t, _ in records], dtype=np.int64) - t0) / 1e9
 
 
+def foot_phases(foot: Records) -> tuple[np.ndarray, np.ndarray]:
+    """(approach, tracking) masks of the /foot records: the move to the path's start (approach, settle) and the
+    following of it. The distance from the path's start while nothing is commanded (hold) is neither: that was a
+    320 mm "peak" at t = 0 of a demo log. Logs without ``phase`` go by ``tracking``; without it either, every record
+    counts as tracking."""
+    phase = [r.get("phase") for _, r in foot]
+    tracking = np.array([p == "track" if p is not None else bool(r.get("tracking", True))
+                         for p, (_, r) in zip(phase, foot, strict=True)], dtype=bool)  # fmt: skip
+    approach = np.array([p in ("approach", "settle") for p in phase], dtype=bool)
+    return approach, tracking
+
+
 def _foot_error(foot: list[tuple[int, dict[str, Any]]], t0: int) -> dict[str, Any]:
-    error = np.linalg.norm(_column(foot, "desired") - _column(foot, "actual"), axis=1)
+    error = np.linalg.norm(column(foot, "desired") - column(foot, "actual"), axis=1)
     finite = np.isfinite(error).any()
     worst = int(np.nanargmax(error)) if finite else 0
     return {"peak": float(np.nanmax(error)) * 1e3 if finite else float("nan"),
@@ -84,21 +99,19 @@ def summarise(log: Log) -> dict[str, Any]:
                                      "hydraulic_measured": gained("e_hyd_meas")[i], "drawn": float(drawn[i])}
                                for i, hdu in enumerate(HDUS)}  # fmt: skip
     if foot := log.get("/foot"):
-        # the move to the path's start (commanded, not yet tracking) is not tracking error; nor is the distance from
-        # the path's start while nothing is commanded (that was a 320 mm "peak" at t = 0 of a demo log). Logs
-        # without the tracking flag count every record as tracking.
-        tracking = [rec for rec in foot if rec[1].get("tracking", True)]
-        approach = [rec for rec in foot if rec[1].get("phase") in ("approach", "settle")]
+        approach_mask, tracking_mask = foot_phases(foot)
+        tracking = [rec for rec, keep in zip(foot, tracking_mask, strict=True) if keep]
+        approach = [rec for rec, keep in zip(foot, approach_mask, strict=True) if keep]
         for key, records in (("tracking_mm", tracking), ("approach_mm", approach)):
             if records:
                 summary[key] = _foot_error(records, min(times))
     if timing := log.get("/timing"):
         summary["timing_us"] = {
-            field: {"p50": float(np.nanpercentile(_column(timing, field), 50)),
-                    "p99": float(np.nanpercentile(_column(timing, field), 99)),
-                    "max": float(np.nanmax(_column(timing, field)))}
+            field: {"p50": float(np.nanpercentile(column(timing, field), 50)),
+                    "p99": float(np.nanpercentile(column(timing, field), 99)),
+                    "max": float(np.nanmax(column(timing, field)))}
             for field in ("period_us", "jitter_us", "compute_us")}
-        summary["overruns"] = int(np.nanmax(_column(timing, "overruns")))
+        summary["overruns"] = int(np.nanmax(column(timing, "overruns")))
     events = log.get("/events", [])
     summary["events"] = [((t - min(times)) / 1e9, r.get("kind", "?"), r.get("text", "")) for t, r in events]
     summary["faults"] = sorted({r["fault"] for _, r in log.get("/health", []) if r.get("fault")}
@@ -136,66 +149,6 @@ def format_summary(summary: dict[str, Any], unfinished: list[Path]) -> str:
     return "\n".join(lines)
 
 
-def plot(log: Log, out: Path) -> list[Path]:
-    """tracking.png, energy.png, timing.png (those the log has data for)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = min((r[0][0] for r in log.values() if r), default=0)
-    written: list[Path] = []
-    if foot := log.get("/foot"):
-        t, d, a = _times(foot, t0), _column(foot, "desired"), _column(foot, "actual")
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
-        for i, name in enumerate("xy"):
-            axes[i].plot(t, d[:, i] * 1e3, label="desired")
-            axes[i].plot(t, a[:, i] * 1e3, label="actual", linestyle="--")
-            axes[i].set_ylabel(f"foot {name} [mm]")
-            axes[i].legend(loc="upper right")
-        axes[2].plot(t, np.linalg.norm(d - a, axis=1) * 1e3, color="tab:red")
-        axes[2].set_ylabel("error [mm]")
-        axes[2].set_xlabel("time [s]")
-        written.append(_save(fig, out / "tracking.png"))
-    if energy := log.get("/energy"):
-        t = _times(energy, t0)
-        loss = _column(energy, "e_valve") + _column(energy, "e_pipe") + _column(energy, "e_fric")
-        hyd = _column(energy, "e_hyd_meas")
-        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
-        for i, hdu in enumerate(HDUS):
-            axes[0].plot(t, loss[:, i] - loss[0, i], label=hdu)
-            axes[1].plot(t, hyd[:, i] - hyd[0, i], label=hdu)
-        axes[0].set_ylabel("loss energy, model P [J]")
-        axes[1].set_ylabel("hydraulic energy, measured [J]")
-        axes[1].set_xlabel("time [s]")
-        axes[0].legend(loc="upper left")
-        written.append(_save(fig, out / "energy.png"))
-    if timing := log.get("/timing"):
-        t = _times(timing, t0)
-        fig, axes = plt.subplots(2, 1, figsize=(9, 6))
-        for field in ("period_us", "compute_us"):
-            axes[0].plot(t, _column(timing, field)[:, 0], label=field.removesuffix("_us"), linewidth=0.6)
-            axes[1].hist(_column(timing, field)[:, 0], bins=100, alpha=0.6, label=field.removesuffix("_us"))
-        axes[0].set_xlabel("time [s]")
-        axes[0].set_ylabel("[us]")
-        axes[0].legend(loc="upper right")
-        axes[1].set_xlabel("[us]")
-        axes[1].set_yscale("log")
-        axes[1].legend(loc="upper right")
-        written.append(_save(fig, out / "timing.png"))
-    return written
-
-
-def _save(fig: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def main(args: argparse.Namespace) -> int:
     log = load(args.logs)
     if not any(log.values()):
@@ -204,6 +157,8 @@ def main(args: argparse.Namespace) -> int:
     print(format_summary(summarise(log), [p for p in args.logs if not is_finished(p)]))
     if not args.no_plots:
         out = args.out or args.logs[0].with_name(args.logs[0].stem + "_report")
+        from hil.service.report_plots import plot  # matplotlib only when plotting
+
         for path in plot(log, out):
             print(f"wrote {path}")
     return 0
