@@ -210,7 +210,7 @@ def main(args: argparse.Namespace) -> int:
                 for method, run in ev.runs.items():
                     (staging / f"{ev.foot.name}_{method}.csv").write_text(_joint_csv(run.joint.theta, ev.foot.t))
         if args.out is not None:
-            from hil.offline.plots import evaluation_figures
+            from hil.offline.plots import energy_bars_figure, evaluation_figures
 
             staging = _stage(args.out)
             stages.append((staging, args.out))
@@ -218,6 +218,7 @@ def main(args: argparse.Namespace) -> int:
             (staging / "results.json").write_text(json.dumps(_report(evaluations, args, leg), indent=1))
             for ev in evaluations:
                 evaluation_figures(ev, staging)
+            energy_bars_figure(evaluations, staging / "energy_bars.png")
         for staging, target in stages:
             _publish(staging, target)
     finally:
