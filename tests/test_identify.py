@@ -126,3 +126,22 @@ def test_parameters_the_data_cannot_separate_are_left_nominal() -> None:
     dropped = b if a.identified else a
     assert "cannot separate" in dropped.reason and dropped.value == 1.0
     assert kept.value == pytest.approx(1.5, rel=1e-3) and kept.interval[0] < 1.5 < kept.interval[1]
+
+
+def test_a_parameter_left_nominal_for_its_wide_interval_widens_its_neighbours() -> None:
+    """y = a·x + b·(x + δ) with δ at the noise level: b's interval is far too wide, so it is left nominal, and what
+    it may be off by moves a one to one: a's interval widens with it and a is left nominal too (not fitted to carry
+    b's share with a narrow interval)."""
+    rng = np.random.default_rng(1)
+    x = rng.uniform(1.0, 2.0, 400)
+    x2 = x + rng.normal(0.0, 1e-3, 400)
+    y = 1.3 * x + 0.7 * x2 + rng.normal(0.0, 0.01, 400)
+    a, b = fit(lambda th: th[0] * x + th[1] * x2 - y, ["a", "b"], ["", ""], (1.0, 1.0)).estimates
+    assert not a.identified and not b.identified
+    assert all("do not determine" in e.reason for e in (a, b)) and (a.value, b.value) == (1.0, 1.0)
+    # with the second regressor well apart, both are fitted, inside their intervals
+    x2 = rng.uniform(1.0, 2.0, 400)
+    y = 1.3 * x + 0.7 * x2 + rng.normal(0.0, 0.01, 400)
+    a, b = fit(lambda th: th[0] * x + th[1] * x2 - y, ["a", "b"], ["", ""], (1.0, 1.0)).estimates
+    assert a.identified and b.identified
+    assert a.interval[0] < 1.3 < a.interval[1] and b.interval[0] < 0.7 < b.interval[1]

@@ -17,6 +17,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hil.cli import UsageError
 from hil.identify.leg_fit import Identification, identify
 from hil.identify.lsq import Estimate
@@ -41,7 +43,8 @@ def format_table(result: Identification, signals: Signals) -> str:
     lines = [f"{len(signals.sources)} log(s): {signals.intervals} commanded control intervals "
              f"({signals.seconds:.1f} s)"]  # fmt: skip
     for stage, fit in result.fits.items():
-        lines.append(f"  {stage}: {fit.residuals} equations, rms residual {fit.rms:.3g}, condition {fit.condition:.3g}")
+        condition = "nothing left to fit" if np.isnan(fit.condition) else f"condition {fit.condition:.3g}"
+        lines.append(f"  {stage}: {fit.residuals} equations, rms residual {fit.rms:.3g}, {condition}")
     lines.append(f"{'parameter':<9} {'unit':<10} {'nominal':>10} {'estimate':>10}  95 % interval")
     for e in result.estimates:
         if e.identified:
@@ -93,7 +96,8 @@ def main(args: argparse.Namespace) -> int:
 def as_dict(result: Identification, signals: Signals, out: Path, seconds: float) -> dict[str, Any]:
     def fit_dict(stage: str) -> dict[str, Any]:
         f = result.fits[stage]
-        return {"equations": f.residuals, "rms": f.rms, "condition": f.condition, "evaluations": f.evaluations}
+        condition = None if np.isnan(f.condition) else f.condition  # JSON has no NaN
+        return {"equations": f.residuals, "rms": f.rms, "condition": condition, "evaluations": f.evaluations}
 
     estimates: list[Estimate] = list(result.estimates)
     return {"logs": list(signals.sources), "intervals": signals.intervals, "commanded_s": signals.seconds,

@@ -13,7 +13,12 @@ What the data cannot separate. After a fit, a parameter is left at its nominal v
 half-width exceeds MAX_RELATIVE_INTERVAL, or when it is correlated beyond MAX_CORRELATION with another free one
 (then the one of the two with the wider interval goes). One such parameter is fixed at a time, the worst first,
 and the fit is repeated on the rest until every free parameter passes: a direction the data cannot see is not
-spread over its neighbours.
+spread over its neighbours (a parameter that cannot be separated from another leaves the other to carry both:
+the reason says so). A parameter left nominal for its wide interval is itself uncertain (PRIOR_FACTOR, ±50 %):
+the others' optimum moves with it, so their covariance gains S·σ²·Sᵀ with S = (JᵀJ)⁻¹Jᵀ·J_fixed, the
+sensitivity of their optimum to it. Without that, m2 left nominal on a 6 s Table-8 demo log moved m3 49 % off
+the truth with a ±7 % interval; with it, the neighbours' intervals widen past the limit and they are left
+nominal too (the force balance of one line determines none of its parameters; the flow balance all three).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ MIN_FACTOR, MAX_FACTOR = 0.05, 20.0  # bounds of value/nominal: a physical param
 MAX_RELATIVE_INTERVAL = 0.25  # a 95 % half-width beyond 25 % of the value: not determined by these data
 MAX_CORRELATION = 0.99
 NULL_EIGENVALUE = 1e-12  # of JᵀJ, relative to its largest: a direction no equation sees
+PRIOR_FACTOR = 0.5  # a parameter left nominal may be off by ±50 % (1 σ): issue 22's ranges reach ×0.5 and ×2
+FIXED_STEP = 1e-4  # finite-difference step of a fixed factor
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,7 @@ def fit(residual: Residual, names: Sequence[str], units: Sequence[str], nominal:
     p = len(names)
     free = np.ones(p, dtype=bool)
     fixed_reason: dict[int, str] = {}
+    undetermined: set[int] = set()  # fixed for a wide interval: its prior spreads into the others'
     evaluations = 0
     while True:
         idx = np.flatnonzero(free)
@@ -106,7 +114,19 @@ def fit(residual: Residual, names: Sequence[str], units: Sequence[str], nominal:
         JtJ = J.T @ J
         w, V = np.linalg.eigh(JtJ)
         null = w <= NULL_EIGENVALUE * max(float(w.max()), 1e-300)
-        cov = (V[:, ~null] / w[~null]) @ V[:, ~null].T * s2 * (1.0 + rho) / (1.0 - rho)
+        inverse = (V[:, ~null] / w[~null]) @ V[:, ~null].T
+        cov = inverse * s2 * (1.0 + rho) / (1.0 - rho)
+        if undetermined:  # what a parameter left nominal may be off by moves the optimum of the others
+            fixed = sorted(undetermined)
+            theta = np.ones(p)
+            theta[idx] = result.x
+            columns = []
+            for j in fixed:
+                shifted = theta.copy()
+                shifted[j] += FIXED_STEP
+                columns.append((residual(shifted) - r) / FIXED_STEP)
+            sensitivity = inverse @ (J.T @ np.stack(columns, axis=1))  # ∂θ_free/∂θ_fixed at the optimum
+            cov = cov + PRIOR_FACTOR**2 * sensitivity @ sensitivity.T
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         rel = Z95 * sd / np.maximum(result.x, 1e-12)
         corr = cov / np.outer(np.maximum(sd, 1e-300), np.maximum(sd, 1e-300))
@@ -129,6 +149,8 @@ def fit(residual: Residual, names: Sequence[str], units: Sequence[str], nominal:
                    f"(the other is kept)")
         if worst is None:
             break
+        if why.startswith("95 %"):
+            undetermined.add(int(idx[worst]))
         free[idx[worst]] = False
         fixed_reason[int(idx[worst])] = why
     theta = np.ones(p)
@@ -136,7 +158,7 @@ def fit(residual: Residual, names: Sequence[str], units: Sequence[str], nominal:
         theta[idx] = result.x
     half = np.zeros(p)
     half[idx] = Z95 * sd
-    eig = np.linalg.eigvalsh(JtJ)
+    eig = np.linalg.eigvalsh(JtJ) if result is not None else np.full(1, np.nan)
     estimates = tuple(
         Estimate(names[j], units[j], float(nominal[j]), float(nominal[j] * theta[j]), float(nominal[j] * half[j]),
                  bool(free[j]), fixed_reason.get(j, ""))
