@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("hil.service.monitor", "show live telemetry from Zenoh"),
     "ctl": ("hil.service.ctl", "operate the running service: status, arm, disarm, rearm, load, stream, target"),
     "report": ("hil.service.report", "summarise an MCAP log and plot it"),
+    "view": ("hil.view.cli", "serve the leg to Foxglove (3D, plots), live from Zenoh or from a log"),
     "bench": ("hil.bench", "measure the headline performance figures"),
 }
 

@@ -1,0 +1,315 @@
+"""`hil view`: the leg in Foxglove, checked with a real Foxglove WebSocket client (hil.view.client).
+
+- pure: the HDU pins span exactly the drive map's lengths; the frames compose to the forward kinematics; the
+  replay decimates as the telemetry publisher does; the layout file is the one hil.view.layout builds;
+- processes: the real-time demo, `hil view` subscribed to its Zenoh telemetry and this test's own Zenoh subscriber
+  on the same keys: the client's foot frames are the forward kinematics of the joint angles of the same cycle on
+  Zenoh (measured: of /state's filtered displacements; commanded: /setpoint's theta), the scene's cylinders span
+  the pins; then the demo is SIGKILLed and `hil view LOG.mcap` serves its crashed log, and a finished demo log;
+- bad input: not MCAP, a port in use, an unreachable service, a bad option.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from hil import cli
+from hil.leg.drive import hdu_length, joint_angle
+from hil.leg.kinematics import foot_position, sample_joint_box
+from hil.leg.params import LEG
+from hil.leg.pins import leg_points
+from hil.service import schemas
+from hil.service.mcap_log import is_finished, read_log
+from hil.service.telemetry import TelemetrySettings, open_session
+from hil.view.client import FoxgloveClient, Received
+from hil.view.layout import LAYOUT_FILE, layout_json
+from hil.view.picture import LegPicture
+from hil.view.replay import decimated, in_log_order
+
+REPO = Path(__file__).resolve().parents[1]
+HIL = str(Path(sys.executable).with_name("hil"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---- frames as a client sees them -----------------------------------------------------------------------------
+def _rotate(q: Any, v: np.ndarray) -> np.ndarray:
+    u = np.array([q.x, q.y, q.z])
+    return v + 2.0 * np.cross(u, np.cross(u, v) + q.w * v)
+
+
+def frame_position(transforms: Any, frame: str, root: str = "hip") -> np.ndarray:
+    """Origin of ``frame`` in ``root``, composed from the message's parent → child transforms."""
+    by_child = {t.child_frame_id: t for t in transforms.transforms}
+    point = np.zeros(3)
+    while frame != root:
+        t = by_child[frame]
+        point = _rotate(t.rotation, point) + np.array([t.translation.x, t.translation.y, t.translation.z])
+        frame = t.parent_frame_id
+    return point
+
+
+def _decoded(message: Any) -> Any:
+    """An SDK message object as a client decodes it: protobuf bytes read with the schema the SDK ships."""
+    schema = type(message).get_schema()
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString(message.encode())
+
+
+# ---- pure ---------------------------------------------------------------------------------------------------
+@pytest.mark.compute
+def test_hdu_pins_span_the_drive_map_and_the_joints_end_at_the_foot() -> None:
+    theta = sample_joint_box(2000, np.random.default_rng(1))
+    points = leg_points(theta)
+    span = np.linalg.norm(points.pins[..., 1, :] - points.pins[..., 0, :], axis=-1)
+    np.testing.assert_allclose(span, hdu_length(theta), atol=1e-12)
+    np.testing.assert_allclose(points.joints[:, 3], foot_position(theta), atol=1e-12)
+
+
+@pytest.mark.compute
+def test_picture_frames_compose_to_forward_kinematics_and_cylinders_span_the_pins() -> None:
+    picture = LegPicture()
+    state, setpoint = schemas.EXAMPLES["/state"], schemas.EXAMPLES["/setpoint"]
+    stamp = 1_700_000_000_123_456_789
+    out = dict(picture.update("/setpoint", setpoint, b"x", stamp))
+    assert out["/setpoint"] == b"x"  # the record as it came
+    commanded = _decoded(out["/tf"])
+    np.testing.assert_allclose(frame_position(commanded, "commanded/foot")[:2], foot_position(setpoint["theta"]),
+                               atol=1e-12)  # fmt: skip
+    out = dict(picture.update("/state", state, b"y", stamp))
+    theta = joint_angle(np.asarray(state["s_filt"]) + LEG.limits.L0)
+    measured = _decoded(out["/tf"])
+    assert measured.transforms[1].timestamp.seconds == 1_700_000_000
+    assert measured.transforms[1].timestamp.nanos == 123_456_789
+    np.testing.assert_allclose(frame_position(measured, "measured/foot")[:2], foot_position(theta), atol=1e-12)
+    assert frame_position(measured, "hip", root="world")[2] == pytest.approx(1.0)
+    check_scene(_decoded(out["/scene"]), state["s_filt"])
+    assert picture.update("/state", {**state, "s_filt": [None, 0.02, 0.03]}, b"z", stamp) == [("/state", b"z")]
+
+
+def check_scene(scene: Any, s_filt: list[float]) -> None:
+    """The measured leg's cylinders, barrel then rod per HDU, end to end span s = L0 + Δx."""
+    (leg,) = [e for e in scene.entities if e.id == "measured/leg"]
+    assert len(leg.cylinders) == 6 and len(leg.texts) == 3
+    lengths = np.array([c.size.z for c in leg.cylinders]).reshape(3, 2).sum(axis=1)
+    np.testing.assert_allclose(lengths, np.asarray(s_filt) + LEG.limits.L0, atol=1e-9)
+
+
+@pytest.mark.compute
+def test_replay_decimates_as_the_telemetry_publisher() -> None:
+    ms = 1_000_000
+    log = {"/state": [(t * ms, {"cycle": t}) for t in range(0, 100, 10)],
+           "/events": [(15 * ms, {"kind": "info", "text": "a"}), (16 * ms, {"kind": "info", "text": "b"})]}
+    batches = list(decimated(in_log_order(log), rate_hz=40.0))  # 25 ms periods
+    assert [end // ms for end, _ in batches] == [25, 50, 75, 100]
+    assert batches[0][1] == [("/events", {"kind": "info", "text": "a"}), ("/events", {"kind": "info", "text": "b"}),
+                             ("/state", {"cycle": 20})]  # fmt: skip
+    assert [b[1][-1][1]["cycle"] for b in batches] == [20, 40, 70, 90]
+
+
+def test_layout_file_is_the_one_the_view_builds() -> None:
+    assert LAYOUT_FILE.read_text() == layout_json(), "run: .venv/bin/python -m hil.view.layout"
+    text = LAYOUT_FILE.read_text()
+    for topic in ("/scene", "/foot_error", "/command.u", "/state.p1", "/energy.path_model_P.eiknn_exact"):
+        assert topic in text
+
+
+# ---- processes ----------------------------------------------------------------------------------------------
+def start_view(*args: str) -> tuple[subprocess.Popen[str], str, list[str]]:
+    """`hil view` on a free port; its URL from the first line it prints."""
+    proc = subprocess.Popen([HIL, "view", "--port", "0", *args], cwd=REPO, stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+    lines: list[str] = []
+    found: queue.SimpleQueue[str] = queue.SimpleQueue()
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line)
+            if m := re.search(r"serving (ws://\S+?);", line):
+                found.put(m.group(1))
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        return proc, found.get(timeout=60), lines
+    except queue.Empty:
+        proc.kill()
+        raise AssertionError("hil view never said where it serves:\n" + "".join(lines)) from None
+
+
+def collect(client: FoxgloveClient, done: Any, timeout: float) -> list[Received]:
+    """Messages until ``done(got)``, asked twice a second (it may look at all of them), or ``timeout``."""
+    got: list[Received] = []
+    deadline = time.monotonic() + timeout
+    while not done(got) and time.monotonic() < deadline:
+        ask = time.monotonic() + 0.5
+        while (left := ask - time.monotonic()) > 0:
+            if (message := client.receive(left)) is not None:
+                got.append(message)
+    return got
+
+
+def matched_frames(got: list[Received], tree: str, channel: str) -> list[tuple[dict[str, Any], np.ndarray]]:
+    """(the view's record of ``channel``, the foot frame of ``tree`` in hip) published with the same stamp."""
+    records = {r.log_time: r.message for r in got if r.topic == channel}
+    return [(records[r.log_time], frame_position(r.message, f"{tree}/foot")[:2]) for r in got
+            if r.topic == "/tf" and r.log_time in records
+            and any(t.child_frame_id == f"{tree}/foot" for t in r.message.transforms)]  # fmt: skip
+
+
+def check_against(pairs: list[tuple[dict[str, Any], np.ndarray]], truth: dict[int, dict[str, Any]],
+                  angles: Any) -> int:  # fmt: skip
+    """Each foot frame is the FK of the joint angles of the same cycle in ``truth``; how many were checked."""
+    checked = 0
+    for record, foot in pairs:
+        if record["cycle"] in truth:
+            np.testing.assert_allclose(foot, foot_position(angles(truth[record["cycle"]])), atol=1e-9)
+            checked += 1
+    return checked
+
+
+def measured_angles(state: dict[str, Any]) -> np.ndarray:
+    return joint_angle(np.asarray(state["s_filt"]) + LEG.limits.L0)
+
+
+def replay_and_check(log_path: Path, speed: str) -> int:
+    """`hil view LOG --exit-at-end` with a client subscribed: FK-true frames, one per /state batch; exit 0."""
+    log = read_log(log_path)
+    truth = {"/state": {r["cycle"]: r for _, r in log["/state"]},
+             "/setpoint": {r["cycle"]: r for _, r in log["/setpoint"]}}
+    proc, url, lines = start_view(str(log_path), "--speed", speed, "--exit-at-end")
+    try:
+        with FoxgloveClient(url) as client:
+            client.subscribe(["/tf", "/scene", "/state", "/setpoint"])
+            got = collect(client, lambda _: client.closed, 120)
+        assert proc.wait(timeout=30) == 0, "".join(lines)
+    finally:
+        proc.kill()
+    assert "end of the log" in "".join(lines)
+    measured = check_against(matched_frames(got, "measured", "/state"), truth["/state"], measured_angles)
+    commanded = check_against(matched_frames(got, "commanded", "/setpoint"), truth["/setpoint"],
+                              lambda r: r["theta"])  # fmt: skip
+    scenes = [r for r in got if r.topic == "/scene"]
+    states = {r.log_time: r.message for r in got if r.topic == "/state"}
+    check_scene(scenes[-1].message, states[scenes[-1].log_time]["s_filt"])
+    assert measured >= 10 and commanded >= 10, (measured, commanded)
+    return measured
+
+
+@pytest.mark.slow
+def test_live_view_of_a_running_demo_then_its_crashed_log_and_a_finished_one(tmp_path: Path) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    demo = subprocess.Popen([HIL, "demo", "--seconds", "120", "--port", str(port), "--log-dir", str(tmp_path / "rt")],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    view, url, lines = start_view("--connect", endpoint)
+    deadline = time.monotonic() + 180
+    while not any("receiving telemetry" in line for line in lines) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    truth: dict[str, dict[int, dict[str, Any]]] = {"/state": {}, "/setpoint": {}}
+
+    def on_sample(sample: Any) -> None:
+        channel = str(sample.key_expr).removeprefix("eiknn/leg")
+        if channel in truth:
+            record = json.loads(sample.payload.to_bytes())
+            truth[channel].setdefault(record["cycle"], record)
+
+    # this test's own subscriber on the same keys: what the service published on Zenoh, cycle by cycle (opened once
+    # the demo listens: a peer that starts before it connects only at its next retry)
+    session = open_session(TelemetrySettings(listen=(), connect=(endpoint,)))
+    subscriber = session.declare_subscriber("eiknn/leg/*", on_sample)
+    try:
+        with FoxgloveClient(url) as client:
+            client.subscribe(["/tf", "/scene", "/state", "/setpoint"])
+            advertised = {c["topic"]: c for c in client.channels.values()}
+            assert advertised["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+            assert advertised["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+            assert advertised["/state"]["schemaName"] == "eiknn.State"
+
+            def moved(got: list[Received]) -> bool:
+                """40 commanded foot frames whose cycle this test's subscriber has too, over a centimetre of path
+                (a Zenoh peer that started before the demo's listener connects on its next retry)."""
+                feet = [foot for record, foot in matched_frames(got, "commanded", "/setpoint")
+                        if record["cycle"] in truth["/setpoint"]]  # fmt: skip
+                return len(feet) >= 40 and float(np.ptp(feet, axis=0).max()) > 0.01
+
+            got = collect(client, moved, 120)
+        assert moved(got), f"{len(got)} messages, Zenoh {len(truth['/state'])}:\n" + "".join(lines)
+        time.sleep(0.2)  # not a synchronisation: the Zenoh subscriber above has the same samples; let it finish
+        measured = check_against(matched_frames(got, "measured", "/state"), truth["/state"], measured_angles)
+        commanded = check_against(matched_frames(got, "commanded", "/setpoint"), truth["/setpoint"],
+                                  lambda r: r["theta"])  # fmt: skip
+        assert measured >= 30 and commanded >= 30, (measured, commanded)
+        scenes = [r for r in got if r.topic == "/scene"]
+        states = {r.log_time: r.message for r in got if r.topic == "/state"}
+        check_scene(scenes[-1].message, states[scenes[-1].log_time]["s_filt"])
+        (log_path,) = (tmp_path / "rt").glob("*.mcap")
+        deadline = time.monotonic() + 30
+        while log_path.stat().st_size < 20_000 and time.monotonic() < deadline:  # a few closed chunks
+            time.sleep(0.1)
+        demo.send_signal(signal.SIGKILL)
+        demo.wait(timeout=30)
+        view.send_signal(signal.SIGTERM)
+        assert view.wait(timeout=30) == 0, "".join(lines)
+    finally:
+        subscriber.undeclare()
+        session.close()
+        demo.kill()
+        view.kill()
+    assert not is_finished(log_path)  # a crashed log: read to its last complete chunk
+    print(f"live: {measured} measured and {commanded} commanded foot frames checked; crashed log: "
+          f"{replay_and_check(log_path, '8')} checked")
+    finished = subprocess.run([HIL, "demo", "--lockstep", "--seconds", "3", "--no-telemetry", "--log-dir",
+                               str(tmp_path / "lockstep")], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr
+    (log_path,) = (tmp_path / "lockstep").glob("*.mcap")
+    assert is_finished(log_path)
+    print(f"finished log: {replay_and_check(log_path, '3')} checked")
+
+
+# ---- bad input ----------------------------------------------------------------------------------------------
+def test_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log")
+    assert cli.main(["view", str(text)]) == 2
+    assert cli.main(["view", str(tmp_path / "absent.mcap")]) == 2
+    assert cli.main(["view", "--speed", "0", str(text)]) == 2
+    assert cli.main(["view", "--connect", "nonsense", "--port", "0"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 4 and all(line.startswith("hil view: error: ") for line in err), err
+    assert "not an MCAP file" in err[0] and "no such file" in err[1] and "--speed" in err[2]
+    assert "tcp/127.0.0.1:7447" in err[3]
+
+
+def test_port_in_use_and_unreachable_service_are_runtime_failures(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert cli.main(["view", "--port", str(port), "--connect", f"tcp/127.0.0.1:{free_port()}"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "in use" in err[0] and "--port" in err[0], err
+    assert cli.main(["view", "--port", "0", "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "0.5"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "no telemetry from" in err[-1], err
