@@ -2,10 +2,11 @@
 
 - pure: the HDU pins span exactly the drive map's lengths; the frames compose to the forward kinematics; the
   replay decimates as the telemetry publisher does; the layout file is the one hil.view.layout builds;
-- processes: the real-time demo, `hil view` subscribed to its Zenoh telemetry and this test's own Zenoh subscriber
-  on the same keys: the client's foot frames are the forward kinematics of the joint angles of the same cycle on
-  Zenoh (measured: of /state's filtered displacements; commanded: /setpoint's theta), the scene's cylinders span
-  the pins; then the demo is SIGKILLed and `hil view LOG.mcap` serves its crashed log, and a finished demo log;
+- processes: the demo (lockstep, paced to the wall clock, armed with hil ctl), `hil view` subscribed to its Zenoh
+  telemetry and this test's own Zenoh subscriber on the same keys: the client's foot frames are the forward
+  kinematics of the joint angles of the same cycle on Zenoh (measured: of /state's filtered displacements;
+  commanded: /setpoint's theta), the scene's cylinders span the pins; then the demo is SIGKILLed and
+  `hil view LOG.mcap` serves its crashed log, and a finished demo log;
 - bad input: not MCAP, a port in use, an unreachable service, a bad option.
 """
 
@@ -221,8 +222,10 @@ def replay_and_check(log_path: Path, speed: str) -> int:
 def test_live_view_of_a_running_demo_then_its_crashed_log_and_a_finished_one(tmp_path: Path) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    demo = subprocess.Popen([HIL, "demo", "--seconds", "120", "--port", str(port), "--log-dir", str(tmp_path / "rt")],
-                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    # lockstep paced to the wall clock, armed with hil ctl: a loaded machine slows it down but cannot fault it
+    demo = subprocess.Popen([HIL, "demo", "--lockstep", "--wait-arm", "--seconds", "120", "--port", str(port),
+                             "--log-dir", str(tmp_path / "rt")], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
     view, url, lines = start_view("--connect", endpoint)
     deadline = time.monotonic() + 180
     while not any("receiving telemetry" in line for line in lines) and time.monotonic() < deadline:
@@ -239,6 +242,9 @@ def test_live_view_of_a_running_demo_then_its_crashed_log_and_a_finished_one(tmp
     # the demo listens: a peer that starts before it connects only at its next retry)
     session = open_session(TelemetrySettings(listen=(), connect=(endpoint,)))
     subscriber = session.declare_subscriber("eiknn/leg/*", on_sample)
+    arm = subprocess.run([HIL, "ctl", "--connect", endpoint, "arm"], cwd=REPO, capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert arm.returncode == 0, arm.stdout + arm.stderr
     try:
         with FoxgloveClient(url) as client:
             client.subscribe(["/tf", "/scene", "/state", "/setpoint"])
