@@ -110,11 +110,21 @@ def test_picture_frames_compose_to_forward_kinematics_and_cylinders_span_the_pin
 
 
 def check_scene(scene: Any, s_filt: list[float]) -> None:
-    """The measured leg's cylinders, barrel then rod per HDU, end to end span s = L0 + Δx."""
+    """The measured leg's cylinders, barrel then rod per HDU, run from the base pin to the rod pin of the pose of
+    ``s_filt`` (so they span s = L0 + Δx), in line."""
     (leg,) = [e for e in scene.entities if e.id == "measured/leg"]
-    assert len(leg.cylinders) == 6 and len(leg.texts) == 3
-    lengths = np.array([c.size.z for c in leg.cylinders]).reshape(3, 2).sum(axis=1)
-    np.testing.assert_allclose(lengths, np.asarray(s_filt) + LEG.limits.L0, atol=1e-9)
+    assert leg.frame_id == "hip" and len(leg.cylinders) == 6 and len(leg.texts) == 3
+    pins = leg_points(joint_angle(np.asarray(s_filt) + LEG.limits.L0)).pins
+    for (base, tip), barrel, rod in zip(pins, leg.cylinders[0::2], leg.cylinders[1::2], strict=True):
+        ends = []
+        for c in (barrel, rod):
+            centre = np.array([c.pose.position.x, c.pose.position.y, c.pose.position.z])
+            half = _rotate(c.pose.orientation, np.array([0.0, 0.0, c.size.z / 2]))  # a cylinder runs along its z
+            ends += [centre - half, centre + half]
+        np.testing.assert_allclose(ends[0][:2], base, atol=1e-9)
+        np.testing.assert_allclose(ends[1], ends[2], atol=1e-9)  # the rod leaves the barrel's end
+        np.testing.assert_allclose(ends[3][:2], tip, atol=1e-9)
+        assert abs(ends[3][2]) < 1e-12
 
 
 @pytest.mark.compute
