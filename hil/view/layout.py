@@ -7,6 +7,7 @@ pressures and the model-P energy of each IK method on the running path, with the
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import foxglove.layouts as fl
@@ -56,7 +57,8 @@ def layout() -> fl.Layout:
 
 
 def layout_json() -> str:
-    return layout().to_json() + "\n"
+    """The layout as the file holds it: indented, so that a change reads as a diff."""
+    return json.dumps(json.loads(layout().to_json()), indent=2, ensure_ascii=False) + "\n"
 
 
 if __name__ == "__main__":
