@@ -9,9 +9,10 @@ the previous joint, the distal one from the link ahead):
 - knee:  C on the thigh at (G→O) + OGC, D on the shank at (G→H) + HGD;
 - ankle: E on the shank at (H→G) − GHE, F on the foot link at (H→I) + IHF.
 
-These are the only sign choices under which |AB|, |CD|, |EF| equal the drive map's s_i(θ_i) for every θ (the
-tests check it against `hil.leg.drive.hdu_length`); the mirror image of the whole layout is not distinguishable
-from the paper's tables and is not used. Vectorised: ``theta`` (..., 3), every point (..., 2).
+With each lever measured from its own link, the knee's and ankle's signs are the only ones under which |CD| and
+|EF| equal the drive map's s_i(θ_i) for every θ; the hip's lengths allow one more reading (B at θ1 − BOG with A at
+β − 2·BOG), and the one above is taken because it makes β the body pin's angle from +x [A]. The tests check all
+three lengths against `hil.leg.drive.hdu_length`. Vectorised: ``theta`` (..., 3), every point (..., 2).
 """
 
 from __future__ import annotations
