@@ -110,3 +110,29 @@ def test_no_service_at_the_endpoint_is_exit_2_within_a_few_seconds() -> None:
     assert time.monotonic() - start < 15  # --wait 3 s plus the interpreter's start
     rc, _, err = ctl("nonsense", "arm")
     assert rc == 2 and "endpoint" in err
+
+
+def test_ctl_flags_before_or_after_the_command_print_the_same(tmp_path: Path) -> None:
+    """`hil ctl status --json` and `hil ctl --json status` (and --connect on either side): one reply, printed alike.
+    The JSON differs only in the cycle counter, which runs on between the two queries."""
+
+    def run(*args: str) -> tuple[int, str, str]:
+        proc = subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=60)
+        return proc.returncode, proc.stdout, proc.stderr
+
+    def without_cycle(text: str) -> dict[str, Any]:
+        reply = json.loads(text)
+        del reply["status"]["cycle"]
+        return reply
+
+    with demo_waiting_for_arm(tmp_path, seconds=30) as (endpoint, demo):
+        poll_status(endpoint, lambda s: s["state"] == "inactive", 60, demo)
+        after = run("ctl", "status", "--json", "--connect", endpoint, "--wait", "10")
+        before = run("ctl", "--json", "--connect", endpoint, "--wait", "10", "status")
+        outside = run("--json", "--connect", endpoint, "ctl", "status", "--wait", "10")  # hil's own, before ctl
+        assert after[0] == before[0] == outside[0] == 0, (after, before, outside)
+        assert without_cycle(after[1]) == without_cycle(before[1]) == without_cycle(outside[1])
+        assert without_cycle(after[1])["state"] == "inactive" and after[2] == before[2] == ""
+        text_after = run("ctl", "status", "--connect", endpoint, "--wait", "10")
+        text_before = run("ctl", "--connect", endpoint, "status", "--wait", "10")
+        assert text_after == text_before and text_after[1].startswith("status: accepted; state inactive"), text_after

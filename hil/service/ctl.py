@@ -2,6 +2,7 @@
 
     hil ctl [--connect EP] [--json] status | arm | disarm | rearm | stream | load FILE.csv | load --kind K ...
             | target X Y
+    (--connect, --prefix, --config, --json and --wait may also follow the command: hil ctl status --json)
 
 Exit status: 0 the service accepted, 1 it refused (the reason on one line), 2 bad input, or no service at the
 endpoint (said within a few seconds). The default endpoint is the service's shipped one, tcp/127.0.0.1:7447, with
@@ -20,9 +21,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hil.cli import UsageError
+from hil.cli import UsageError, example_epilog
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_PREFIX = "eiknn/leg"
 REPLY_TIMEOUT = 30.0  # s for the reply once the service is found (a load is validated before it answers: slow CPUs)
 POLL = 0.02  # s between looks at the session while waiting for the service (bounded by --wait)
 
@@ -31,22 +33,45 @@ class NoServiceError(Exception):
     """Nothing answers at the endpoint; exit 2 with the message."""
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
-                        help="Zenoh endpoint of the service (default %(default)s)")
-    parser.add_argument("--prefix", default="eiknn/leg", help="the service's key prefix (default %(default)s)")
-    parser.add_argument("--config", type=Path, metavar="FILE",
+# ctl's commands: what each does (`hil ctl --help`) and the example its own --help ends with
+COMMANDS: dict[str, tuple[str, str]] = {
+    "status": ("state, fault, path, mode, who armed it", "hil ctl status --json"),
+    "arm": ("start commanding (from inactive with fresh feedback; from holding: start the path)", "hil ctl arm"),
+    "disarm": ("stop commanding: valves at null", "hil ctl disarm"),
+    "rearm": ("clear a latched fault (then arm)", "hil ctl rearm && hil ctl arm"),
+    "stream": ("follow streamed foot targets (<prefix>/target)", "hil ctl stream && hil ctl arm"),
+    "load": ("load a path: a CSV file (t,x,y) or --kind with its parameters", "hil ctl load --kind gait --loop"),
+    "target": ("send one streamed foot target (the service must be in stream mode)", "hil ctl target 0.12 -0.66"),
+}
+
+
+def add_common(parser: argparse.ArgumentParser, defaults: bool) -> None:
+    """The options of every command, accepted before its name (defaults=True: `hil ctl --json status`) and after it
+    (defaults=False: `hil ctl status --json`); after it, no default may overwrite what was given before."""
+
+    def default(value: Any) -> Any:
+        return value if defaults else argparse.SUPPRESS
+
+    parser.add_argument("--connect", default=default(DEFAULT_ENDPOINT), metavar="ENDPOINT",
+                        help=f"Zenoh endpoint of the service (default {DEFAULT_ENDPOINT})")
+    parser.add_argument("--prefix", default=default(DEFAULT_PREFIX),
+                        help=f"the service's key prefix (default {DEFAULT_PREFIX})")
+    parser.add_argument("--config", type=Path, default=default(None), metavar="FILE",
                         help="Zenoh JSON5 config (TLS client certificate); it then defines the endpoints")
-    parser.add_argument("--json", action="store_true", help="print the service's reply as JSON")
-    parser.add_argument("--wait", type=float, default=3.0, metavar="S",
-                        help="how long to look for the service before exit 2 (default %(default)s s)")
+    parser.add_argument("--json", action="store_true", default=default(False), help="print the service's reply as JSON")
+    parser.add_argument("--wait", type=float, default=default(3.0), metavar="S",
+                        help="how long to look for the service before exit 2 (default 3 s)")  # fmt: skip
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_common(parser, defaults=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    sub.add_parser("status", help="state, fault, path, mode, who armed it")
-    sub.add_parser("arm", help="start commanding (from inactive with fresh feedback; from holding: start the path)")
-    sub.add_parser("disarm", help="stop commanding: valves at null")
-    sub.add_parser("rearm", help="clear a latched fault (then arm)")
-    sub.add_parser("stream", help="follow streamed foot targets (<prefix>/target)")
-    load = sub.add_parser("load", help="load a path: a CSV file (t,x,y) or --kind with its parameters")
+    commands = {name: sub.add_parser(name, help=summary, description=summary, epilog=example_epilog(example),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                for name, (summary, example) in COMMANDS.items()}  # fmt: skip
+    for command in commands.values():
+        add_common(command, defaults=False)
+    load = commands["load"]
     load.add_argument("file", nargs="?", type=Path, metavar="FILE.csv")
     load.add_argument("--kind", choices=("table8", "gait", "random"))
     load.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"), help="table8: start foot position, m")
@@ -56,7 +81,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     loop = load.add_mutually_exclusive_group()
     loop.add_argument("--loop", dest="loop", action="store_true", default=None, help="repeat the path")
     loop.add_argument("--once", dest="loop", action="store_false", help="run it once, then hold (default)")
-    target = sub.add_parser("target", help="send one streamed foot target (the service must be in stream mode)")
+    target = commands["target"]
     target.add_argument("x", type=float, help="foot x, m (forward from the hip)")
     target.add_argument("y", type=float, help="foot y, m (up from the hip)")
     target.add_argument("--t", type=float, default=None, metavar="S", help="be there S seconds from now")
