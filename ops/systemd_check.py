@@ -2,15 +2,17 @@
 
     python ops/systemd_check.py run OUT      # in the guest, as root: install the unit, drive it, check, print
     python ops/systemd_check.py dropin       # print the drop-in the guest installs (for reading, or verify)
+    python ops/systemd_check.py exposure     # the shipped unit's `systemd-analyze security` score (at most 2.5)
 
-It installs ops/eiknn-hil.service unchanged into /etc/systemd/system with one drop-in (:func:`dropin`), the way
-the README's lab-PC section does (useradd, the config under /etc/eiknn-hil, enable --now), starts firmware-sim on
-vcan0 and a candump-like logger of the bus, and then checks, in order: READY reached (active/running, no
-restart); `hil ctl status` answers and `hil ctl arm` moves the leg (when this checkout has `hil ctl`); a SIGSTOPped
-service is killed by the watchdog and restarted by Restart=on-failure; `systemctl stop` leaves a finished MCAP
-and the null command as the last VALVE_CMD on the bus; the journal has the lifecycle lines. Each failed check is
-one line saying what was expected and what was seen; the evidence (journal, bus log, firmware log, logs) is copied
-into OUT. Exit 0 only when every check held.
+It installs ops/eiknn-hil.service unchanged into /etc/systemd/system with one drop-in (:func:`dropin`), the way the
+README's lab-PC section does (useradd, the config under /etc/eiknn-hil, enable --now), starts firmware-sim on vcan0
+and a candump-like logger of the bus, and then checks, in order: READY reached (active/running, no restart); systemd
+applied every line of the unit, the installed unit scores at most MAX_EXPOSURE and its sandbox is on the running
+process (seccomp, no capabilities, SCHED_FIFO within LimitRTPRIO); `hil ctl status` answers and `hil ctl arm` moves
+the leg (when this checkout has `hil ctl`); a SIGSTOPped service is killed by the watchdog and restarted by
+Restart=on-failure; `systemctl stop` leaves a finished MCAP and the null command as the last VALVE_CMD on the bus; the
+journal has the lifecycle lines. Each failed check is one line saying what was expected and what was seen; the
+evidence (journal, bus log, firmware log, logs) is copied into OUT. Exit 0 only when every check held.
 """
 
 from __future__ import annotations
@@ -54,6 +56,14 @@ MOVED_M = 1e-3  # a displacement change that counts as motion (the rig's quantum
 WATCHDOG_S = 10.0  # the guest's WatchdogSec (the unit ships 2 s): see dropin()
 RESTART_WITHIN_S = START_TIMEOUT_S + WATCHDOG_S + 10.0  # SIGSTOP -> the watchdog kill -> RestartSec -> READY again
 STOP_WITHIN_S = 10.0  # the unit's TimeoutStopSec is 5 s
+# `systemd-analyze security` of the unit at most this (0 best, 10 worst; 8.0 before the sandbox of issue 24)
+MAX_EXPOSURE = 2.5
+# the guest's cycle thread claims SCHED_FIFO at this priority (within the unit's LimitRTPRIO=, no capability) and
+# every CPU for its affinity (a claim that constrains nothing but goes through the system-call filter)
+REALTIME_PRIORITY = 1
+# what PID 1 logs when it ignores or cannot apply a line of the unit (its parser, the IP firewall, the sandbox)
+UNIT_WARNINGS = ("Unknown key", "Unknown section", "Unknown lvalue", "ignoring", "not supported",
+                 "configures an IP firewall, but")  # fmt: skip
 
 
 # ---- what the guest installs -----------------------------------------------------------------------------------
@@ -106,8 +116,13 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     # trim "none": the acceleration trim's search (hil.eiknn.trim_search) takes seconds per second of path on the
     # host and the emulated CPU is far slower still (the start search alone took 44.5 s for a 12 s line in the rig
     # scenario's guest); the unit, its lifecycle and the watchdog are what this scenario proves
+    # start "network": the start search's 20 rollouts took 234 s in this guest at host load 14 (2026-12-22), at each
+    # start (the first and the watchdog's restart), and the 900 s READY limit ran out; the search is tested on the host
+    # realtime: the unit's LimitRTPRIO= and system-call filter must let the cycle thread have SCHED_FIFO and its CPUs
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
-                             stuck_sensor_quanta=0, energy_comparison=False, trim="none")  # fmt: skip
+                             stuck_sensor_quanta=0, energy_comparison=False, trim="none", start="network",
+                             realtime_priority=REALTIME_PRIORITY,
+                             cpu_affinity=sorted(os.sched_getaffinity(0)))  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
     config["trajectory"] = {"kind": "table8", "start": [0.278, -0.758], "end": [0.178, -0.708], "duration": 20.0,
                             "loop": True}  # fmt: skip
@@ -221,6 +236,41 @@ class BusLog:
 
 
 # ---- the unit, seen through systemctl and the journal ----------------------------------------------------------
+def exposure(*unit: str) -> float:
+    """`systemd-analyze security`'s overall exposure (0 best, 10 worst) of a unit file (--offline=true FILE) or of
+    a loaded unit (NAME)."""
+    out = sh("systemd-analyze", "security", "--no-pager", *unit, check=False).stdout
+    for line in reversed(out.splitlines()):
+        if "Overall exposure level" in line:
+            return float(line.split(":", 1)[1].split()[0])
+    raise StepError(f"`systemd-analyze security {' '.join(unit)}` gave no overall exposure: {out.strip()[-300:]}")
+
+
+def boot_journal() -> str:
+    """What PID 1 said this boot (its warnings about a unit's lines are not all under --unit)."""
+    return sh("journalctl", "--no-pager", "-b", "-o", "short-monotonic", "_PID=1", check=False).stdout
+
+
+def unit_warnings(log: str) -> list[str]:
+    """PID 1's lines about this unit that say it ignored or could not apply something."""
+    return [line.split(": ", 1)[-1] for line in log.splitlines()
+            if UNIT in line and any(w in line for w in UNIT_WARNINGS)]  # fmt: skip
+
+
+def sandbox(pid: int) -> dict[str, Any]:
+    """The sandbox as the kernel holds it for the running service: /proc/PID/status, and its threads' policies."""
+    fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line)
+    fifo = []
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        after_comm = stat.read_text().rsplit(")", 1)[1].split()  # fields 3.. of proc(5); comm may hold spaces
+        rt_priority, policy = int(after_comm[37]), int(after_comm[38])  # fields 40 and 41
+        if policy == os.SCHED_FIFO:
+            fifo.append(rt_priority)
+    return {"no_new_privs": fields["NoNewPrivs"].strip(), "seccomp": fields["Seccomp"].strip(),
+            "cap_bnd": fields["CapBnd"].strip(), "cap_eff": fields["CapEff"].strip(),
+            "fifo_threads": sorted(fifo)}  # fmt: skip
+
+
 def show(*props: str) -> dict[str, str]:
     out = sh("systemctl", "show", UNIT, *(f"--property={p}" for p in props)).stdout
     return dict(line.partition("=")[::2] for line in out.splitlines() if "=" in line)
@@ -349,6 +399,7 @@ def scenario(v: Verdict, bus: BusLog, firmware: subprocess.Popen[bytes]) -> None
     if firmware.poll() is not None:
         raise StepError(f"firmware-sim exited {firmware.returncode} (firmware.log)")
     first_pid = int(state["MainPID"])
+    check_sandbox(v, first_pid)
     if not bus.listening.wait(START_TIMEOUT_S):
         raise StepError(f"the bus logger is not listening on {CHANNEL}: {bus.error or 'still importing python-can'}")
 
@@ -454,6 +505,28 @@ def scenario(v: Verdict, bus: BusLog, firmware: subprocess.Popen[bytes]) -> None
     v.check(not missing, "the journal has the lifecycle lines", f"missing {missing}" if missing else _lines(log, lines))
 
 
+def check_sandbox(v: Verdict, pid: int) -> None:
+    """systemd applied every line of the hardened unit, and the service runs under it with what it needs."""
+    warnings = unit_warnings(boot_journal())
+    v.check(not warnings, "systemd applied every line of the unit", "; ".join(warnings[:4]) or "no warning from PID 1")
+    v.figures["exposure"] = exposure(UNIT)  # the installed unit with the drop-in, as the manager loaded it
+    v.check(
+        v.figures["exposure"] <= MAX_EXPOSURE,
+        "the installed unit's exposure",
+        f"systemd-analyze security {UNIT}: {v.figures['exposure']} (at most {MAX_EXPOSURE})",
+    )
+    s = sandbox(pid)
+    v.figures["sandbox"] = s
+    v.check(s["no_new_privs"] == "1" and s["seccomp"] == "2" and int(s["cap_bnd"], 16) == 0
+            and int(s["cap_eff"], 16) == 0, "the sandbox is on the running service",
+            f"pid {pid}: NoNewPrivs {s['no_new_privs']}, Seccomp {s['seccomp']} (2: filter), CapBnd {s['cap_bnd']}, "
+            f"CapEff {s['cap_eff']}")  # fmt: skip
+    refusals = _lines(journal(), ("real-time scheduling:",))
+    v.check(s["fifo_threads"] == [REALTIME_PRIORITY] and not refusals, "the cycle thread has SCHED_FIFO and its CPUs",
+            f"SCHED_FIFO threads at priorities {s['fifo_threads']} (expected one at {REALTIME_PRIORITY})"
+            + (f"; {refusals}" if refusals else "; no refusal in the journal"))  # fmt: skip
+
+
 def check_status(v: Verdict, what: str, state: str) -> None:
     r = ctl("status")
     seen = _json(r.stdout).get("state")
@@ -528,13 +601,17 @@ def main(argv: list[str]) -> int:
     if argv == ["dropin"]:
         print(dropin(), end="")
         return 0
+    if argv == ["exposure"]:
+        score = exposure("--offline=true", str(ROOT / "ops" / UNIT))
+        print(f"exposure of ops/{UNIT}: {score} (systemd-analyze security --offline=true; at most {MAX_EXPOSURE})")
+        return 0 if score <= MAX_EXPOSURE else 1
     if len(argv) == 2 and argv[0] == "run":
         if Path("/proc/1/comm").read_text().strip() != "systemd":
             print("systemd_check.py run: systemd is not PID 1 here (run it through ops/systemd-scenario)",
                   file=sys.stderr)  # fmt: skip
             return 2
         return run(Path(argv[1]))
-    print("usage: systemd_check.py run OUT | systemd_check.py dropin", file=sys.stderr)
+    print("usage: systemd_check.py run OUT | systemd_check.py dropin | systemd_check.py exposure", file=sys.stderr)
     return 2
 
 

@@ -99,4 +99,61 @@ def test_guest_config_is_a_valid_service_config(tmp_path: Path) -> None:
     path.write_text(_systemd_check().guest_config())
     config = load_config(path)
     assert config.bus.channel == "vcan0" and config.control.arm is False
+    assert config.control.realtime_priority == _systemd_check().REALTIME_PRIORITY  # the sandbox must allow it
     assert str(config.logging.dir) == "/var/lib/eiknn-hil/logs"  # the unit's StateDirectory, as shipped
+
+
+def test_shipped_unit_exposure_is_within_the_limit() -> None:
+    """`systemd-analyze security --offline=true` of the shipped unit: at most MAX_EXPOSURE (8.0 before its sandbox)."""
+    check = _systemd_check()
+    score = check.exposure("--offline=true", str(UNIT))
+    assert 0.0 <= score <= check.MAX_EXPOSURE, f"exposure {score}: the sandbox lost a line (docs/systemd.md)"
+
+
+def test_exposure_rises_without_the_sandbox(tmp_path: Path) -> None:
+    """The score is read, not assumed: the unit without its hardening lines scores above the limit."""
+    check = _systemd_check()
+    text = UNIT.read_text()
+    sandbox = text[text.index("# Hardening") : text.index("[Install]")]
+    bare = tmp_path / UNIT.name
+    bare.write_text(text.replace(sandbox, ""))
+    assert check.exposure("--offline=true", str(bare)) > check.MAX_EXPOSURE
+
+
+def test_unit_warnings_are_found_in_what_systemd_prints(tmp_path: Path) -> None:
+    """The guest's check for lines PID 1 ignored, on the parser's own words (the guest runs this same systemd)."""
+    root = _root(tmp_path, Path("/opt/eiknn-hil"))
+    unit = root / "etc/systemd/system" / UNIT.name
+    unit.write_text(unit.read_text().replace("LockPersonality=yes", "LockPersonality=yes\nProtectEverything=yes"))
+    found = _systemd_check().unit_warnings(_verify(root).stderr)
+    assert len(found) == 1 and "ProtectEverything" in found[0], found
+    assert not _systemd_check().unit_warnings(_verify(_root(tmp_path / "shipped", Path("/opt/eiknn-hil"))).stderr)
+
+
+def test_sandbox_reads_a_threads_scheduling_policy() -> None:
+    """sandbox() (what the guest reads of the running service) sees a SCHED_FIFO thread at its priority."""
+    import os
+    import threading
+
+    claimed, done = threading.Event(), threading.Event()
+    error: list[OSError] = []
+
+    def fifo_thread() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except OSError as exc:
+            error.append(exc)
+        claimed.set()
+        done.wait(10)  # asleep at priority 1: takes no CPU from anyone
+
+    thread = threading.Thread(target=fifo_thread)
+    thread.start()
+    try:
+        claimed.wait(10)
+        if error:
+            pytest.skip(f"SCHED_FIFO not permitted here: {error[0]}")
+        s = _systemd_check().sandbox(os.getpid())
+    finally:
+        done.set()
+        thread.join()
+    assert s["fifo_threads"] == [1] and s["seccomp"] in ("0", "1", "2") and s["no_new_privs"] in ("0", "1")
