@@ -46,6 +46,7 @@ EXAMPLES: dict[str, str] = {
     "ctl": "hil ctl status --json",
     "report": "hil report logs/demo/*.mcap --out report",
     "bench": "hil bench --quick --json",
+    "view": "hil view  # then in Foxglove: open ws://127.0.0.1:8765 and import ops/foxglove/eiknn-leg.json",
 }
 
 # The flags several subcommands share (the value's name, None for a switch): given before the subcommand's name they

@@ -20,8 +20,6 @@ _DEFAULTS = TelemetrySettings()
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.epilog = ("example: hil view   (then in Foxglove: Open connection, ws://127.0.0.1:8765, and import "
-                     "ops/foxglove/eiknn-leg.json)")
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG.mcap",
                         help="play these log files (one run) instead of the live telemetry")
     parser.add_argument("--connect", default=_DEFAULTS.listen[0], metavar="ENDPOINT",
