@@ -22,6 +22,7 @@ chamber pressure is near zero (cavitation, not modelled) or a piston at a stroke
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -53,7 +54,7 @@ def leg_with(leg: Leg, values: dict[str, float]) -> Leg:
     return replace(leg, hdu=replace(leg.hdu, **values))
 
 
-def fit_flow(signals: Signals, leg: Leg, on_iteration=None) -> Fit:  # type: ignore[no-untyped-def]
+def fit_flow(signals: Signals, leg: Leg, on_iteration: Callable[[], None] | None = None) -> Fit:
     """Least squares on both chambers of the three HDUs (module doc), from ``leg``'s values as the nominal."""
     d = flow_intervals(signals, leg)
     keep = d["keep"].T  # HDU-major, so that the residuals run in time order per HDU (lsq's autocorrelation)

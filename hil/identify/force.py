@@ -19,6 +19,7 @@ so that both sides see the same band. What separates what:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -74,7 +75,7 @@ def smoothed(signals: Signals, leg: Leg) -> dict[str, Array]:
     return {name: np.concatenate(values) for name, values in out.items()}
 
 
-def fit_force(signals: Signals, leg: Leg, on_iteration=None) -> Fit:  # type: ignore[no-untyped-def]
+def fit_force(signals: Signals, leg: Leg, on_iteration: Callable[[], None] | None = None) -> Fit:
     """Least squares on the force balance of the three HDUs (module doc), from ``leg``'s values as the nominal."""
     d = smoothed(signals, leg)
     theta = joint_angle(d["x"] + leg.limits.L0, leg)

@@ -8,7 +8,7 @@ service drives the excite path on that rig in lockstep (hil demo's rig and limit
 95 % interval holds the truth. The tests draw their rigs from TEST_SEEDS, this campaign from HELDOUT_SEEDS: the
 sets are disjoint, so no held-out rig is one the tests saw.
 
-    python -m hil.identify.heldout [--seeds 2201 2202 ...] [--duration 60] [--out DIR] [--json]
+    python -m hil.identify.heldout [--seeds 2201 2202 ...] [--duration 60] [--rate 100] [--out DIR] [--json]
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def truth_of(name: str, leg: Leg) -> float:
     raise KeyError(name)
 
 
-def excite_log(rig: Leg, log_dir: Path, duration: float) -> dict[str, Any]:
+def excite_log(rig: Leg, log_dir: Path, duration: float, rate_hz: float = RATE_HZ) -> dict[str, Any]:
     """Run the nominal service on the excite path against a rig of leg ``rig`` (lockstep); the log's path and how
     the run ended."""
     from hil.service.closed_loop import run_lockstep
@@ -65,11 +65,11 @@ def excite_log(rig: Leg, log_dir: Path, duration: float) -> dict[str, Any]:
 
     config = load_config()
     config = ride_through_pauses(replace(
-        config, control=replace(config.control, rate_hz=RATE_HZ, arm=True, energy_comparison=False),
+        config, control=replace(config.control, rate_hz=rate_hz, arm=True, energy_comparison=False),
         trajectory=replace(config.trajectory, kind="excite", loop=False, duration=duration),
         logging=replace(config.logging, dir=log_dir), telemetry=replace(config.telemetry, enabled=False)))
     logger = McapLogger(config.logging, metadata={"job": "hil.identify.heldout", "rig_leg": rig.digest()})
-    result, _, _ = run_lockstep(config, duration + 4.0, firmware=demo_firmware(RATE_HZ), logger=logger,
+    result, _, _ = run_lockstep(config, duration + 4.0, firmware=demo_firmware(rate_hz), logger=logger,
                                 plant=replace(DEMO_PLANT, leg=rig))  # fmt: skip
     return {"mcap": result.mcap, "state": result.state, "fault": result.fault, "peak_error_pct": result.peak_error_pct}
 
@@ -96,12 +96,13 @@ def score(result: Identification, rig: Leg) -> list[Scored]:
     return out
 
 
-def run(seeds: tuple[int, ...], duration: float, out: Path, progress: bool = True) -> list[dict[str, Any]]:
+def run(seeds: tuple[int, ...], duration: float, out: Path, rate_hz: float = RATE_HZ,
+        progress: bool = True) -> list[dict[str, Any]]:  # fmt: skip
     rows = []
     for seed in seeds:
         rig = draw_rig_leg(seed)
         began = time.perf_counter()
-        log = excite_log(rig, out / f"rig-{seed}", duration)
+        log = excite_log(rig, out / f"rig-{seed}", duration, rate_hz)
         simulated = time.perf_counter() - began
         began = time.perf_counter()
         signals = read_signals([Path(log["mcap"])])
@@ -134,12 +135,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.identify.heldout", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(HELDOUT_SEEDS))
     parser.add_argument("--duration", type=float, default=60.0, help="s of excite path per rig (default 60)")
+    parser.add_argument("--rate", type=float, default=RATE_HZ, help=f"control rate, Hz (default {RATE_HZ:g})")
     parser.add_argument("--out", type=Path, default=Path("logs/identify-heldout"), help="folder of the logs")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if set(args.seeds) & set(TEST_SEEDS):
         parser.error(f"seeds {sorted(set(args.seeds) & set(TEST_SEEDS))} are the tests' rigs; a held-out rig is not")
-    rows = run(tuple(args.seeds), args.duration, args.out)
+    rows = run(tuple(args.seeds), args.duration, args.out, args.rate)
     print(json.dumps(rows) if args.json else markdown(rows))
     identified = [s for row in rows for s in row["scores"] if s["identified"]]
     return 0 if all(s["passed"] for s in identified) else 1
