@@ -1,5 +1,5 @@
 """The valve and chamber parameters from flow continuity (docs/model.md §4.2): the rated area A0, the supply
-pressure p_s, the internal leakage C_ip and the bulk modulus β_e.
+pressure p_s and the internal leakage C_ip.
 
 Per HDU and chamber, integrated over a control interval k → k + 1 (the command u_k held; T its length):
 
@@ -13,8 +13,9 @@ sensor's noise. What separates what:
   varies with the load, while the return edge (B→T, A→T) sees p − p_0 with p_0 known: A0 from the return flow,
   p_s from the supply flow's dependence on the chamber pressure;
 - C_ip is the flow at rest: in the holds the valve supplies only the leak across the piston, proportional to p1 − p2;
-- β_e needs pressure changes fast against the flow, which a log at the control rate barely holds: at 100 Hz it is
-  usually left nominal (the interval says so).
+- β_e (the compressibility term, kept at the leg's value) is not fitted: fitted as well, on the nominal rig at
+  100 Hz it came out 1.94 times nominal with a ±6 % interval, a model error (the pressures inside an interval
+  are not resolved; p̄ is only their ends' mean), not information.
 Only C_q·A0/√ρ enters the law, so A0 stands for the flow coefficient with C_q and ρ nominal. The residuals are
 weighted by the flow of a full-speed piston over the interval, so the two chambers count alike. Intervals where a
 chamber pressure is near zero (cavitation, not modelled) or a piston at a stroke end are left out.
