@@ -51,6 +51,9 @@ TRUTH_PERIOD = 1e-3  # s, default: the rig never integrates longer than this bet
 # with the next counter value; a longer stall loses the oldest, and the counter then says fewer periods than passed
 # (a slip). FirmwareConfig.tx_fifo = 1 sends only the newest after a stall.
 TX_FIFO_SAMPLES = 16
+# The relief limit of a rig whose FirmwareConfig names none: this far above its own leg's supply pressure (11 MPa
+# on the nominal 10 MPa leg), so that a rig with another pump setting is a valid rig and still reports over-pressure
+RELIEF_OVER_SUPPLY = 1.1
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,8 @@ class FirmwareConfig:
     resolution_x: float = 0.0  # m, sensor quantisation step before the frame's own 1.25 µm (0: frame only)
     resolution_p: float = 0.0  # Pa, likewise before the frame's 250 Pa
     latency: float = 0.0  # s from sampling to the frame appearing on the bus
-    relief_pressure: float = 1.1e7  # Pa, above it FaultOverPressure is raised (nothing is relieved)
+    # Pa, above it FaultOverPressure is raised (nothing is relieved); None: RELIEF_OVER_SUPPLY × the rig's p_s
+    relief_pressure: float | None = None
     truth_period: float = TRUTH_PERIOD  # s between ground-truth samples (longer: cheaper, coarser energies)
     tx_fifo: int = TX_FIFO_SAMPLES  # feedback samples waiting to be sent, at most (the oldest go first when full)
     seed: int = 0
@@ -81,6 +85,8 @@ class FirmwareConfig:
             raise ValueError("latency and sensor noise must be >= 0")
         if self.tx_fifo < 1:
             raise ValueError(f"transmit FIFO must hold at least one sample, got {self.tx_fifo!r}")
+        if self.relief_pressure is not None and not self.relief_pressure > 0.0:
+            raise ValueError(f"relief pressure must be > 0 Pa, got {self.relief_pressure!r}")
 
 
 @dataclass
@@ -118,6 +124,8 @@ class Rig:
         self.faults = faults or FaultSchedule()
         self.rng = np.random.default_rng(config.seed)
         self.truth = TruthRecorder(plant_config.leg, detached=plant_config.detached)
+        relief = config.relief_pressure
+        self.relief_pressure = RELIEF_OVER_SUPPLY * plant_config.leg.hdu.p_s if relief is None else relief
         self.truth.record(self.plant.state(), np.zeros(3))
         self.frame_period = 1.0 / config.rate
         self._status_period = CODEC.layout(FirmwareStatus).cycle_time
@@ -337,7 +345,7 @@ class Rig:
                 fault_cmd_timeout=self.fault_cmd_timeout,
                 fault_cmd_invalid=self.fault_cmd_invalid,
                 fault_sensor=self.faults.any_active(t, "pressure_sensor_failure"),
-                fault_over_pressure=bool(max(s.p1.max(), s.p2.max()) > self.config.relief_pressure),
+                fault_over_pressure=bool(max(s.p1.max(), s.p2.max()) > self.relief_pressure),
                 rejected_unknown_id=r.unknown_id % 256,
                 rejected_length=r.wrong_length % 256,
                 rejected_checksum=r.bad_checksum % 256,

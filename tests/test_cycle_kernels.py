@@ -21,10 +21,14 @@ pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tes
 RNG = np.random.default_rng(7)
 
 
-@pytest.mark.parametrize("gains", [ServoGains(), ServoGains(kp=40.0, kv=0.3, ki=500.0, i_max=0.002)])
+@pytest.mark.parametrize("gains", [ServoGains(), ServoGains(kp=40.0, kv=0.3, ki=500.0, i_max=0.002),
+                                   ServoGains(adapt_rate=400.0, adapt_coupling=0.0, offset_rate=0.0, gain_min=0.9,
+                                              gain_max=1.1),
+                                   ServoGains(adapt_rate=0.0)])  # fmt: skip
 def test_servo_kernel_is_the_servo_law(gains: ServoGains) -> None:
     servo = LegServo(gains)
-    integral = np.zeros(3)
+    integral, flow_gain, offset, last = np.zeros(3), np.ones((2, 3)), np.zeros(3), None
+    learnt = 0
     for k in range(3000):
         x = RNG.uniform(-0.005, 0.075, 3)  # beyond both stroke ends now and then
         v = RNG.uniform(-0.15, 0.15, 3)
@@ -35,16 +39,25 @@ def test_servo_kernel_is_the_servo_law(gains: ServoGains) -> None:
             x[k % 3] = np.nan
         if k % 70 == 0:
             p1[(k + 1) % 3] = np.inf
+        if k % 90 == 0:
+            x_hat[(k + 2) % 3] = np.nan
         sp = Setpoint(x, v, np.zeros(3))
         want = servo_law(gains, limit_setpoint(sp, LEG.limits, gains.position_margin), x_hat, v_hat, p1, p2, ok,
-                         integral, 1e-3)  # fmt: skip
-        servo.integral = integral.copy()
+                         integral, 1e-3, flow_gain=flow_gain, offset=offset, last=last)  # fmt: skip
+        servo.integral, servo.flow_gain, servo.offset = integral.copy(), flow_gain.copy(), offset.copy()
+        if last is not None:
+            servo.last = last.copy()
         got = servo.command(sp, x_hat, v_hat, p1, p2, ok, 1e-3)
         np.testing.assert_allclose(got.u, want.u, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(got.v_star, want.v_star, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(got.integral, want.integral, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got.flow_gain, want.flow_gain, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got.offset, want.offset, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got.last, want.last, rtol=1e-12, atol=1e-15)  # NaN where NaN
         assert np.array_equal(got.saturated, want.saturated) and got.finite == want.finite
-        integral = want.integral
+        learnt += int(np.sum(want.flow_gain != flow_gain))
+        integral, flow_gain, offset, last = want.integral, want.flow_gain, want.offset, want.last
+    assert (learnt > 1000) == (gains.adapt_rate > 0.0)  # the adaptation was exercised, not skipped
 
 
 def test_energy_kernel_is_the_model_and_falls_back_beyond_the_table() -> None:

@@ -160,3 +160,59 @@ def test_default_gain_respects_the_hydraulic_and_sampling_limits() -> None:
     kp = ServoGains().kp
     assert kp < hydraulic_gain_limit(149.4) / 1.5  # knee, worst case, gain margin ≥ 1.5
     assert kp / 1000.0 <= 0.25  # well damped at 1 kHz
+
+
+def _track_on_an_integrator(gains: ServoGains, gain: tuple[float, float], offset: float, cycles: int = 600,
+                            dt: float = 0.01) -> tuple[LegServo, float]:  # fmt: skip
+    """The servo on ideal pistons ẋ = θ·g + d (g: the nominal-law velocity of the command, θ per flow direction)
+    following a sine of 20 mm at 0.5 Hz; returns the servo and the peak error over the last third (m)."""
+    servo = LegServo(gains)
+    x = np.full(3, 0.035)
+    p = np.full(3, 4e6)
+    peak = 0.0
+    for k in range(cycles):
+        t = k * dt
+        w = math.pi
+        sp = Setpoint(np.full(3, 0.035 + 0.02 * math.sin(w * t)), np.full(3, 0.02 * w * math.cos(w * t)), ZERO)
+        if k > 2 * cycles // 3:
+            peak = max(peak, float(np.max(np.abs(sp.position - x))))
+        out = servo.command(sp, x, ZERO, p, p, OK, dt)
+        g = out.last[0]
+        assert np.isfinite(g).all()  # never saturated here
+        x = x + dt * (np.where(g >= 0.0, gain[0], gain[1]) * g + offset)
+    return servo, peak
+
+
+def test_adaptation_learns_a_weaker_valve_and_a_leak() -> None:
+    servo, peak = _track_on_an_integrator(ServoGains(), (0.7, 0.8), 0.003)
+    # each direction's own gain, to within what the coupling (a step of one moves the other by half) leaves
+    np.testing.assert_allclose(servo.flow_gain[0], 0.7, rtol=0.05)
+    np.testing.assert_allclose(servo.flow_gain[1], 0.8, rtol=0.05)
+    np.testing.assert_allclose(servo.offset, 0.003, atol=5e-4)
+    _, nominal_law = _track_on_an_integrator(ServoGains(adapt_rate=0.0, offset_rate=0.0), (0.7, 0.8), 0.003)
+    assert peak < 0.2 * nominal_law and peak < 1e-4, (peak, nominal_law)
+    servo.reset()
+    assert np.array_equal(servo.flow_gain, np.ones((2, 3))) and np.array_equal(servo.offset, ZERO)
+    assert np.isnan(servo.last).all()
+
+
+def test_adaptation_is_frozen_without_a_usable_command_and_stays_within_its_bounds() -> None:
+    g = ServoGains()
+    x = np.full(3, 0.03)
+    sp = Setpoint(x, ZERO, ZERO)
+    p = np.full(3, 4e6)
+    theta = np.full((2, 3), 0.9)
+    # the last command was saturated (g NaN): nothing is learnt from it, however far the piston went
+    last = np.stack([np.full(3, np.nan), x - 0.01, ZERO])
+    out = servo_law(g, sp, x, ZERO, p, p, OK, ZERO, 0.01, flow_gain=theta, offset=ZERO, last=last)
+    assert np.array_equal(out.flow_gain, theta) and np.array_equal(out.offset, ZERO)
+    # a wildly wrong outcome, again and again: θ̂ and d̂ end at their bounds, never beyond
+    for sign in (1.0, -1.0):
+        theta, d = np.ones((2, 3)), ZERO
+        for _ in range(200):
+            last = np.stack([np.array([0.05, -0.05, 0.05]), x - sign * 0.01, ZERO])
+            out = servo_law(g, sp, x, ZERO, p, p, OK, ZERO, 0.01, flow_gain=theta, offset=d, last=last)
+            theta, d = out.flow_gain, out.offset
+        assert np.all((theta >= g.gain_min) & (theta <= g.gain_max)) and np.all(np.abs(d) <= g.offset_max)
+        assert np.any(theta == (g.gain_max if sign > 0 else g.gain_min))
+        assert np.all(np.abs(d) == g.offset_max)

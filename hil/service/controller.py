@@ -520,6 +520,12 @@ class Controller:
         k = self.tracked_sample
         return {"path_model_P": table.at(k), "path_t": k * self.period}
 
+    def _adapted(self) -> dict[str, list[float]]:
+        """/command's adapted servo values after this cycle (hil.service.servo; nominal while not commanding)."""
+        servo = self.servo
+        return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
+                "velocity_offset": servo.offset.tolist()}  # fmt: skip
+
     def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,
                  u: tuple[float, float, float], active: bool, energy: dict[str, Any]) -> dict[str, dict[str, Any]]:
         t = now - self._t()
@@ -536,7 +542,7 @@ class Controller:
                        "v_filt": est.velocities.tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
             "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
                           "v_ref": v_ref.tolist(), "foot_desired": desired},
-            "/command": {**base, "u": list(u), "enabled": active},
+            "/command": {**base, "u": list(u), "enabled": active, **self._adapted()},
             "/foot": {**base, "desired": list(desired), "actual": actual.tolist(), "tracking": self.phase == "track",
                       "phase": self.phase},
             "/energy": {**base, **energy, **self._path_energy()},

@@ -25,19 +25,46 @@ Array = NDArray[np.float64]
 
 @numba.njit(cache=True)
 def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Array, p2: Array,
-                 pressures_ok: NDArray[np.bool_], integral: Array, dt: float, gains: Array, hdu: Array,
-                 out: Array) -> bool:  # fmt: skip
-    """Limit the setpoint, run the servo law, invert the valve, update the integrator; ``out`` (4, 3): u,
-    v_star, integral, saturated (0/1). Returns False when some command was not finite (then set to 0).
+                 pressures_ok: NDArray[np.bool_], integral: Array, flow_gain: Array, offset: Array, last: Array,
+                 dt: float, gains: Array, hdu: Array, out: Array) -> bool:  # fmt: skip
+    """Adapt flow gain and offset from the last command's outcome, limit the setpoint, run the servo law, invert
+    the valve with them, update the integrator; ``out`` (10, 3): u, v_star, integral, saturated (0/1), θ̂ extend,
+    θ̂ retract, d̂, then the memory for the next cycle (g, x̂, v*). ``flow_gain`` (2, 3), ``offset`` (3) and
+    ``last`` (3, 3) are last cycle's rows 4-5, 6 and 7-9. Returns False when some command was not finite (then 0).
 
-    gains: kp, kv, ki, ff, dp_floor, i_max, position_margin; hdu: stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max,
+    gains: kp, kv, ki, ff, dp_floor, i_max, position_margin, adapt_rate, adapt_speed, gain_min, gain_max,
+    offset_max, the largest γ·T, adapt_coupling, offset_rate; hdu: stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max,
     p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors).
     """
     kp, kv, ki, ff, dp_floor, i_max, margin = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
+    rate, s2, g_min, g_max, d_max, step_max = gains[7], gains[8] ** 2, gains[9], gains[10], gains[11], gains[12]
+    coupling, offset_rate = gains[13], gains[14]
     stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max = hdu[0], hdu[1], hdu[2], hdu[3], hdu[4], hdu[5], hdu[6], hdu[7]
     lo, hi = margin, stroke - margin
     all_finite = True
     for i in range(3):
+        out[4, i] = flow_gain[0, i]
+        out[5, i] = flow_gain[1, i]
+        d = offset[i]
+        if rate != 0.0:  # servo_law's adaptation from the last command
+            g0 = last[0, i]
+            n = ((x_hat[i] - last[1, i]) / dt - last[2, i]) / (g0 * g0 + s2)
+            if math.isfinite(n):
+                k = min(rate * dt, step_max) * n
+                row = 4 if g0 >= 0.0 else 5
+                for r, share in ((row, 1.0), (9 - row, coupling)):  # this direction's gain, then the other's
+                    theta = out[r, i] + share * k * g0
+                    if theta < g_min:
+                        theta = g_min
+                    if theta > g_max:
+                        theta = g_max
+                    out[r, i] = theta
+                d = d + min(offset_rate * dt, step_max) * n * s2
+            if d < -d_max:
+                d = -d_max
+            if d > d_max:
+                d = d_max
+        out[6, i] = d
         # limit_setpoint: clip (NaN stays NaN), no motion pushing into a clipped end
         x = x_ref[i]
         if x < lo:
@@ -53,27 +80,33 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
             v = 0.0
         e = x - x_hat[i]
         v_star = ff * v + kp * e + kv * (v - v_hat[i]) + integral[i]
-        ext = v_star >= 0.0
+        q = v_star - d
+        ext = q >= 0.0
         if pressures_ok[i]:
             q1, q2 = p1[i], p2[i]
         elif ext:
             q1, q2 = hdu[8], hdu[9]
         else:
             q1, q2 = hdu[10], hdu[11]
-        # valve_command_for_flow
+        g = q / (out[4, i] if ext else out[5, i])
+        # valve_command_for_flow of g
         area = A1 if ext else A2
         drop = p_s - q1 if ext else p_s - q2
         if drop < dp_floor:  # np.maximum: NaN stays NaN
             drop = dp_floor
-        u = area * v_star / (K_q * math.sqrt(drop)) / K_xv
+        u = area * g / (K_q * math.sqrt(drop)) / K_xv
         if u < -u_max:
             u = -u_max
         if u > u_max:
             u = u_max
-        if not math.isfinite(u):
+        finite = math.isfinite(u)
+        if not finite:
             u = 0.0
             all_finite = False
         saturated = abs(u) >= u_max
+        out[7, i] = np.nan if saturated or not finite else g
+        out[8, i] = x_hat[i]
+        out[9, i] = v_star
         z = integral[i]
         if ki != 0.0:
             winding = saturated and np.sign(e) == np.sign(u)
@@ -176,7 +209,8 @@ def warm_up() -> None:
     """Compile (or load from the cache) every kernel for the argument types the cycle passes, before any cycle."""
     v3, ok3, out = np.zeros(3), np.ones(3, dtype=np.bool_), np.zeros((5, 3))
     hdu = np.ones(12)
-    servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), 1e-3, np.ones(7), hdu, np.zeros((4, 3)))
+    servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), np.ones((2, 3)), v3.copy(), np.full((3, 3), np.nan),
+                 1e-3, np.ones(15), hdu, np.zeros((10, 3)))
     grid = np.linspace(-1.0, 1.0, 3)
     energy_kernel(v3, v3, v3, 1e-3, True, grid, np.zeros((3, 3)), np.zeros(3), np.ones(6), np.ones(3),
                   np.zeros((5, 3)), out)  # fmt: skip

@@ -58,6 +58,11 @@ CHANNELS: dict[str, dict[str, Any]] = {
     "/command": _object("eiknn.Command", "valve commands sent on CAN this cycle", {
         "u": _per_hdu("servo-valve command voltage", "V"),
         "enabled": {"type": "boolean", "description": "false: the valves are held at their null command"},
+        "flow_gain_extend": _per_hdu("the servo's adapted flow gain while extending: the rig's valve flow over the "
+                                     "nominal valve law's (1: as modelled; reset to 1 while not commanding)", "1"),
+        "flow_gain_retract": _per_hdu("likewise while retracting", "1"),
+        "velocity_offset": _per_hdu("the servo's adapted velocity offset: piston speed the valve flow does not "
+                                    "explain (leakage, disturbance flow; 0 while not commanding)", "m/s"),
     }, ["u", "enabled"]),
     "/foot": _object("eiknn.Foot", "foot tracking: desired and actual (forward kinematics of the filtered state)", {
         "desired": _xy("desired foot position"),
@@ -144,7 +149,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                "v_filt": [0.012, -0.020, 0.004], "p1": [6.1e6, 4.2e6, 5.0e6], "p2": [3.9e6, 5.5e6, 4.4e6]},
     "/setpoint": {"cycle": 1200, "t": 1.2, "theta": [0.35, -1.1, 0.8], "s_ref": [0.0212, 0.0348, 0.0302],
                   "v_ref": [0.012, -0.020, 0.004], "foot_desired": [0.15, -0.62]},
-    "/command": {"cycle": 1200, "t": 1.2, "u": [0.8, -1.2, 0.1], "enabled": True},
+    "/command": {"cycle": 1200, "t": 1.2, "u": [0.8, -1.2, 0.1], "enabled": True,
+                 "flow_gain_extend": [0.71, 0.74, 0.69], "flow_gain_retract": [0.73, 0.7, 0.72],
+                 "velocity_offset": [0.0012, -0.0004, 0.0009]},
     "/foot": {"cycle": 1200, "t": 1.2, "desired": [0.15, -0.62], "actual": [0.1502, -0.6198], "tracking": True,
               "phase": "track"},
     "/energy": {"cycle": 1200, "t": 1.2, "p_valve": [0.28, 0.31, 0.02], "p_pipe": [0.97, 1.1, 0.05],

@@ -3,7 +3,7 @@
 Per HDU and cycle (arrays of 3, SI):
 
     v* = ff·v_ref + Kp·(x_ref − x̂) + Kv·(v_ref − v̂) + I,      I ← I + Ki·(x_ref − x̂)·dt  (|I| ≤ i_max)
-    u  = valve_command_for_flow(v*, p1, p2)                     (hil/leg/valve.py, the plant's own law inverted)
+    u  = valve_command_for_flow(g, p1, p2),  g = (v* − d̂)/θ̂±   (hil/leg/valve.py, the plant's own law inverted)
 
 The inversion makes the valve deliver q1 = A1·v* through P→A (extension) or −q2 = A2·|v*| through P→B (retraction)
 at the *measured* supply-side drop p_s − p1 or p_s − p2, floored at ``dp_floor``; so area asymmetry and load pressure
@@ -25,13 +25,41 @@ resonance ω_h²/(s² + 2ζ_h ω_h s + ω_h²) times the one-period delay of the
   12.5 rad/s, well below the hydraulic modes (≥ 60 Hz). In closed loop with the simulated rig it cuts the peak foot
   error on the Table-8 example from 1.8 % to 0.28 % of travel (tests/test_closed_loop.py). Kv defaults to 0: v̂
   from the filter lags.
+
+Adaptation (the rig is not the model). A rig's valves, pump setting and seals differ from the nominal leg: a 30 %
+smaller rated area or an 8 MPa supply took the Table-8 peak error to 4-5 % of travel with the nominal law alone. The
+piston is modelled as ẋ = θ±·g + d: the valve delivers θ± times what the nominal law says for the command (θ+
+extending, θ− retracting; the rated area, the supply pressure the inversion believes, the discharge coefficient),
+and d is flow the valve does not explain, over the piston area (internal leakage under load, a disturbance). Per
+HDU, θ̂± and d̂ are estimated from what the last command delivered (indirect adaptive robust control, after Yao):
+with g the nominal-law velocity of the command sent, ε = (x̂_k − x̂_{k−1})/T − v*_{k−1} (the measured mean velocity
+over the period against the one the command was to give), a normalised gradient step
+
+    θ̂± ← Proj[gain_min, gain_max](θ̂± + γ_θ·T·ε·g/(g² + s²)),   the other direction's θ̂ takes c times the step;
+    d̂  ← Proj[±offset_max](d̂ + γ_d·T·ε·s²/(g² + s²))          (s = adapt_speed)
+
+so fast commands teach the gain and slow ones the offset. Each step removes at most γT ≤ ADAPT_STEP_MAX of the
+prediction error (a normalised gradient step is a contraction for γT < 2); it is frozen when the last command
+saturated or was not finite (it did not deliver g), and forgotten with the integrator whenever commands stop
+(inactive, fault): a re-armed leg starts from the nominal valve.
+Why the margins hold. θ̂ enters the loop only as the inverse of the valve it measures, so the loop gain from x_ref
+to x is Kp·θ/θ̂: Kp as argued above once θ̂ = θ, and in between it moves from Kp·θ (the nominal law on this rig,
+which the gain margin must carry anyway) towards Kp, because θ̂ starts at 1 and is estimated from velocity, not from
+the position error: the adaptation is not a loop around e, it adds no integrator to the position loop. The
+bounds keep it so when the data mislead (a stuck reading, a blocked valve): θ/θ̂ ≤ 1/gain_min on a leg whose valve
+is nominal, and the faults that detect those cases (motion mismatch, following error) act on the position error and
+the readings, which the adaptation does not see. The rates: γ_θ = 30 s⁻¹ and γ_d = 40 s⁻¹ converge within a
+fraction of a pass of the path (0.1 s of the ~1 s approach already sets the approach direction's gain) yet stay
+below the period's limit at 100 Hz (γT = 0.3, 0.4; at 40 s⁻¹ for θ a rig at 12 MPa fell into a period-2 oscillation
+at 100 Hz); the coupling c = 0.5 lets one direction's step start the other's, as a rated-area or supply error
+scales both. The mismatch campaign (hil.service.mismatch, RELIABILITY.md) measures it over issue 22's ranges.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +70,10 @@ from hil.service.cycle_kernels import servo_kernel
 from hil.service.tuning import ServoGains
 
 Array = NDArray[np.float64]
+
+ADAPT_STEP_MAX = 0.5
+"""Largest fraction of a flow-gain error that one cycle corrects (γ·T, capped): a gradient step of 2 or more
+would overshoot and grow; at the paper's 5 Hz the configured rate would ask for 8."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +92,9 @@ class ServoOutput:
     integral: Array  # (3,) m/s integrator state after this cycle
     saturated: NDArray[np.bool_]  # (3,) command hit ±u_max
     finite: bool  # False when some input was NaN/inf: those commands were set to 0
+    flow_gain: Array = field(default_factory=lambda: np.ones((2, 3)))  # (2, 3) θ̂ after this cycle: extend, retract
+    offset: Array = field(default_factory=lambda: np.zeros(3))  # (3,) m/s adapted velocity offset d̂
+    last: Array = field(default_factory=lambda: np.full((3, 3), np.nan))  # (3, 3) what the next cycle learns from
 
 
 def nominal_pressures(hdu: Hdu = LEG.hdu) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -101,6 +136,11 @@ def limit_setpoint(sp: Setpoint, limits: Limits = LEG.limits, margin: float = Se
     return Setpoint(x, v, a)
 
 
+def no_command() -> Array:
+    """The servo's memory of a last command when there is none to learn from: (3, 3) NaN (rows g, x̂, v*)."""
+    return np.full((3, 3), np.nan)
+
+
 def servo_law(
     gains: ServoGains,
     sp: Setpoint,
@@ -113,27 +153,57 @@ def servo_law(
     dt: float,
     hdu: Hdu = LEG.hdu,
     oil: Oil = LEG.oil,
+    flow_gain: Array | None = None,
+    offset: Array | None = None,
+    last: Array | None = None,
 ) -> ServoOutput:
     """Valve commands for one cycle (pure). ``sp`` should already be limited (:func:`limit_setpoint`);
-    ``pressures_ok[i]`` False makes HDU i use :func:`nominal_pressures`; ``integral`` is last cycle's state."""
+    ``pressures_ok[i]`` False makes HDU i use :func:`nominal_pressures`. Last cycle's state: ``integral``,
+    ``flow_gain`` (2, 3: θ̂ of extension and of retraction; None: all 1, the nominal valve), ``offset`` (3: d̂;
+    None: 0) and ``last`` (3, 3: the nominal-law velocity g of the command sent, NaN where it teaches nothing; x̂;
+    the velocity v* it was meant to give; None: no command before this one)."""
+    theta = np.ones((2, 3)) if flow_gain is None else np.array(flow_gain, dtype=float)
+    d = np.zeros(3) if offset is None else np.array(offset, dtype=float)
+    cols = np.arange(3)
+    if gains.adapt_rate != 0.0:  # what the valve delivered for the last command (module docstring)
+        g0, x0, meant0 = no_command() if last is None else last
+        eps = (x_hat - x0) / dt - meant0
+        s2 = gains.adapt_speed**2
+        normalised = eps / (g0 * g0 + s2)
+        learn = np.isfinite(normalised)
+        normalised = np.where(learn, normalised, 0.0)
+        rate = min(gains.adapt_rate * dt, ADAPT_STEP_MAX) * normalised
+        row = np.where(g0 >= 0.0, 0, 1)
+        step = rate * np.where(learn, g0, 0.0)
+        for r, share in ((row, 1.0), (1 - row, gains.adapt_coupling)):  # this direction's gain, then the other's
+            moved = np.minimum(np.maximum(theta[r, cols] + share * step, gains.gain_min), gains.gain_max)
+            theta[r, cols] = np.where(learn, moved, theta[r, cols])
+        d = np.minimum(np.maximum(d + min(gains.offset_rate * dt, ADAPT_STEP_MAX) * normalised * s2,
+                                  -gains.offset_max), gains.offset_max)  # fmt: skip
     e = sp.position - x_hat
     v_star = gains.ff * sp.velocity + gains.kp * e + gains.kv * (sp.velocity - v_hat) + integral
     (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(hdu)
-    ext = v_star >= 0.0
+    # the valve must deliver v* − d̂; the nominal law asked for g = (v* − d̂)/θ̂ of that direction
+    q = v_star - d
+    ext = q >= 0.0
     p1 = np.where(pressures_ok, p1, np.where(ext, p1_ext, p1_ret))
     p2 = np.where(pressures_ok, p2, np.where(ext, p2_ext, p2_ret))
-    u = valve_command_for_flow(v_star, p1, p2, hdu, oil, gains.dp_floor)
+    g = q / np.where(ext, theta[0], theta[1])
+    u = valve_command_for_flow(g, p1, p2, hdu, oil, gains.dp_floor)
     finite = np.isfinite(u)
     all_finite = bool(finite.all())
     if not all_finite:
         u = np.where(finite, u, 0.0)
     saturated = np.abs(u) >= hdu.u_max
+    # a saturated or failed command does not deliver g: the next cycle learns nothing from it
+    memory = np.stack([np.where(saturated | ~finite, np.nan, g), x_hat, v_star])
     # conditional integration: freeze while the valve is saturated in the direction the error asks for
     if gains.ki != 0.0:
         winding = saturated & (np.sign(e) == np.sign(u))
         step = np.where(winding | ~np.isfinite(e), 0.0, gains.ki * e * dt)
         integral = np.minimum(np.maximum(integral + step, -gains.i_max), gains.i_max)
-    return ServoOutput(u=u, v_star=v_star, integral=integral, saturated=saturated, finite=all_finite)
+    return ServoOutput(u=u, v_star=v_star, integral=integral, saturated=saturated, finite=all_finite,
+                       flow_gain=theta, offset=d, last=memory)
 
 
 class LegServo:
@@ -145,16 +215,24 @@ class LegServo:
         self.gains = gains
         self.leg = leg
         self.integral = np.zeros(3)
+        self.flow_gain = np.ones((2, 3))
+        self.offset = np.zeros(3)
+        self.last = no_command()
         g, h, lim = gains, leg.hdu, leg.limits
         (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(h)
-        self._gains = np.array([g.kp, g.kv, g.ki, g.ff, g.dp_floor, g.i_max, g.position_margin])
+        self._gains = np.array([g.kp, g.kv, g.ki, g.ff, g.dp_floor, g.i_max, g.position_margin, g.adapt_rate,
+                                g.adapt_speed, g.gain_min, g.gain_max, g.offset_max, ADAPT_STEP_MAX, g.adapt_coupling,
+                                g.offset_rate])  # fmt: skip
         self._hdu = np.array([lim.stroke, lim.v_max, h.A1, h.A2, h.p_s, flow_gain(h, leg.oil), h.K_xv, h.u_max,
                               p1_ext, p2_ext, p1_ret, p2_ret])  # fmt: skip
-        self._out = np.zeros((4, 3))
+        self._out = np.zeros((10, 3))
 
     def reset(self) -> None:
-        """Forget the integrator (call whenever commands stop: inactive, fault)."""
+        """Forget the integrator and the adapted flow gains (call whenever commands stop: inactive, fault)."""
         self.integral = np.zeros(3)
+        self.flow_gain = np.ones((2, 3))
+        self.offset = np.zeros(3)
+        self.last = no_command()
 
     def command(
         self,
@@ -166,13 +244,18 @@ class LegServo:
         pressures_ok: NDArray[np.bool_],
         dt: float,
     ) -> ServoOutput:
-        """Limit the setpoint to the HDU limits, run the law, keep the integrator."""
+        """Limit the setpoint to the HDU limits, run the law, keep the integrator and the adapted flow gains."""
         out = self._out
-        finite = servo_kernel(sp.position, sp.velocity, x_hat, v_hat, p1, p2, pressures_ok, self.integral, float(dt),
-                              self._gains, self._hdu, out)  # fmt: skip
+        finite = servo_kernel(sp.position, sp.velocity, x_hat, v_hat, p1, p2, pressures_ok, self.integral,
+                              self.flow_gain, self.offset, self.last, float(dt), self._gains, self._hdu,
+                              out)  # fmt: skip
         self.integral = out[2].copy()
+        self.flow_gain = out[4:6].copy()
+        self.offset = out[6].copy()
+        self.last = out[7:10].copy()
         return ServoOutput(u=out[0].copy(), v_star=out[1].copy(), integral=self.integral, saturated=out[3] > 0.0,
-                           finite=finite)  # fmt: skip
+                           finite=finite, flow_gain=self.flow_gain, offset=self.offset,
+                           last=self.last)  # fmt: skip
 
 
 def measure(cycles: int = 20000) -> dict[str, float]:
