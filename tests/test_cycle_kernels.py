@@ -23,11 +23,11 @@ RNG = np.random.default_rng(7)
 
 @pytest.mark.parametrize("gains", [ServoGains(), ServoGains(kp=40.0, kv=0.3, ki=500.0, i_max=0.002),
                                    ServoGains(adapt_rate=400.0, adapt_coupling=0.0, offset_rate=0.0, gain_min=0.9,
-                                              gain_max=1.1),
+                                              gain_max=1.1, leak_rate=400.0),
                                    ServoGains(adapt_rate=0.0)])  # fmt: skip
 def test_servo_kernel_is_the_servo_law(gains: ServoGains) -> None:
     servo = LegServo(gains)
-    integral, flow_gain, offset, last = np.zeros(3), np.ones((2, 3)), np.zeros(3), None
+    integral, flow_gain, offset, leakage, last = np.zeros(3), np.ones((2, 3)), np.zeros(3), np.ones(3), None
     learnt = 0
     for k in range(3000):
         x = RNG.uniform(-0.005, 0.075, 3)  # beyond both stroke ends now and then
@@ -43,8 +43,9 @@ def test_servo_kernel_is_the_servo_law(gains: ServoGains) -> None:
             x_hat[(k + 2) % 3] = np.nan
         sp = Setpoint(x, v, np.zeros(3))
         want = servo_law(gains, limit_setpoint(sp, LEG.limits, gains.position_margin), x_hat, v_hat, p1, p2, ok,
-                         integral, 1e-3, flow_gain=flow_gain, offset=offset, last=last)  # fmt: skip
+                         integral, 1e-3, flow_gain=flow_gain, offset=offset, last=last, leakage=leakage)  # fmt: skip
         servo.integral, servo.flow_gain, servo.offset = integral.copy(), flow_gain.copy(), offset.copy()
+        servo.leakage = leakage.copy()
         if last is not None:
             servo.last = last.copy()
         got = servo.command(sp, x_hat, v_hat, p1, p2, ok, 1e-3)
@@ -53,10 +54,12 @@ def test_servo_kernel_is_the_servo_law(gains: ServoGains) -> None:
         np.testing.assert_allclose(got.integral, want.integral, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(got.flow_gain, want.flow_gain, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(got.offset, want.offset, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got.leakage, want.leakage, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(got.last, want.last, rtol=1e-12, atol=1e-15)  # NaN where NaN
         assert np.array_equal(got.saturated, want.saturated) and got.finite == want.finite
         learnt += int(np.sum(want.flow_gain != flow_gain))
-        integral, flow_gain, offset, last = want.integral, want.flow_gain, want.offset, want.last
+        integral, flow_gain, offset, leakage, last = (want.integral, want.flow_gain, want.offset, want.leakage,
+                                                      want.last)  # fmt: skip
     assert (learnt > 1000) == (gains.adapt_rate > 0.0)  # the adaptation was exercised, not skipped
 
 

@@ -42,15 +42,8 @@ def test_the_grid_covers_every_range_alone_and_combined() -> None:
     assert h.p_max / h.p_s == LEG.hdu.p_max / LEG.hdu.p_s
 
 
-# Known short: this corner's gait peaks at 1.0008 % of travel in y (0.48 % in x), the one run of the grid past the
-# bound (RELIABILITY.md). Strict: the day it passes, the mark must go.
-SHORT = {("corner weak+heavy", "gait")}
-RUNS = [pytest.param(c, t, id=f"{c.name}-{t}",
-                     marks=[pytest.mark.xfail(strict=True, reason="1.0008 % of travel")] if (c.name, t) in SHORT
-                     else []) for c in CASES for t in TRAJECTORIES]  # fmt: skip
-
-
-@pytest.mark.parametrize(("case", "trajectory"), RUNS)
+@pytest.mark.parametrize("trajectory", TRAJECTORIES)
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_tracking_survives_a_rig_that_differs(case: Case, trajectory: str) -> None:
     r = run_case(case, trajectory)
     assert r.state == "active" and r.fault is None, (r.state, r.fault)

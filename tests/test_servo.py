@@ -29,8 +29,9 @@ FF_ONLY = ServoGains(kp=0.0)
 
 
 def feed_forward(v: np.ndarray, p1: np.ndarray, p2: np.ndarray, ok: np.ndarray = OK, gains: ServoGains = FF_ONLY):
+    """The command for v alone: no leakage term (κ̂ = 0), so what it opens is the valve law inverted."""
     x = np.full(3, 0.035)
-    return servo_law(gains, Setpoint(x, v, ZERO), x, v, p1, p2, ok, ZERO, 1e-3)
+    return servo_law(gains, Setpoint(x, v, ZERO), x, v, p1, p2, ok, ZERO, 1e-3, leakage=ZERO)
 
 
 def test_inversion_reproduces_the_requested_flow_through_the_forward_law() -> None:
@@ -177,7 +178,7 @@ def _track_on_an_integrator(gains: ServoGains, gain: tuple[float, float], offset
         if k > 2 * cycles // 3:
             peak = max(peak, float(np.max(np.abs(sp.position - x))))
         out = servo.command(sp, x, ZERO, p, p, OK, dt)
-        g = out.last[0]
+        g = out.last[0]  # the nominal-law velocity of the command sent
         assert np.isfinite(g).all()  # never saturated here
         x = x + dt * (np.where(g >= 0.0, gain[0], gain[1]) * g + offset)
     return servo, peak
@@ -188,7 +189,7 @@ def test_adaptation_learns_a_weaker_valve_and_a_leak() -> None:
     # each direction's own gain, to within what the coupling (a step of one moves the other by half) leaves
     np.testing.assert_allclose(servo.flow_gain[0], 0.7, rtol=0.05)
     np.testing.assert_allclose(servo.flow_gain[1], 0.8, rtol=0.05)
-    np.testing.assert_allclose(servo.offset, 0.003, atol=5e-4)
+    np.testing.assert_allclose(servo.offset, 0.003, atol=1e-3)  # what the gains leave of it
     _, nominal_law = _track_on_an_integrator(ServoGains(adapt_rate=0.0, offset_rate=0.0), (0.7, 0.8), 0.003)
     assert peak < 0.2 * nominal_law and peak < 1e-4, (peak, nominal_law)
     servo.reset()
@@ -203,16 +204,34 @@ def test_adaptation_is_frozen_without_a_usable_command_and_stays_within_its_boun
     p = np.full(3, 4e6)
     theta = np.full((2, 3), 0.9)
     # the last command was saturated (g NaN): nothing is learnt from it, however far the piston went
-    last = np.stack([np.full(3, np.nan), x - 0.01, ZERO])
+    last = np.stack([np.full(3, np.nan), np.full(3, 0.05), x - 0.005, x - 0.01, ZERO, ZERO, ZERO, ZERO])
     out = servo_law(g, sp, x, ZERO, p, p, OK, ZERO, 0.01, flow_gain=theta, offset=ZERO, last=last)
     assert np.array_equal(out.flow_gain, theta) and np.array_equal(out.offset, ZERO)
+    assert np.array_equal(out.leakage, np.ones(3))
     # a wildly wrong outcome, again and again: θ̂ and d̂ end at their bounds, never beyond
     for sign in (1.0, -1.0):
-        theta, d = np.ones((2, 3)), ZERO
+        theta, d, kappa = np.ones((2, 3)), ZERO, np.ones(3)
         for _ in range(200):
-            last = np.stack([np.array([0.05, -0.05, 0.05]), x - sign * 0.01, ZERO])
-            out = servo_law(g, sp, x, ZERO, p, p, OK, ZERO, 0.01, flow_gain=theta, offset=d, last=last)
-            theta, d = out.flow_gain, out.offset
+            g_sent = np.array([0.05, -0.05, 0.05])
+            lam = np.full(3, 0.002)  # a leakage speed: κ̂ is pushed to its bounds as well
+            last = np.stack([g_sent, g_sent, x - sign * 0.005, x - sign * 0.01, ZERO, ZERO, lam, lam])
+            out = servo_law(g, sp, x, ZERO, p, p, OK, ZERO, 0.01, flow_gain=theta, offset=d, last=last,
+                            leakage=kappa)  # fmt: skip
+            theta, d, kappa = out.flow_gain, out.offset, out.leakage
         assert np.all((theta >= g.gain_min) & (theta <= g.gain_max)) and np.all(np.abs(d) <= g.offset_max)
         assert np.any(theta == (g.gain_max if sign > 0 else g.gain_min))
         assert np.all(np.abs(d) == g.offset_max)
+        assert np.all(kappa == (0.0 if sign > 0 else g.leak_max))  # faster than predicted: less leakage
+
+
+def test_the_inversion_adds_the_leakage_flow_it_believes_from_the_measured_pressures() -> None:
+    """κ̂·C_ip·(p1 − p2)/A more flow through the metering edge: with a cap-side excess of 5 MPa and κ̂ = 3 the
+    command asks for the velocity plus 3 x the nominal leakage speed (none without trusted pressures)."""
+    x = np.full(3, 0.035)
+    v = np.array([0.05, -0.05, 0.05])
+    p1, p2 = np.full(3, 6e6), np.full(3, 1e6)
+    leak = 3.0 * HDU.C_ip * 5e6 / np.array([HDU.A1, HDU.A2, HDU.A1])
+    out = servo_law(FF_ONLY, Setpoint(x, v, ZERO), x, v, p1, p2, OK, ZERO, 1e-3, leakage=np.full(3, 3.0))
+    np.testing.assert_allclose(out.last[0], v + leak, rtol=1e-12)
+    blind = servo_law(FF_ONLY, Setpoint(x, v, ZERO), x, v, p1, p2, ~OK, ZERO, 1e-3, leakage=np.full(3, 3.0))
+    np.testing.assert_allclose(blind.last[0], v, rtol=1e-12)

@@ -265,7 +265,7 @@ _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None)
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01),
           "adapt_rate": _number(0, None), "adapt_coupling": _number(0, 1), "adapt_speed": _positive(),
           "gain_min": _number(0.05, 1), "gain_max": _number(1, 20), "offset_rate": _number(0, None),
-          "offset_max": _number(0, None)}
+          "offset_max": _number(0, None), "leak_rate": _number(0, None), "leak_max": _number(1, 100)}
 _ESTIMATOR = {"quantum": _positive(), "noise_sigma": _number(0, None), "accel_sigma": _positive(),
               "gate": _positive(), "reinit_after": _number(1, None, integer=True), "max_age_s": _positive(),
               "v_sigma0": _positive(), "timing": _choice("counter", "arrival")}

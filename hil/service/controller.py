@@ -524,7 +524,7 @@ class Controller:
         """/command's adapted servo values after this cycle (hil.service.servo; nominal while not commanding)."""
         servo = self.servo
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
-                "velocity_offset": servo.offset.tolist()}  # fmt: skip
+                "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip
 
     def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,
                  u: tuple[float, float, float], active: bool, energy: dict[str, Any]) -> dict[str, dict[str, Any]]:

@@ -25,20 +25,23 @@ Array = NDArray[np.float64]
 
 @numba.njit(cache=True)
 def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Array, p2: Array,
-                 pressures_ok: NDArray[np.bool_], integral: Array, flow_gain: Array, offset: Array, last: Array,
-                 dt: float, gains: Array, hdu: Array, out: Array) -> bool:  # fmt: skip
-    """Adapt flow gain and offset from the last command's outcome, limit the setpoint, run the servo law, invert
-    the valve with them, update the integrator; ``out`` (10, 3): u, v_star, integral, saturated (0/1), θ̂ extend,
-    θ̂ retract, d̂, then the memory for the next cycle (g, x̂, v*). ``flow_gain`` (2, 3), ``offset`` (3) and
-    ``last`` (3, 3) are last cycle's rows 4-5, 6 and 7-9. Returns False when some command was not finite (then 0).
+                 pressures_ok: NDArray[np.bool_], integral: Array, flow_gain: Array, offset: Array,
+                 leakage: Array, last: Array, dt: float, gains: Array, hdu: Array, out: Array) -> bool:  # fmt: skip
+    """Adapt flow gain, offset and leakage from the last commands' outcome, limit the setpoint, run the servo law,
+    invert the valve with them, update the integrator; ``out`` (16, 3): u, v_star, integral, saturated (0/1),
+    θ̂ extend, θ̂ retract, d̂, κ̂, then the memory for the next cycle (g, x̂, v*, λ of this cycle, each followed by
+    last cycle's). ``flow_gain`` (2, 3), ``offset`` (3), ``leakage`` (3) and ``last`` (8, 3) are last cycle's rows
+    4-5, 6, 7 and 8-15. Returns False when some command was not finite (then 0).
 
     gains: kp, kv, ki, ff, dp_floor, i_max, position_margin, adapt_rate, adapt_speed, gain_min, gain_max,
-    offset_max, the largest γ·T, adapt_coupling, offset_rate; hdu: stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max,
-    p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors).
+    offset_max, the largest γ·T, adapt_coupling, offset_rate, leak_rate, leak_max, λ's time constant; hdu: stroke,
+    v_max, A1, A2, p_s, K_q, K_xv, u_max, p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors), C_ip.
     """
     kp, kv, ki, ff, dp_floor, i_max, margin = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
     rate, s2, g_min, g_max, d_max, step_max = gains[7], gains[8] ** 2, gains[9], gains[10], gains[11], gains[12]
-    coupling, offset_rate = gains[13], gains[14]
+    coupling, offset_rate, leak_rate, leak_max, leak_filter = gains[13], gains[14], gains[15], gains[16], gains[17]
+    C_ip = hdu[12]
+    r2 = (gains[8] / (C_ip * hdu[4] / hdu[2])) ** 2
     stroke, v_max, A1, A2, p_s, K_q, K_xv, u_max = hdu[0], hdu[1], hdu[2], hdu[3], hdu[4], hdu[5], hdu[6], hdu[7]
     lo, hi = margin, stroke - margin
     all_finite = True
@@ -46,9 +49,13 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
         out[4, i] = flow_gain[0, i]
         out[5, i] = flow_gain[1, i]
         d = offset[i]
-        if rate != 0.0:  # servo_law's adaptation from the last command
-            g0 = last[0, i]
-            n = ((x_hat[i] - last[1, i]) / dt - last[2, i]) / (g0 * g0 + s2)
+        kappa = leakage[i]
+        if rate != 0.0:  # servo_law's adaptation from the last commands
+            g1, g2 = last[0, i], last[1, i]
+            g0 = 0.5 * (g1 + g2) if (g1 >= 0.0) == (g2 >= 0.0) else np.nan
+            lam = 0.5 * (last[6, i] + last[7, i])
+            eps = (x_hat[i] - last[3, i]) / (2.0 * dt) - 0.5 * (last[4, i] + last[5, i])
+            n = eps / (g0 * g0 + s2 + r2 * lam * lam)
             if math.isfinite(n):
                 k = min(rate * dt, step_max) * n
                 row = 4 if g0 >= 0.0 else 5
@@ -60,11 +67,17 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
                         theta = g_max
                     out[r, i] = theta
                 d = d + min(offset_rate * dt, step_max) * n * s2
+                kappa = kappa - min(leak_rate * dt, step_max) * n * r2 * lam
             if d < -d_max:
                 d = -d_max
             if d > d_max:
                 d = d_max
+            if kappa < 0.0:
+                kappa = 0.0
+            if kappa > leak_max:
+                kappa = leak_max
         out[6, i] = d
+        out[7, i] = kappa
         # limit_setpoint: clip (NaN stays NaN), no motion pushing into a clipped end
         x = x_ref[i]
         if x < lo:
@@ -82,12 +95,20 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
         v_star = ff * v + kp * e + kv * (v - v_hat[i]) + integral[i]
         q = v_star - d
         ext = q >= 0.0
+        lam_now = 0.0
         if pressures_ok[i]:
             q1, q2 = p1[i], p2[i]
+            lam_now = C_ip * (q1 - q2) / (A1 if ext else A2)
+            if not math.isfinite(lam_now):
+                lam_now = 0.0
         elif ext:
             q1, q2 = hdu[8], hdu[9]
         else:
             q1, q2 = hdu[10], hdu[11]
+        if math.isfinite(last[6, i]):  # servo_law's low-pass
+            lam_now = last[6, i] + min(dt / leak_filter, 1.0) * (lam_now - last[6, i])
+        q = q + kappa * lam_now
+        ext = q >= 0.0
         g = q / (out[4, i] if ext else out[5, i])
         # valve_command_for_flow of g
         area = A1 if ext else A2
@@ -104,9 +125,14 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
             u = 0.0
             all_finite = False
         saturated = abs(u) >= u_max
-        out[7, i] = np.nan if saturated or not finite else g
-        out[8, i] = x_hat[i]
-        out[9, i] = v_star
+        out[8, i] = np.nan if saturated or not finite else g
+        out[9, i] = last[0, i]
+        out[10, i] = x_hat[i]
+        out[11, i] = last[2, i]
+        out[12, i] = v_star
+        out[13, i] = last[4, i]
+        out[14, i] = lam_now
+        out[15, i] = last[6, i]
         z = integral[i]
         if ki != 0.0:
             winding = saturated and np.sign(e) == np.sign(u)
@@ -208,9 +234,9 @@ def foot_kernel(dx: Array, L0: float, drive: Array, links: Array, out: Array) ->
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel for the argument types the cycle passes, before any cycle."""
     v3, ok3, out = np.zeros(3), np.ones(3, dtype=np.bool_), np.zeros((5, 3))
-    hdu = np.ones(12)
-    servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), np.ones((2, 3)), v3.copy(), np.full((3, 3), np.nan),
-                 1e-3, np.ones(15), hdu, np.zeros((10, 3)))
+    hdu = np.ones(13)
+    servo_kernel(v3, v3, v3, v3, v3, v3, ok3, v3.copy(), np.ones((2, 3)), v3.copy(), np.ones(3),
+                 np.full((8, 3), np.nan), 1e-3, np.ones(18), hdu, np.zeros((16, 3)))
     grid = np.linspace(-1.0, 1.0, 3)
     energy_kernel(v3, v3, v3, 1e-3, True, grid, np.zeros((3, 3)), np.zeros(3), np.ones(6), np.ones(3),
                   np.zeros((5, 3)), out)  # fmt: skip

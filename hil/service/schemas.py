@@ -62,7 +62,9 @@ CHANNELS: dict[str, dict[str, Any]] = {
                                      "nominal valve law's (1: as modelled; reset to 1 while not commanding)", "1"),
         "flow_gain_retract": _per_hdu("likewise while retracting", "1"),
         "velocity_offset": _per_hdu("the servo's adapted velocity offset: piston speed the valve flow does not "
-                                    "explain (leakage, disturbance flow; 0 while not commanding)", "m/s"),
+                                    "explain (a disturbance flow; 0 while not commanding)", "m/s"),
+        "leakage_factor": _per_hdu("the servo's adapted internal leakage over the nominal C_ip: the inversion adds "
+                                   "this times C_ip·(p1 − p2) (1: as modelled; reset to 1 while not commanding)", "1"),
     }, ["u", "enabled"]),
     "/foot": _object("eiknn.Foot", "foot tracking: desired and actual (forward kinematics of the filtered state)", {
         "desired": _xy("desired foot position"),
@@ -151,7 +153,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                   "v_ref": [0.012, -0.020, 0.004], "foot_desired": [0.15, -0.62]},
     "/command": {"cycle": 1200, "t": 1.2, "u": [0.8, -1.2, 0.1], "enabled": True,
                  "flow_gain_extend": [0.71, 0.74, 0.69], "flow_gain_retract": [0.73, 0.7, 0.72],
-                 "velocity_offset": [0.0012, -0.0004, 0.0009]},
+                 "velocity_offset": [0.0012, -0.0004, 0.0009], "leakage_factor": [2.1, 1.8, 2.4]},
     "/foot": {"cycle": 1200, "t": 1.2, "desired": [0.15, -0.62], "actual": [0.1502, -0.6198], "tracking": True,
               "phase": "track"},
     "/energy": {"cycle": 1200, "t": 1.2, "p_valve": [0.28, 0.31, 0.02], "p_pipe": [0.97, 1.1, 0.05],

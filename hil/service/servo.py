@@ -3,7 +3,7 @@
 Per HDU and cycle (arrays of 3, SI):
 
     v* = ff·v_ref + Kp·(x_ref − x̂) + Kv·(v_ref − v̂) + I,      I ← I + Ki·(x_ref − x̂)·dt  (|I| ≤ i_max)
-    u  = valve_command_for_flow(g, p1, p2),  g = (v* − d̂)/θ̂±   (hil/leg/valve.py, the plant's own law inverted)
+    u  = valve_command_for_flow(g, p1, p2),  g = (v* − d̂ + κ̂·λ)/θ̂±   (hil/leg/valve.py, the plant's law inverted)
 
 The inversion makes the valve deliver q1 = A1·v* through P→A (extension) or −q2 = A2·|v*| through P→B (retraction)
 at the *measured* supply-side drop p_s − p1 or p_s − p2, floored at ``dp_floor``; so area asymmetry and load pressure
@@ -28,31 +28,44 @@ resonance ω_h²/(s² + 2ζ_h ω_h s + ω_h²) times the one-period delay of the
 
 Adaptation (the rig is not the model). A rig's valves, pump setting and seals differ from the nominal leg: a 30 %
 smaller rated area or an 8 MPa supply took the Table-8 peak error to 4-5 % of travel with the nominal law alone. The
-piston is modelled as ẋ = θ±·g + d: the valve delivers θ± times what the nominal law says for the command (θ+
-extending, θ− retracting; the rated area, the supply pressure the inversion believes, the discharge coefficient),
-and d is flow the valve does not explain, over the piston area (internal leakage under load, a disturbance). Per
-HDU, θ̂± and d̂ are estimated from what the last command delivered (indirect adaptive robust control, after Yao):
-with g the nominal-law velocity of the command sent, ε = (x̂_k − x̂_{k−1})/T − v*_{k−1} (the measured mean velocity
-over the period against the one the command was to give), a normalised gradient step
+piston is modelled as ẋ = θ±·g + d − κ·λ: the valve delivers θ± times what the nominal law says for the command
+(θ+ extending, θ− retracting; the rated area, the supply pressure the inversion believes, the discharge
+coefficient), λ = C_ip·(p1 − p2)/A is the nominal internal leakage across the piston at the measured pressures over
+the area the command meters (0 without trusted pressures) and κ the rig's leakage over it (worn seals: it changes
+with the load, which a constant offset follows only at its rate), and d is what remains, over the piston area (a
+disturbance flow). Per HDU, θ̂±, κ̂ and d̂ are estimated from what the last commands delivered (indirect
+adaptive robust control, after Yao): with g the nominal-law velocity of the commands sent (the mean of the last two,
+when they opened the same edge), λ theirs likewise, ε = (x̂_k − x̂_{k−2})/2T − (v*_{k−1} + v*_{k−2})/2 (the
+measured mean velocity over the last two periods against the one the commands were to give), a normalised gradient
+step
 
-    θ̂± ← Proj[gain_min, gain_max](θ̂± + γ_θ·T·ε·g/(g² + s²)),   the other direction's θ̂ takes c times the step;
-    d̂  ← Proj[±offset_max](d̂ + γ_d·T·ε·s²/(g² + s²))          (s = adapt_speed)
+    θ̂± ← Proj[gain_min, gain_max](θ̂± + γ_θ·T·ε·g/N),   the other direction's θ̂ takes c times the step;
+    d̂  ← Proj[±offset_max](d̂ + γ_d·T·ε·s²/N),   κ̂ ← Proj[0, leak_max](κ̂ − γ_κ·T·ε·r²·λ/N)
 
-so fast commands teach the gain and slow ones the offset. Each step removes at most γT ≤ ADAPT_STEP_MAX of the
-prediction error (a normalised gradient step is a contraction for γT < 2); it is frozen when the last command
-saturated or was not finite (it did not deliver g), and forgotten with the integrator whenever commands stop
-(inactive, fault): a re-armed leg starts from the nominal valve.
+with N = g² + s² + r²λ² (s = adapt_speed, r = s over the leakage speed at p1 − p2 = p_s), so fast commands teach
+the gain, slow ones the offset, and the load's changes tell the leakage from the offset (κ̂ starts at 1: the
+nominal leakage is compensated from the first command). λ is low-passed (LEAK_FILTER_S): flow that followed the
+measured pressures at once undid the damping that leakage lends the hydraulic resonance, and at 1 kHz the loop then
+excited it (the knee's cap side reached 11.6 MPa in the approach, an over-pressure fault). Each step removes at
+most γT ≤ ADAPT_STEP_MAX of the prediction error (a normalised gradient step is a contraction for γT < 2; the
+coupling below makes the gain matrix [[1, c], [c, 1]], positive definite for c < 1, so it stays a gradient step);
+it is frozen when one of the two commands saturated or was not finite (it did not deliver g), and forgotten with
+the integrator whenever commands stop (inactive, fault): a re-armed leg starts from the nominal valve and leakage.
 Why the margins hold. θ̂ enters the loop only as the inverse of the valve it measures, so the loop gain from x_ref
 to x is Kp·θ/θ̂: Kp as argued above once θ̂ = θ, and in between it moves from Kp·θ (the nominal law on this rig,
 which the gain margin must carry anyway) towards Kp, because θ̂ starts at 1 and is estimated from velocity, not from
 the position error: the adaptation is not a loop around e, it adds no integrator to the position loop. The
 bounds keep it so when the data mislead (a stuck reading, a blocked valve): θ/θ̂ ≤ 1/gain_min on a leg whose valve
 is nominal, and the faults that detect those cases (motion mismatch, following error) act on the position error and
-the readings, which the adaptation does not see. The rates: γ_θ = 30 s⁻¹ and γ_d = 40 s⁻¹ converge within a
-fraction of a pass of the path (0.1 s of the ~1 s approach already sets the approach direction's gain) yet stay
-below the period's limit at 100 Hz (γT = 0.3, 0.4; at 40 s⁻¹ for θ a rig at 12 MPa fell into a period-2 oscillation
-at 100 Hz); the coupling c = 0.5 lets one direction's step start the other's, as a rated-area or supply error
-scales both. The mismatch campaign (hil.service.mismatch, RELIABILITY.md) measures it over issue 22's ranges.
+the readings, which the adaptation does not see. Two periods, not one: learnt from a single period, the
+adaptation coupled with the loop's fastest (period-2) mode, and a rig at 12 MPa fell into a period-2 oscillation
+at 100 Hz once γ_θ reached 35 s⁻¹ (the Kalman gate then ended it in stale_feedback); over two periods that ripple
+cancels out of ε, and 60 s⁻¹ (γT capped at 0.5) ran clean. The rates: γ_θ = 40 s⁻¹ and γ_d = 50 s⁻¹ converge
+within a fraction of a pass of the path (the approach to its start already teaches the gain of the direction it
+moves in); at 100 Hz γT = 0.4, 0.5; at 1 kHz 0.04, 0.05, each step then averaging over the hydraulic transient.
+The coupling c = 0.5 lets one direction's step start the other's, as a rated-area or supply error scales both.
+The leakage term (γ_κ = 20 s⁻¹) brought the weak, heavy, leaky corner's gait from 1.03 % to 0.97 % of travel.
+The mismatch campaign (hil.service.mismatch, RELIABILITY.md) measures all of it over issue 22's ranges.
 """
 
 from __future__ import annotations
@@ -70,6 +83,9 @@ from hil.service.cycle_kernels import servo_kernel
 from hil.service.tuning import ServoGains
 
 Array = NDArray[np.float64]
+
+LEAK_FILTER_S = 0.02
+"""s, time constant of the leakage speed λ the inversion compensates (the load changes slower, the resonance faster)."""
 
 ADAPT_STEP_MAX = 0.5
 """Largest fraction of a flow-gain error that one cycle corrects (γ·T, capped): a gradient step of 2 or more
@@ -94,7 +110,8 @@ class ServoOutput:
     finite: bool  # False when some input was NaN/inf: those commands were set to 0
     flow_gain: Array = field(default_factory=lambda: np.ones((2, 3)))  # (2, 3) θ̂ after this cycle: extend, retract
     offset: Array = field(default_factory=lambda: np.zeros(3))  # (3,) m/s adapted velocity offset d̂
-    last: Array = field(default_factory=lambda: np.full((3, 3), np.nan))  # (3, 3) what the next cycle learns from
+    leakage: Array = field(default_factory=lambda: np.ones(3))  # (3,) κ̂: the rig's internal leakage over C_ip
+    last: Array = field(default_factory=lambda: np.full((8, 3), np.nan))  # (8, 3) what the next cycle learns from
 
 
 def nominal_pressures(hdu: Hdu = LEG.hdu) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -137,8 +154,9 @@ def limit_setpoint(sp: Setpoint, limits: Limits = LEG.limits, margin: float = Se
 
 
 def no_command() -> Array:
-    """The servo's memory of a last command when there is none to learn from: (3, 3) NaN (rows g, x̂, v*)."""
-    return np.full((3, 3), np.nan)
+    """The servo's memory of the last two commands when there is none to learn from: (8, 3) NaN (rows g, x̂, v*, λ
+    of the last cycle, each followed by the same of the cycle before)."""
+    return np.full((8, 3), np.nan)
 
 
 def servo_law(
@@ -156,20 +174,28 @@ def servo_law(
     flow_gain: Array | None = None,
     offset: Array | None = None,
     last: Array | None = None,
+    leakage: Array | None = None,
 ) -> ServoOutput:
     """Valve commands for one cycle (pure). ``sp`` should already be limited (:func:`limit_setpoint`);
     ``pressures_ok[i]`` False makes HDU i use :func:`nominal_pressures`. Last cycle's state: ``integral``,
     ``flow_gain`` (2, 3: θ̂ of extension and of retraction; None: all 1, the nominal valve), ``offset`` (3: d̂;
-    None: 0) and ``last`` (3, 3: the nominal-law velocity g of the command sent, NaN where it teaches nothing; x̂;
-    the velocity v* it was meant to give; None: no command before this one)."""
+    None: 0), ``leakage`` (3: κ̂; None: 1, the nominal leakage) and ``last`` (8, 3: of the last cycle and the one
+    before, the nominal-law velocity g of the command sent, NaN where it teaches nothing; x̂; the velocity v* it was
+    meant to give; the leakage speed λ; None: no command before this one)."""
     theta = np.ones((2, 3)) if flow_gain is None else np.array(flow_gain, dtype=float)
     d = np.zeros(3) if offset is None else np.array(offset, dtype=float)
+    kappa = np.ones(3) if leakage is None else np.array(leakage, dtype=float)
     cols = np.arange(3)
-    if gains.adapt_rate != 0.0:  # what the valve delivered for the last command (module docstring)
-        g0, x0, meant0 = no_command() if last is None else last
-        eps = (x_hat - x0) / dt - meant0
+    before = no_command() if last is None else last
+    if gains.adapt_rate != 0.0:  # what the valve delivered for the last commands (module docstring)
+        g1, g2, _, x2, meant1, meant2, lam1, lam2 = before
+        # over the last two periods: a period-2 ripple (the loop's fastest mode) cancels out of what is learnt
+        g0 = np.where((g1 >= 0.0) == (g2 >= 0.0), 0.5 * (g1 + g2), np.nan)
+        lam = 0.5 * (lam1 + lam2)
+        eps = (x_hat - x2) / (2.0 * dt) - 0.5 * (meant1 + meant2)
         s2 = gains.adapt_speed**2
-        normalised = eps / (g0 * g0 + s2)
+        r2 = (gains.adapt_speed / (hdu.C_ip * hdu.p_s / hdu.A1)) ** 2
+        normalised = eps / (g0 * g0 + s2 + r2 * lam * lam)
         learn = np.isfinite(normalised)
         normalised = np.where(learn, normalised, 0.0)
         rate = min(gains.adapt_rate * dt, ADAPT_STEP_MAX) * normalised
@@ -180,14 +206,24 @@ def servo_law(
             theta[r, cols] = np.where(learn, moved, theta[r, cols])
         d = np.minimum(np.maximum(d + min(gains.offset_rate * dt, ADAPT_STEP_MAX) * normalised * s2,
                                   -gains.offset_max), gains.offset_max)  # fmt: skip
+        kappa = np.minimum(np.maximum(kappa - min(gains.leak_rate * dt, ADAPT_STEP_MAX) * normalised * r2
+                                      * np.where(learn, lam, 0.0), 0.0), gains.leak_max)  # fmt: skip
     e = sp.position - x_hat
     v_star = gains.ff * sp.velocity + gains.kp * e + gains.kv * (sp.velocity - v_hat) + integral
     (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(hdu)
-    # the valve must deliver v* − d̂; the nominal law asked for g = (v* − d̂)/θ̂ of that direction
+    # the valve must deliver v* − d̂ plus the leakage κ̂·λ; the nominal law asked for g = that/θ̂ of its direction
     q = v_star - d
     ext = q >= 0.0
+    lam_now = hdu.C_ip * (p1 - p2) / np.where(ext, hdu.A1, hdu.A2)
+    lam_now = np.where(pressures_ok & np.isfinite(lam_now), lam_now, 0.0)  # no leakage term without pressures
+    # low-passed: flow that follows the measured pressures at once would undo the leakage's damping of the
+    # hydraulic resonance (≥ 60 Hz), which a 1 kHz loop then excites
+    lam_now = np.where(np.isfinite(before[6]), before[6] + min(dt / LEAK_FILTER_S, 1.0) * (lam_now - before[6]),
+                       lam_now)  # fmt: skip
     p1 = np.where(pressures_ok, p1, np.where(ext, p1_ext, p1_ret))
     p2 = np.where(pressures_ok, p2, np.where(ext, p2_ext, p2_ret))
+    q = q + kappa * lam_now
+    ext = q >= 0.0
     g = q / np.where(ext, theta[0], theta[1])
     u = valve_command_for_flow(g, p1, p2, hdu, oil, gains.dp_floor)
     finite = np.isfinite(u)
@@ -196,14 +232,15 @@ def servo_law(
         u = np.where(finite, u, 0.0)
     saturated = np.abs(u) >= hdu.u_max
     # a saturated or failed command does not deliver g: the next cycle learns nothing from it
-    memory = np.stack([np.where(saturated | ~finite, np.nan, g), x_hat, v_star])
+    memory = np.stack([np.where(saturated | ~finite, np.nan, g), before[0], x_hat, before[2], v_star, before[4],
+                       lam_now, before[6]])  # fmt: skip
     # conditional integration: freeze while the valve is saturated in the direction the error asks for
     if gains.ki != 0.0:
         winding = saturated & (np.sign(e) == np.sign(u))
         step = np.where(winding | ~np.isfinite(e), 0.0, gains.ki * e * dt)
         integral = np.minimum(np.maximum(integral + step, -gains.i_max), gains.i_max)
     return ServoOutput(u=u, v_star=v_star, integral=integral, saturated=saturated, finite=all_finite,
-                       flow_gain=theta, offset=d, last=memory)
+                       flow_gain=theta, offset=d, last=memory, leakage=kappa)
 
 
 class LegServo:
@@ -217,21 +254,23 @@ class LegServo:
         self.integral = np.zeros(3)
         self.flow_gain = np.ones((2, 3))
         self.offset = np.zeros(3)
+        self.leakage = np.ones(3)
         self.last = no_command()
         g, h, lim = gains, leg.hdu, leg.limits
         (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(h)
         self._gains = np.array([g.kp, g.kv, g.ki, g.ff, g.dp_floor, g.i_max, g.position_margin, g.adapt_rate,
                                 g.adapt_speed, g.gain_min, g.gain_max, g.offset_max, ADAPT_STEP_MAX, g.adapt_coupling,
-                                g.offset_rate])  # fmt: skip
+                                g.offset_rate, g.leak_rate, g.leak_max, LEAK_FILTER_S])  # fmt: skip
         self._hdu = np.array([lim.stroke, lim.v_max, h.A1, h.A2, h.p_s, flow_gain(h, leg.oil), h.K_xv, h.u_max,
-                              p1_ext, p2_ext, p1_ret, p2_ret])  # fmt: skip
-        self._out = np.zeros((10, 3))
+                              p1_ext, p2_ext, p1_ret, p2_ret, h.C_ip])  # fmt: skip
+        self._out = np.zeros((16, 3))
 
     def reset(self) -> None:
-        """Forget the integrator and the adapted flow gains (call whenever commands stop: inactive, fault)."""
+        """Forget the integrator and the adapted values (call whenever commands stop: inactive, fault)."""
         self.integral = np.zeros(3)
         self.flow_gain = np.ones((2, 3))
         self.offset = np.zeros(3)
+        self.leakage = np.ones(3)
         self.last = no_command()
 
     def command(
@@ -247,15 +286,16 @@ class LegServo:
         """Limit the setpoint to the HDU limits, run the law, keep the integrator and the adapted flow gains."""
         out = self._out
         finite = servo_kernel(sp.position, sp.velocity, x_hat, v_hat, p1, p2, pressures_ok, self.integral,
-                              self.flow_gain, self.offset, self.last, float(dt), self._gains, self._hdu,
-                              out)  # fmt: skip
+                              self.flow_gain, self.offset, self.leakage, self.last, float(dt), self._gains,
+                              self._hdu, out)  # fmt: skip
         self.integral = out[2].copy()
         self.flow_gain = out[4:6].copy()
         self.offset = out[6].copy()
-        self.last = out[7:10].copy()
+        self.leakage = out[7].copy()
+        self.last = out[8:16].copy()
         return ServoOutput(u=out[0].copy(), v_star=out[1].copy(), integral=self.integral, saturated=out[3] > 0.0,
                            finite=finite, flow_gain=self.flow_gain, offset=self.offset,
-                           last=self.last)  # fmt: skip
+                           last=self.last, leakage=self.leakage)  # fmt: skip
 
 
 def measure(cycles: int = 20000) -> dict[str, float]:

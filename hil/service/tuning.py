@@ -47,10 +47,12 @@ class ServoGains:
     i_max: float = 0.01  # m/s largest integrator contribution (anti-windup clamp)
     position_margin: float = 0.5e-3  # m kept clear of each stroke end
     # adapted flow gain θ̂ per HDU and flow direction (hil.service.servo gives the argument for the rate and bounds)
-    adapt_rate: float = 30.0  # 1/s, how fast θ̂ follows the measured flow (normalised gradient); 0: no adaptation
+    adapt_rate: float = 40.0  # 1/s, how fast θ̂ follows the measured flow (normalised gradient); 0: no adaptation
     adapt_coupling: float = 0.5  # of each step also taken by the other direction's θ̂ (a common valve or supply error)
     adapt_speed: float = 0.01  # m/s, normalising speed: commands much slower than it teach θ̂ little
     gain_min: float = 0.3  # projection bounds of θ̂ (the rig's valve flow over the nominal law's)
     gain_max: float = 2.0
-    offset_rate: float = 40.0  # 1/s, how fast d̂ follows what the flow gain does not explain
+    offset_rate: float = 50.0  # 1/s, how fast d̂ follows what the flow gain does not explain
+    leak_rate: float = 20.0  # 1/s, how fast κ̂ (the rig's internal leakage over the nominal C_ip) follows
+    leak_max: float = 10.0  # projection bound of κ̂ (0..leak_max)
     offset_max: float = 0.02  # m/s, projection bound of the adapted velocity offset d̂ (leakage, disturbance flow)
