@@ -28,10 +28,10 @@ import numpy as np
 from firmware_sim.faults import FaultFileError, FaultSchedule, load_faults
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.plant import PlantConfig
+from firmware_sim.warmup import warm_up_rig
 from hil.bus import BusOpenError, open_bus
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
-from hil.warmup import warm_up_rig
 
 TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
 HOME = np.full(3, LEG.limits.L0 + 0.035)  # mid-stroke pin lengths: the rig's pose at power-up

@@ -7,25 +7,21 @@ simulated seconds in lockstep (a virtual bus, no clock, no files): the same code
 kernels with the same argument types, whatever a module adds later. With the cache filled (``ops/setup.sh`` runs
 ``python -m hil.warmup``) it takes a fraction of a second; the cache is :mod:`hil.numba_cache`'s.
 
-:class:`CompileWatch` listens to numba's compile events from then on: ``hil run`` and ``hil demo`` report how many
-kernels compiled after the warm-up (zero is the expected figure, and a test holds it).
+:class:`~hil.compile_watch.CompileWatch` listens to numba's compile events from then on: ``hil run`` and ``hil demo``
+report how many kernels compiled after the warm-up (zero is the expected figure, and a test holds it). The simulated
+rig's own warm-up, for the ``firmware-sim`` process, is the rig's: :func:`firmware_sim.warmup.warm_up_rig`.
 """
 
 from __future__ import annotations
 
-import logging
 import sys
-import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
-from numba.core import event
-
 from firmware_sim.plant import MAX_STEP, PlantConfig
+from hil.compile_watch import CompileWatch, WarmUp
 from hil.numba_cache import cache_dir
-
-log = logging.getLogger("hil.warmup")
 
 WARM_RATE_HZ = 25.0  # control rate of the warm-up run: few cycles, the same kernels as at 1 kHz
 WARM_SECONDS = 2.0  # simulated: the approach move and its settle, every stage of the cycle
@@ -33,44 +29,6 @@ WARM_FEEDBACK_HZ = 100.0  # the rig's frame rate in it: each frame is a Python s
 # the rig's plant at the coarsest step it allows (100 µs, still RK4-stable): the warm-up needs the service's code
 # paths, not the rig's fidelity, and the plant at 20 µs was half of it (15 s of a `hil run` start in the VM guest)
 WARM_PLANT = PlantConfig(step=MAX_STEP)
-
-
-class CompileWatch(event.Listener):
-    """Counts the kernels numba compiles while installed (cache loads are not compiles); ``warn``: log each one
-    (a compile in the running loop is a defect; in the warm-up it is the point)."""
-
-    def __init__(self, warn: bool = True) -> None:
-        self._lock = threading.Lock()
-        self.warn = warn
-        self.compiled: list[str] = []
-
-    def on_start(self, ev: event.Event) -> None:
-        dispatcher = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
-        name = getattr(getattr(dispatcher, "py_func", None), "__qualname__", repr(dispatcher))
-        with self._lock:
-            self.compiled.append(name)
-        if self.warn:
-            log.warning("compiling the numba kernel %s while running: the warm-up missed it (a stall of seconds)", name)
-
-    def on_end(self, ev: event.Event) -> None:
-        pass
-
-    def __enter__(self) -> CompileWatch:
-        event.register("numba:compile", self)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        event.unregister("numba:compile", self)
-
-
-@dataclass(frozen=True)
-class WarmUp:
-    seconds: float
-    compiled: tuple[str, ...]  # kernels compiled now (not found in the cache)
-    cache: str
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"seconds": self.seconds, "compiled": len(self.compiled), "cache": self.cache}
 
 
 def warm_up(config: Any = None) -> WarmUp:
@@ -110,24 +68,6 @@ def _warm_load(controller: Any) -> None:
     c = controller
     solver = EiknnSolver(c.solver.net, c.solver.mode, c.leg, period=c.period)
     loaded_source({"csv": WARM_LOAD_CSV, "name": "warm-up"}, c.config, solver, c.leg)
-
-
-def warm_up_rig(plant: Any = None) -> WarmUp:
-    """The simulated rig's kernels alone, for ``firmware-sim`` (a process without the service): its plant
-    integrated for a few frame periods and its frames built."""
-    import numpy as np
-
-    from firmware_sim.firmware import FirmwareConfig, Rig
-    from firmware_sim.plant import DEFAULT_PLANT
-    from hil.leg.drive import joint_angle
-    from hil.leg.params import LEG
-
-    t0 = time.perf_counter()
-    with CompileWatch(warn=False) as watch:
-        rig = Rig(joint_angle(np.full(3, 0.035) + LEG.limits.L0), FirmwareConfig(), plant or DEFAULT_PLANT)
-        rig.step_until(0.005)
-        list(rig.frames_due(0.005))
-    return WarmUp(time.perf_counter() - t0, tuple(watch.compiled), str(cache_dir()))
 
 
 def main() -> int:

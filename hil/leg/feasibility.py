@@ -1,7 +1,8 @@
 """Compiled feasibility of a hip angle at a foot position (IK case 1 + HDU limits), and its nearest feasible value.
 
 These run inside the control loop (exact-closure EIKNN clamps θ1 every cycle it has to), so they are numba kernels
-built from the same formulas as :mod:`hil.leg.kinematics` and :mod:`hil.leg.drive`.
+built from the same formulas as :mod:`hil.leg.kinematics` (its floor, :mod:`hil.leg.closure`) and
+:mod:`hil.leg.drive`.
 """
 
 from __future__ import annotations
@@ -9,8 +10,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from hil.leg.closure import BOX_TOL, STROKE_TOL, ik_hip_kernel, joint_limits
 from hil.leg.drive import drive_constants, drive_kernel
-from hil.leg.kinematics import BOX_TOL, STROKE_TOL, ik_hip_kernel, joint_limits
 from hil.leg.params import LEG, Leg
 
 _ik_hip = numba.njit(cache=True)(ik_hip_kernel)

@@ -9,14 +9,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+# the exact closure and the joint box live a floor below, with the limit tolerances: the compiled feasibility
+# (hil.leg.feasibility) is built from them, and this module's limit checks call it
+from hil.leg.closure import ik_hip_kernel, joint_limits
 from hil.leg.params import LEG, Leg
 
 Array = NDArray[np.float64]
-
-# Tolerances of the limit check: the stroke ends are exact images of the joint limits (docs/model.md §5.2) to ~0.3 µm
-STROKE_TOL = 1e-9  # m
-BOX_TOL = 1e-6  # rad
-
 
 def _wrap(angle: Array) -> Array:
     """Wrap to (−π, π]."""
@@ -91,22 +89,6 @@ def ik_hip(X: ArrayLike, theta1: ArrayLike, branch: int = 1, leg: Leg = LEG) -> 
     return np.stack([th1, th2, th3], axis=-1)
 
 
-def ik_hip_kernel(
-    x: Array, y: Array, theta1: Array, l1: float, l2: float, l3: float, branch: float
-) -> tuple[Array, Array]:
-    """(θ2, θ3) of IK case 1 from plain arrays or floats; NaN where unreachable.
-
-    Only numpy arithmetic, so ``numba.njit`` compiles it for the online EIKNN step (one formula, two speeds).
-    """
-    dx = x - l1 * np.cos(theta1)
-    dy = y - l1 * np.sin(theta1)
-    th3 = branch * np.arccos((dx * dx + dy * dy - l2 * l2 - l3 * l3) / (2.0 * l2 * l3))
-    th2 = np.arctan2(dy, dx) - theta1 - np.arctan2(l3 * np.sin(th3), l2 + l3 * np.cos(th3))
-    # wrap to (−π, π]
-    th2 = np.pi - np.mod(np.pi - th2, 2.0 * np.pi)
-    return th2, th3
-
-
 def ik_knee(X: ArrayLike, theta2: ArrayLike, branch: int = 1, leg: Leg = LEG) -> Array:
     """IK case 2: θ2 given. Both branches are physical; they meet at the O-H-I collinear pose."""
     l1, l2, l3 = leg.geometry.links
@@ -135,11 +117,6 @@ def ik_ankle(X: ArrayLike, theta3: ArrayLike, branch: int = -1, leg: Leg = LEG) 
     th1 = _wrap(psi - np.arctan2(R * np.sin(th2p), l1 + R * np.cos(th2p)))
     th2 = _wrap(th2p - eps)
     return np.stack([th1, th2, th3], axis=-1)
-
-
-def joint_limits(leg: Leg = LEG) -> tuple[Array, Array]:
-    """(θ_min, θ_max) joint boxes, the images of the HDU stroke ends."""
-    return np.asarray(leg.limits.theta_min), np.asarray(leg.limits.theta_max)
 
 
 def within_limits(theta: ArrayLike, margin: float = 0.0, leg: Leg = LEG) -> NDArray[np.bool_]:
