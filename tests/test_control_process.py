@@ -14,6 +14,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from host_speed import scaled, slowdown
+
 from hil.service.mcap_log import read_log
 
 # 20 s of slow motion: still moving when the second load comes
@@ -104,9 +106,12 @@ def test_lab_workflow_wait_arm_load_arm_refusals_disarm_and_the_log(tmp_path: Pa
 
 
 def test_no_service_at_the_endpoint_is_exit_2_within_a_few_seconds() -> None:
+    slow = slowdown()
     start = time.monotonic()
     rc, reply, err = ctl(f"tcp/127.0.0.1:{free_port()}", "status")
     assert rc == 2 and reply is None and "no Zenoh peer" in err
-    assert time.monotonic() - start < 15  # --wait 3 s plus the interpreter's start
+    took = time.monotonic() - start
+    print(f"no service: exit 2 after {took:.1f} s (host slowdown {slow:.2f})")
+    assert took < 3 + scaled(12, slow)  # --wait 3 s (wall clock) plus the interpreter's start (CPU)
     rc, _, err = ctl("nonsense", "arm")
     assert rc == 2 and "endpoint" in err

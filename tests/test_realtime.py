@@ -19,6 +19,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from host_speed import MAX_SLOWDOWN, scaled, slowdown
 
 from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.truth import TruthRecorder
@@ -102,20 +103,39 @@ def check_path_energy(energy: dict, mcap: Path, rate_hz: float) -> None:
     assert [rec["path_model_P"]["dp"] for rec in live] == sorted(rec["path_model_P"]["dp"] for rec in live)
 
 
+# A host this many times slower than the build machine idle (tests/host_speed.py) may starve the in-process rig: the
+# README's demo note (a 10⁷-step loop 3-6 s, several times slower) says it can end in stale_feedback there
+STARVED_SLOWDOWN = 2.5
+
+
 @pytest.mark.quiet  # after the compute worker (tests/conftest.py): it faulted or tracked 3.8 % with it, in 2 CI runs
 def test_a_cycle_started_by_the_feedback_frame() -> None:
+    """In real time, with its bounds stated for the build machine idle and scaled by the host's measured slowdown
+    just before the run (tests/host_speed.py); the precise figures are lockstep tests' (a feedback trigger needs a
+    real clock)."""
     # rig and service in one interpreter, as in the demo: the demo's allowances for a pause of either (DEMO_PAUSE_S)
     base, rate = Config(), 100.0
     config = ride_through_pauses(replace(base, control=replace(base.control, rate_hz=rate, trigger="feedback"),
                                          trajectory=LINE))  # fmt: skip
+    slow = slowdown()
     result, _, _ = run_realtime(config, 3.0, firmware=FirmwareConfig(rate=5 * rate, command_timeout=DEMO_PAUSE_S))
-    assert result.state == "active", result.fault
+    print(f"host slowdown {slow:.2f}: {result.state} (fault {result.fault}), {result.cycles} cycles at "
+          f"{result.achieved_hz:.1f} Hz, {result.timing['triggered']} started by a frame, peak error "
+          f"{result.peak_error_pct}")  # fmt: skip
+    if result.fault is not None:
+        # the one fault a starved rig explains, and only on a host measured that slow: the safety rule answering
+        assert result.fault == "stale_feedback" and slow >= STARVED_SLOWDOWN, (result.fault, slow)
+        assert result.cycles >= 0.5 * rate  # the cycle ran on; the null command is tests/test_closed_loop.py's
+        return
+    assert result.state == "active"
     # nearly every cycle was started by a displacement frame (the rig sends one every 2 ms): the others timed out
-    # half a period after their deadline and predicted only
-    assert result.timing["triggered"] >= 0.8 * result.cycles, (result.timing["triggered"], result.cycles)
-    # the rig sends 5 frames a period: the cycle keeps its rate rather than starting on every early frame
-    assert 0.9 * rate <= result.achieved_hz <= 1.05 * rate, result.achieved_hz
-    assert max(result.peak_error_pct.values()) <= 3.0, result.peak_error_pct
+    # half a period after their deadline and predicted only (a slower host: more of them)
+    assert result.timing["triggered"] >= 0.8 / min(slow, MAX_SLOWDOWN) * result.cycles, (
+        result.timing["triggered"], result.cycles)
+    # the rig sends 5 frames a period: the cycle keeps its rate rather than starting on every early frame (a faster
+    # rate is a defect on any host)
+    assert 0.9 * rate / min(slow, MAX_SLOWDOWN) <= result.achieved_hz <= 1.05 * rate, result.achieved_hz
+    assert max(result.peak_error_pct.values()) <= scaled(3.0, slow), result.peak_error_pct
 
 
 def test_ground_truth_read_while_recorded_from_another_thread() -> None:

@@ -1,7 +1,8 @@
 """Reliability: the service process under SIGTERM and SIGKILL, and with its log folder full.
 
-- SIGTERM to `hil run` → exit 0 within 1 s, the MCAP file finished, its last /command a null command, the Zenoh
-  session closed (an open session keeps a non-daemon thread: the process could not exit at all).
+- SIGTERM to `hil run` → exit 0 within 1 s (times the host's measured slowdown, tests/host_speed.py), the MCAP
+  file finished, its last /command a null command, the Zenoh session closed (an open session keeps a non-daemon
+  thread: the process could not exit at all).
 - In process: a stop requested from another thread while the leg is moving → the last VALVE_CMD on the bus (seen
   by a second virtual bus) is the null command.
 - SIGKILL during logging → the next start recovers the file with every message older than max_loss_s (1 s).
@@ -25,6 +26,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from host_speed import scaled, slowdown
 
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.main import run as run_rig_realtime
@@ -99,6 +101,7 @@ def test_sigterm_gives_a_null_command_a_finished_log_and_exits_within_one_second
     proc, log_dir, lines = start_service(tmp_path)
     try:
         time.sleep(0.3)  # not a synchronisation: lets the cycle produce some records to finish
+        slow = slowdown()  # the exit's work (finish the log, close Zenoh) is CPU time: 1 s on the build machine idle
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=30)
@@ -106,8 +109,8 @@ def test_sigterm_gives_a_null_command_a_finished_log_and_exits_within_one_second
     finally:
         proc.kill()
     assert rc == 0, "".join(lines)
-    print(f"SIGTERM to exit: {exit_s:.3f} s")
-    assert exit_s <= 1.0, f"took {exit_s:.3f} s"
+    print(f"SIGTERM to exit: {exit_s:.3f} s (host slowdown {slow:.2f})")
+    assert exit_s <= scaled(1.0, slow), f"took {exit_s:.3f} s at a host slowdown of {slow:.2f}"
     (path,) = log_dir.glob("*.mcap")
     assert is_finished(path)
     log = read_log(path)

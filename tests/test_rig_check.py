@@ -155,7 +155,7 @@ def test_the_operation_as_the_scenario_does_it_passes(good: rig_check.Evidence) 
     assert [c for c, _ in fig["commands_refused"]] == ["arm"]  # the stale-feedback refusal, tried again
     assert fig["held_at_end_cycles"] >= 10 and fig["held_off_mm"] < 0.01  # 2 s at 10 Hz, at the end exactly
     assert 0.6 < fig["second_path_progress"] < 1.0  # the link went down while the leg was on its way back
-    assert max(fig["second_path_peak_error_pct"]) < rig_check.TRACKING_BOUND_PCT
+    assert fig["second_path_error_pct"] < rig_check.PATH_BOUND_PCT / 2  # on its path, with room
 
 
 def test_a_load_sent_while_the_leg_moves_is_caught(tmp_path: Path) -> None:
@@ -209,4 +209,33 @@ def test_each_other_way_the_operation_goes_wrong_is_a_problem(good: rig_check.Ev
     for t, record in ev.log["/foot"]:
         if t / 1e9 > started + 1.0:
             record["actual"] = [record["actual"][0] + 0.03, record["actual"][1]]  # 30 mm off on the way back
-    assert caught(ev, "on the second path the peak tracking error")
+    assert caught(ev, "on the second path the foot left its path")
+
+
+def _slowed(ev: rig_check.Evidence, lag: int, off_m: float = 0.0) -> rig_check.Evidence:
+    """The good run's evidence as a slower rig would leave it: the foot measured where the setpoint was ``lag``
+    cycles earlier (behind it along the path, as a plant in slow motion lags), plus ``off_m`` across the path."""
+    ev = copy.deepcopy(ev)
+    since = 0  # cycles into the current run of tracking cycles (each starts settled at its path's start)
+    history: list[list[float]] = []
+    for _, record in ev.log["/foot"]:
+        since = since + 1 if record.get("tracking") else 0
+        history = history[-lag:] if since > 1 else []
+        history.append(record["desired"])
+        x, y = history[max(len(history) - 1 - lag, 0)]
+        record["actual"] = [x + off_m * 0.447, y + off_m * 0.894]  # across the line (0.278,-0.758)->(0.178,-0.708)
+    return ev
+
+
+def test_the_tracking_bound_does_not_depend_on_the_rigs_speed(good: rig_check.Evidence) -> None:
+    """A leg behind its setpoint along the path (a rig at half speed and slower: 5 to 20 cycles at 10 Hz, up to 2 s
+    behind) passes; a leg off its path by more than the bound fails at any speed."""
+    for lag in (5, 10, 20):
+        fig, found = rig_check.assess(_slowed(good, lag))
+        assert fig["path_error_pct"] < 0.5 and not any("left its path" in p for p in found), (lag, fig, found)
+        assert max(fig["peak_error_pct"]) > rig_check.PATH_BOUND_PCT  # behind the setpoint: reported, not judged
+    off = 0.012  # 12 mm across the 112 mm line: 10.7 % of it
+    for lag in (0, 10):
+        fig, found = rig_check.assess(_slowed(good, lag, off))
+        assert any("the foot left its path" in p for p in found), (lag, fig)
+        assert any("on the second path the foot left its path" in p for p in found), (lag, found)

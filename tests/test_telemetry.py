@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from host_speed import scaled, slowdown
 
 from hil import cli
 from hil.service import schemas
@@ -132,8 +133,9 @@ def test_unreachable_peer_submit_stays_non_blocking_and_stop_is_prompt() -> None
     accepted_events = sum(pub.submit("/events", dict(schemas.EXAMPLES["/events"])) for _ in range(100))
     assert not pub.submit("/nonsense", {})
     stopped = threading.Event()
+    limit = scaled(1.0, slowdown())  # 1 s on the build machine idle, times the host's slowdown now
     threading.Thread(target=lambda: (pub.stop(), stopped.set()), daemon=True).start()
-    assert stopped.wait(1.0), "stop() did not return within 1 s"
+    assert stopped.wait(limit), f"stop() did not return within {limit:.1f} s"
     stats = pub.stats()
     assert stats.dropped == 100 - accepted_events > 0  # the event queue of 8 overflowed, counted
     assert stats.rejected == 1

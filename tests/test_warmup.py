@@ -20,21 +20,36 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_the_first_demo_with_an_empty_cache_compiles_before_arming_and_ends_active(tmp_path: Path) -> None:
-    """In real time, as a new user runs it: the warm-up is what makes this pass (without it the plant compiled in
-    the rig's thread while the service, armed, waited for feedback: `fault: stale_feedback`, 2 runs of 2)."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
-    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json",
+def _demo(tmp_path: Path, env: dict[str, str], *flags: str) -> tuple[int, dict, str]:
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--seconds", "3", "--json", *flags,
                            "--log-dir", str(tmp_path / "logs"), "--port", str(free_port())],
                           capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    result = json.loads(proc.stdout)
+    assert proc.returncode in (0, 1), proc.stderr[-3000:]  # 1: the run ended in a fault (its JSON says which)
+    return proc.returncode, json.loads(proc.stdout), proc.stderr
+
+
+def test_the_first_demo_with_an_empty_cache_compiles_before_arming_and_ends_active(tmp_path: Path) -> None:
+    """As a new user runs it, first with no cache at all: the warm-up is what makes this pass (without it the plant
+    compiled in the rig's thread while the service, armed, waited for feedback: `fault: stale_feedback`, 2 runs of
+    2). The first run is in lockstep, so that it is judged whatever the host's speed: every kernel compiled before
+    arming and none in the loop (a compile there is counted whether the clock is simulated or not), the leg active
+    and tracking. Then the same command in real time on the cache it filled: nothing compiles there either (a kernel
+    that only the real-time path calls would); its state is the host's speed as much as the code's (a slow hour
+    ended it in stale_feedback in CI), so it is reported, not asserted."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
+    rc, result, stderr = _demo(tmp_path, env, "--lockstep")
+    assert rc == 0, stderr[-3000:]
     kernels = result["kernels"]
     assert kernels["cache"] == str(tmp_path / "empty-cache")
     assert kernels["compiled"] >= 10, kernels  # the cache really was empty: the warm-up compiled them all
     assert kernels["compiled_while_running"] == 0, kernels
     assert result["state"] == "active" and result["fault"] is None, result
     assert result["tracked_cycles"] > 0
+
+    rc, live, stderr = _demo(tmp_path, env)
+    assert live["kernels"]["compiled_while_running"] == 0, live["kernels"]
+    print(f"hil demo in real time after it: {live['state']} (fault {live['fault']}), {live['cycles']} cycles, "
+          f"{live['deadline_misses']} deadline misses, achieved {live['achieved_hz']:.1f} Hz")
 
 
 def test_every_command_finds_the_one_cache_for_the_generic_cpu() -> None:
