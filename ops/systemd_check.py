@@ -106,8 +106,12 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     # trim "none": the acceleration trim's search (hil.eiknn.trim_search) takes seconds per second of path on the
     # host and the emulated CPU is far slower still (the start search alone took 44.5 s for a 12 s line in the rig
     # scenario's guest); the unit, its lifecycle and the watchdog are what this scenario proves
+    # allow_overrun: under TCG the cycle's compute is p50 26-29 ms, p99 79-114 ms at 10 Hz with a few overruns
+    # (docs/rig.md), so the start-up rate check (hil.service.rate_check) says 10 Hz does not hold in the guest, and
+    # would refuse the arm; the scenario proves the unit, not the emulated CPU's speed (the line is in the journal)
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
-                             stuck_sensor_quanta=0, energy_comparison=False, trim="none")  # fmt: skip
+                             stuck_sensor_quanta=0, energy_comparison=False, trim="none",
+                             allow_overrun=True)  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
     config["trajectory"] = {"kind": "table8", "start": [0.278, -0.758], "end": [0.178, -0.708], "duration": 20.0,
                             "loop": True}  # fmt: skip

@@ -25,7 +25,7 @@ def test_shipped_default_is_safe() -> None:
     c = load_config()
     assert c.source == DEFAULT_CONFIG
     assert c.bus.interface == "virtual" and not c.bus.receive_own_messages
-    assert c.control.arm is False
+    assert c.control.arm is False and c.control.allow_overrun is False  # a rate that does not hold never arms
     assert c.telemetry.listen == ("tcp/127.0.0.1:7447",) and c.telemetry.connect == ()
     assert isinstance(c.telemetry, TelemetrySettings) and isinstance(c.logging, LogSettings)
     assert c.servo == ServoGains()  # the file restates the documented defaults, it does not fork them

@@ -21,6 +21,9 @@ def test_lab_pc_configuration_loads_and_stays_on_loopback() -> None:
     config = load_config(ROOT / "ops" / "hil.toml")
     assert config.bus.interface == "socketcan" and config.bus.channel == "can0"
     assert config.control.arm is False  # arming is the operator's explicit act
+    # the rate the lab-PC class holds, as the shipped default; a PC that cannot hold it refuses to arm (never overruns)
+    assert config.control.rate_hz == load_config().control.rate_hz == 200.0
+    assert config.control.allow_overrun is False
     assert all(e.startswith("tcp/127.0.0.1:") for e in config.telemetry.listen)
     assert config.telemetry.connect == ()
 

@@ -100,7 +100,8 @@ def start_service(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, list[str
 def test_sigterm_gives_a_null_command_a_finished_log_and_exits_within_one_second(tmp_path: Path) -> None:
     proc, log_dir, lines = start_service(tmp_path)
     try:
-        time.sleep(0.3)  # not a synchronisation: lets the cycle produce some records to finish
+        # its first second of cycles has run: the start-up rate check's verdict (hil.service.rate_check) is logged
+        wait_for(lambda: any("control.rate_hz = " in line for line in lines), 60, "the rate check's verdict")
         slow = slowdown()  # the exit's work (finish the log, close Zenoh) is CPU time: 1 s on the build machine idle
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)

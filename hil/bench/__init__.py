@@ -2,7 +2,8 @@
 
 Measures first how often the machine itself takes a CPU away (:mod:`hil.bench.platform`: the floor under every miss
 figure), then the control loop across processes (firmware-sim and ``hil run`` on udp_multicast in a private network
-namespace) at 100, 500, 1000 and 2000 Hz and the highest rate holding < 0.1 % deadline misses, and at 100 and
+namespace) at 100, 200, 500, 1000 and 2000 Hz, each beside the bare deadline grid (no work, the same pacing and thread
+placement, in the same run), and the highest rate whose deadline misses exceed the bare loop's by < 0.1 %; at 100 and
 500 Hz with each cycle started by the feedback frame (``control.trigger = "feedback"``); then each part in
 isolation through its own ``measure()`` (codec, estimator, inference, servo, MCAP, Zenoh, plant, DP). ``--quick``
 (< 2 min): one short run per rate and small sizes; the full run (< 15 min): three longer runs per rate, a bisection
@@ -24,8 +25,9 @@ from hil.bench.loop import NamespaceError, max_rate, measure_rates
 from hil.bench.platform import measure as measure_platform
 from hil.bench.report import AIM, kept_sections, machine, markdown, verdict
 from hil.cli import UsageError
+from hil.service.pacing import MISS_MARGIN_PCT
 
-RATES = (100.0, 500.0, 1000.0, 2000.0)
+RATES = (100.0, 200.0, 500.0, 1000.0, 2000.0)  # 200 Hz: the shipped rate (hil/config/default.toml)
 FEEDBACK_RATES = (100.0, 500.0)  # also measured with control.trigger = "feedback", beside the clock
 QUICK = {"seconds": 3.0, "repeats": 1, "refinements": 0, "platform_s": 1.0}
 FULL = {"seconds": 20.0, "repeats": 3, "refinements": 3, "platform_s": 10.0}
@@ -59,6 +61,10 @@ def closing_note(result: dict[str, Any]) -> str:
              f"in this run: (1) the cycle's own compute, p50 / p99 {entry['compute_us']['p50']:.0f} / "
              f"{entry['compute_us']['p99']:.0f} µs against the 300 µs budget; per stage (p50): {where}; the rest is "
              "the drain, the send and the /timing record, each a Python call per frame"]  # fmt: skip
+    if entry.get("bare"):
+        parts[0] += (f"; the cycle missed {entry['deadline_miss_pct']:g} % of its deadlines where the bare deadline "
+                     "grid beside it, on the same CPU and priority with no work, missed "
+                     f"{entry['bare']['miss_pct']:g} %")  # fmt: skip
     cycle_cpu = max(result.get("platform", []), key=lambda p: p["cpu"], default=None)
     if cycle_cpu is not None and cycle_cpu["gaps_over_1ms"]:
         parts.append(f"(2) the machine itself: a thread spinning alone on the cycle's CPU {cycle_cpu['cpu']} lost it "
@@ -84,7 +90,8 @@ def run(quick: bool, rates: tuple[float, ...], seconds: float | None, loop: bool
     result: dict[str, Any] = {"quick": quick, "machine": machine(), "loop_seconds": seconds,
                               "loop_repeats": plan["repeats"], "loop": [], "loop_status": {}, "can": can_budget()}
     result["max_rate_hz"] = None
-    result["max_rate"] = {"max_rate_hz": None, "first_failing_hz": None, "miss_limit_pct": 0.1, "refined": []}
+    result["max_rate"] = {"max_rate_hz": None, "first_failing_hz": None, "miss_margin_pct": MISS_MARGIN_PCT,
+                          "refined": []}
     print(f"hil bench: the machine's own interruptions, {plan['platform_s']:g} s per CPU ...", file=progress,
           flush=True)
     result["platform"] = measure_platform(plan["platform_s"])

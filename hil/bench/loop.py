@@ -5,8 +5,12 @@ multicast group, so nothing leaves the machine (udp_multicast would otherwise se
 to create a namespace the loop is not measured at all (:class:`NamespaceError`); there is no fallback to the host
 network.
 
-Per rate: the rig at the same frame rate as the control cycle (one displacement frame per cycle), the service armed
-for ``seconds``, and the figures from the service's own ``--summary-json`` (:class:`hil.service.runner.TimingStats`).
+Per rate: the rig at the same frame rate as the control cycle (one displacement frame per cycle); beside it, first,
+the bare deadline grid (``python -m hil.service.pacing``: no work, the service's pacing, on the cycle thread's CPU
+under the same SCHED_FIFO priority) for as long, then the service armed for ``seconds``, with the figures from its own
+``--summary-json`` (:class:`hil.service.runner.TimingStats`). A rate holds when the service's misses exceed the bare
+loop's of the same run by less than :data:`hil.service.pacing.MISS_MARGIN_PCT`: what the bare loop misses is the
+machine's, whatever the cycle costs.
 """
 
 from __future__ import annotations
@@ -24,14 +28,18 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from hil.service.pacing import MISS_MARGIN_PCT, excess_misses_hold
+
 GROUP = "239.74.0.1"  # IPv4 multicast group inside the namespace (IPv6 over lo does not deliver here)
-MISS_LIMIT_PCT = 0.1  # the highest rate that "holds" has fewer deadline misses than this
 REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the service's cycle thread in the bench
 # The simulated rig stands in for the leg's own controller board: under SCHED_FIFO on the first CPU (the service's
 # cycle thread takes the last), so the figures are the service's and not a starved rig's. Without it, at load 4-7
 # under `nice -n 10`, the rig delivered 4-12 of its frames in a minute at every rate and every run faulted
 # (stale_feedback).
 RIG_PRIORITY = 40
+# the bare loop beside each run: as long as the run, up to 10 s (10,000 cycles at 1 kHz, 2,000 at 200 Hz: the 0.1 %
+# margin is 10 and 2 misses there; longer only lengthens the full bench, three runs per rate)
+BARE_MAX_S = 10.0
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
 # Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
@@ -69,17 +77,35 @@ def private_network(name: str | None = None) -> Iterator[str]:
         subprocess.run(["ip", "netns", "del", name], capture_output=True)
 
 
+def cycle_cpu() -> int:
+    """The CPU of the service's cycle thread and of the bare loop: the last (the rig takes the first)."""
+    return max(os.sched_getaffinity(0))
+
+
 def cycle_thread_settings() -> str:
     """The [control] lines that put the service's cycle thread on the last CPU under SCHED_FIFO (the rig takes the
     first, :func:`claim_rig`)."""
-    return f"cpu_affinity = [{max(os.sched_getaffinity(0))}]\nrealtime_priority = {REALTIME_PRIORITY}\n"
+    return f"cpu_affinity = [{cycle_cpu()}]\nrealtime_priority = {REALTIME_PRIORITY}\n"
+
+
+def bare_loop(rate_hz: float, seconds: float) -> dict[str, Any]:
+    """The bare deadline grid in its own process, placed as the service's cycle thread: its figures
+    (:class:`hil.service.pacing.PacingFigures` and what it got from the OS)."""
+    argv = [sys.executable, "-m", "hil.service.pacing", "--rate", f"{rate_hz:g}", "--seconds", f"{seconds:g}",
+            "--cpu", str(cycle_cpu()), "--priority", str(REALTIME_PRIORITY)]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=seconds + 60)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the bare loop at {rate_hz:g} Hz exited {proc.returncode}: {proc.stderr[-600:]}")
+    return json.loads(proc.stdout)
 
 
 def service_config(rate_hz: float, log_dir: Path, zenoh_port: int, trigger: str = "clock") -> str:
     """TOML for ``hil run``: the shipped defaults but on udp_multicast at ``rate_hz``, logging and telemetry on, and
     the cycle thread on the last CPU under SCHED_FIFO (refused and reported where the machine does not allow it)."""
     return (f'[bus]\ninterface = "udp_multicast"\nchannel = "{GROUP}"\n\n'
-            f'[control]\nrate_hz = {rate_hz:g}\narm = true\ntrigger = "{trigger}"\n{cycle_thread_settings()}\n'
+            # allow_overrun: the bench measures the rates that do not hold too (hil run would refuse to arm there)
+            f'[control]\nrate_hz = {rate_hz:g}\narm = true\nallow_overrun = true\ntrigger = "{trigger}"\n'
+            f"{cycle_thread_settings()}\n"
             # the same allowance as the shipped 5 ms at 1 kHz: 5 periods of feedback before stale, at any rate
             f"[estimator]\nmax_age_s = {max(0.005, 5.0 / rate_hz):g}\n\n"
             f'[logging]\ndir = "{log_dir}"\nenabled = true\n\n'
@@ -153,6 +179,7 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger:
     try:
         rig_claim = claim_rig(rig.pid)  # `ip netns exec` execs the rig: the same process
         _wait_for(rig, rig_log, b"running on", STARTUP_TIMEOUT_S)
+        bare = bare_loop(rate_hz, min(seconds, BARE_MAX_S))  # with the rig running beside it, as the service will
         argv = [py, "-m", "hil.cli", "run", "--config", str(config), "--arm", "--seconds", f"{seconds:g}",
                 "--summary-json", str(summary_path), "--log-level", "WARNING"]
         cpu0, wall0 = cpu_seconds(rig.pid), time.monotonic()
@@ -172,8 +199,9 @@ def run_rate(netns: str, rate_hz: float, seconds: float, workdir: Path, trigger:
     if svc.returncode != 0 or not summary_path.exists():
         raise RuntimeError(f"hil run at {rate_hz:g} Hz exited {svc.returncode}: {tail}")
     summary = json.loads(summary_path.read_text())
-    return {**loop_entry(rate_hz, seconds, summary), "trigger": trigger, "rig_realtime": rig_claim,
-            "summary": summary}
+    entry = loop_entry(rate_hz, seconds, summary)
+    return {**entry, "bare": bare, "excess_miss_pct": round(entry["deadline_miss_pct"] - bare["miss_pct"], 3),
+            "trigger": trigger, "rig_realtime": rig_claim, "summary": summary}
 
 
 def _wait_for(proc: subprocess.Popen[bytes], log: Any, marker: bytes, timeout: float) -> None:
@@ -216,6 +244,7 @@ def loop_entry(rate_hz: float, seconds: float, summary: dict[str, Any]) -> dict[
         "state": summary.get("state_before_stop"),
         "fault": summary.get("fault"),
         "realtime": summary.get("realtime"),  # what the cycle thread got: CPUs, policy, refusals
+        "rate_check": summary.get("rate_check"),  # hil run's own start-up verdict on the rate (hil.service.rate_check)
     }
 
 
@@ -250,12 +279,18 @@ def measure_rates(rates: tuple[float, ...], seconds: float, repeats: int = 1,
         return out
 
 
+def bare_miss_pct(entry: dict[str, Any]) -> float:
+    """The bare loop's misses beside the run (0 where it was not run: then the service's own are judged)."""
+    return float((entry.get("bare") or {}).get("miss_pct", 0.0))
+
+
 def holds(entry: dict[str, Any]) -> bool:
-    """The run kept up: misses below the limit, nearly every cycle ran, and no fault."""
+    """The run kept up: its misses exceed the bare loop's by less than the margin, nearly every cycle ran, and no
+    fault."""
     if "error" in entry:
         return False
-    return (entry["deadline_miss_pct"] < MISS_LIMIT_PCT and entry["achieved_hz"] >= 0.99 * entry["rate_hz"]
-            and entry["fault"] is None)  # fmt: skip
+    return (excess_misses_hold(entry["deadline_miss_pct"], bare_miss_pct(entry))
+            and entry["achieved_hz"] >= 0.99 * entry["rate_hz"] and entry["fault"] is None)  # fmt: skip
 
 
 def max_rate(measured: list[dict[str, Any]], seconds: float, refinements: int) -> dict[str, Any]:
@@ -277,5 +312,6 @@ def max_rate(measured: list[dict[str, Any]], seconds: float, refinements: int) -
                     entry = {"rate_hz": mid, "error": str(exc)[-600:], "achieved_hz": None, "deadline_miss_pct": None}
                 tried.append(entry)
                 lo, hi = (mid, hi) if holds(entry) else (lo, mid)
-    return {"max_rate_hz": lo, "first_failing_hz": hi, "miss_limit_pct": MISS_LIMIT_PCT,
-            "refined": [{k: e[k] for k in ("rate_hz", "achieved_hz", "deadline_miss_pct")} for e in tried]}  # fmt: skip
+    return {"max_rate_hz": lo, "first_failing_hz": hi, "miss_margin_pct": MISS_MARGIN_PCT,
+            "refined": [{**{k: e[k] for k in ("rate_hz", "achieved_hz", "deadline_miss_pct")},
+                         "bare_miss_pct": (e.get("bare") or {}).get("miss_pct")} for e in tried]}  # fmt: skip

@@ -11,8 +11,11 @@ from typing import Any
 import numpy as np
 
 from hil.bench.anchors import PAPER_RATE_HZ, ROS2_CONTROL_DEFAULT_HZ
+from hil.bench.loop import bare_miss_pct
+from hil.service.pacing import excess_misses_hold
 
-# issue 12: 1 kHz with < 0.1 % misses, compute p99 ≤ 300 µs, frame in → command out p99 ≤ 1 ms (aim 300 µs)
+# issue 12: 1 kHz with < 0.1 % misses, compute p99 ≤ 300 µs, frame in → command out p99 ≤ 1 ms (aim 300 µs); the
+# misses, since issue 23, beyond the bare loop's in the same run (what the machine alone misses)
 AIM = {"rate_hz": 1000.0, "miss_pct": 0.1, "latency_p99_us": 1000.0, "compute_p99_us": 300.0}
 
 
@@ -50,7 +53,7 @@ def verdict(result: dict[str, Any]) -> dict[str, Any]:
     entry = next((e for e in result.get("loop", []) if e["rate_hz"] == AIM["rate_hz"] and "error" not in e), None)
     if entry is None:
         return {"measured": False}
-    checks = {"deadline_miss_pct": entry["deadline_miss_pct"] < AIM["miss_pct"],
+    checks = {"deadline_miss_pct": excess_misses_hold(entry["deadline_miss_pct"], bare_miss_pct(entry)),
               "latency_p99_us": entry["latency_us"]["p99"] <= AIM["latency_p99_us"],
               "compute_p99_us": entry["compute_us"]["p99"] <= AIM["compute_p99_us"]}  # fmt: skip
     return {"measured": True, "reached": all(checks.values()), "checks": checks}
@@ -143,15 +146,19 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
                   f"{result['loop_seconds']:g} s armed per run, median of {result['loop_repeats']} run(s) per rate. "
                   "Latency: kernel receive time of the newest feedback frame → the command sent. Compute: drain, "
                   "cycle, send and publish of one cycle.", "",
-                  "| rate Hz | achieved Hz | misses % (runs) | latency p50 / p99 / max µs | compute p50 / p99 µs | "
-                  "state |", "|---|---|---|---|---|---|"]  # fmt: skip
+                  "Bare loop: the same deadline grid with no work in it, on the cycle thread's CPU and priority, "
+                  "beside the rig, just before the service in each run (`python -m hil.service.pacing`): its misses "
+                  "are the machine's.", "",
+                  "| rate Hz | achieved Hz | misses % (runs) | bare loop misses % | latency p50 / p99 / max µs | "
+                  "compute p50 / p99 µs | state |", "|---|---|---|---|---|---|---|"]  # fmt: skip
         for e in result["loop"]:
             if "error" in e:
-                lines.append(f"| {e['rate_hz']:g} | failed: {e['error'][-200:]!r} | | | | |")
+                lines.append(f"| {e['rate_hz']:g} | failed: {e['error'][-200:]!r} | | | | | |")
                 continue
             lat, cpu = e["latency_us"], e["compute_us"]
             lines.append(f"| {e['rate_hz']:g} | {_f(e['achieved_hz'])} | {_f(e['deadline_miss_pct'], 3)} "
                          f"({', '.join(_f(x, 2) for x in e['deadline_miss_pct_runs'])}) | "
+                         f"{_f(_get(e, 'bare', 'miss_pct'), 3)} | "
                          f"{_f(lat['p50'])} / {_f(lat['p99'])} / {_f(lat['max'])} | {_f(cpu['p50'])} / "
                          f"{_f(cpu['p99'])} | {e['state']}{' (' + e['fault'] + ')' if e['fault'] else ''} |")
         claims = [e["realtime"] for e in result["loop"] if e.get("realtime")]
@@ -171,8 +178,8 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
                       + (f" (refused: {refused})" if refused else "")
                       + (f"; its share of that CPU while the service ran: {share}" if share else "") + "."]
         mr = result["max_rate"]
-        lines += ["", f"Highest rate holding < {mr['miss_limit_pct']:g} % deadline misses (and ≥ 99 % of the cycles, "
-                  f"no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
+        lines += ["", f"Highest rate whose deadline misses exceed the bare loop's by < {mr['miss_margin_pct']:g} % "
+                  f"(and ≥ 99 % of the cycles, no fault): **{_f(mr['max_rate_hz'], 0)} Hz**"
                   + (f" (first failing: {_f(mr['first_failing_hz'], 0)} Hz)" if mr["first_failing_hz"] else "")
                   + (f"; bisection runs: {mr['refined']}" if mr["refined"] else ""), ""]  # fmt: skip
         lines += _feedback_section(result)
@@ -192,7 +199,8 @@ def markdown(result: dict[str, Any], command: str, closing_note: str) -> str:
     loop_1k = next((e for e in result.get("loop", []) if e["rate_hz"] == 1000.0 and "error" not in e), None)
     lines += ["## Figures beside the anchors", "", "| figure | measured | anchor |", "|---|---|---|"]
     lines += [
-        f"| control rate | {_f(_get(result, 'max_rate', 'max_rate_hz'), 0)} Hz highest holding < 0.1 % misses | "
+        f"| control rate | {_f(_get(result, 'max_rate', 'max_rate_hz'), 0)} Hz highest whose misses exceed the bare "
+        "loop's by < 0.1 % | "
         f"paper: {PAPER_RATE_HZ:g} Hz; ros2_control default: {ROS2_CONTROL_DEFAULT_HZ:g} Hz; aim: 1,000 Hz |",
         f"| CAN bus | {can['frames_per_cycle']} frames per cycle ({', '.join(can['per_cycle_frames'])}) + "
         f"{can['fixed_frames_per_s']:g} frames/s heartbeat and status: {can['load_at_1khz_pct']:g} % of the bus at "

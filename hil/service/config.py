@@ -83,6 +83,9 @@ class ControlSettings:
     # refused without the privilege, and then reported (hil.service.realtime)
     cpu_affinity: tuple[int, ...] = ()
     realtime_priority: int = 0
+    # hil run measures its own cycle for its first second and refuses to arm where the rate does not hold on the
+    # machine (hil.service.rate_check); true: say so and arm all the same (a slow test host, an emulated CPU)
+    allow_overrun: bool = False
 
     @property
     def period(self) -> float:
@@ -259,7 +262,7 @@ _CONTROL = {"rate_hz": _number(5, 5000), "arm": _bool, "stale_periods": _number(
             "stream_timeout": _positive(), "stream_speed": _number(0.01, 1.0),
             "energy_comparison": _bool, "planner": _choice("network", "dp"),
             "start": _choice("searched", "network"), "trim": _choice("searched", "none"),
-            "cpu_affinity": _cpus, "realtime_priority": _number(0, 99, integer=True)}
+            "cpu_affinity": _cpus, "realtime_priority": _number(0, 99, integer=True), "allow_overrun": _bool}
 _BURST = {"count": _number(1, None, integer=True), "window_s": _positive()}
 _SERVO = {"kp": _number(0, None), "kv": _number(0, None), "ki": _number(0, None), "ff": _number(0, 2),
           "dp_floor": _positive(), "i_max": _number(0, None), "position_margin": _number(0, 0.01)}

@@ -185,6 +185,15 @@ def describe(reply: dict[str, Any]) -> str:
     if plan.get("trim"):
         line += f", trim on {plan['trim']['trim_nonzero']} of {plan['trim']['trim_segments']} segments " \
                 f"({100 * plan['trim']['trim_saving']:.1f} % less model-P energy)"
+    rate = s.get("rate") if reply.get("command") == "status" else None  # hil run's start-up check of its cycle
+    if rate and rate.get("holds") is False:
+        would = f"{rate['would_hold_hz']:g} Hz would" if rate.get("would_hold_hz") else "no rate down to 5 Hz would"
+        line += (f"; {rate['rate_hz']:g} Hz does not hold here (compute p99 {rate['compute_p99_us']:.0f} µs, misses "
+                 f"{rate['miss_pct']:.2f} % against {rate['bare_miss_pct']:.2f} % bare; {would})")  # fmt: skip
+    elif rate and rate.get("holds"):
+        line += f"; {rate['rate_hz']:g} Hz holds (compute p99 {rate['compute_p99_us']:.0f} µs)"
+    elif rate and rate.get("measuring"):
+        line += f"; measuring whether {rate['rate_hz']:g} Hz holds here (its first second)"
     return line
 
 

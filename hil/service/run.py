@@ -79,6 +79,7 @@ def main(args: argparse.Namespace) -> int:
     from hil.eiknn import ModelFileError
     from hil.service.closed_loop import build_controller
     from hil.service.mcap_log import LogSetupError, McapLogger
+    from hil.service.rate_check import RateCheck
     from hil.service.runner import Service
     from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
     from hil.trajectory import TrajectoryError
@@ -97,11 +98,14 @@ def main(args: argparse.Namespace) -> int:
     bus = bus_open()
     logger = McapLogger(config.logging, metadata={"config": str(config.source), "rate_hz": config.control.rate_hz})
     telemetry = TelemetryPublisher(config.telemetry) if config.telemetry.enabled else None
-    service = Service(controller, bus, logger, telemetry)
-    if config.control.arm:
-        controller.arm()
+    # the first second of cycles (inactive, valves at null) measures whether the rate holds here; an arm asked for
+    # now waits for it, and a rate that does not hold refuses it unless control.allow_overrun (hil.service.rate_check)
+    rate_check = RateCheck(config.control.rate_hz, config.control.allow_overrun, arm_requested=config.control.arm)
+    service = Service(controller, bus, logger, telemetry, rate_check=rate_check)
     log.info("running on %s:%s at %g Hz, mode %s, %s", config.bus.interface, config.bus.channel,
-             config.control.rate_hz, config.control.mode, "armed" if config.control.arm else "not armed")  # fmt: skip
+             config.control.rate_hz, config.control.mode,
+             ("armed" if config.control.allow_overrun else "armed once the rate holds") if config.control.arm
+             else "not armed")  # fmt: skip
     gc.freeze()  # start-up objects are never collected: keeps collections in the loop short
     # the logger and publisher threads hand the interpreter back to the cycle within 0.5 ms, not the default 5 ms
     sys.setswitchinterval(0.0005)
@@ -121,7 +125,8 @@ def main(args: argparse.Namespace) -> int:
                "timing": service.timing.summary(), "energy_model_P_J": controller.accounting.totals.model_p,
                "kernels": {**warm.as_dict(), "compiled_while_running": len(compiles.compiled)},
                "mcap": [str(p) for p in logger.stats().files],
-               "realtime": service.realtime.as_dict() if service.realtime is not None else None}  # fmt: skip
+               "realtime": service.realtime.as_dict() if service.realtime is not None else None,
+               "rate_check": rate_check.as_dict()}  # fmt: skip
     log.info("stopped (%s) after %d cycles; log %s", service.stop_reason, service.timing.cycles,
              ", ".join(summary["mcap"]) or "disabled")  # fmt: skip
     if args.summary_json is not None:

@@ -29,6 +29,8 @@ from hil.service.control.server import ControlServer
 from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
+from hil.service.pacing import bare_loop, next_slot
+from hil.service.rate_check import BARE_S, RateCheck
 from hil.service.realtime import RealtimeClaim, claim, release
 from hil.service.telemetry import TelemetryPublisher
 
@@ -97,7 +99,8 @@ class Service:
     """Runs a :class:`Controller` on a bus, in real time."""
 
     def __init__(self, controller: Controller, bus: can.BusABC, logger: McapLogger | None = None,
-                 telemetry: TelemetryPublisher | None = None, notifier: Notifier | None = None) -> None:  # fmt: skip
+                 telemetry: TelemetryPublisher | None = None, notifier: Notifier | None = None,
+                 rate_check: RateCheck | None = None) -> None:  # fmt: skip
         self.controller, self.bus = controller, bus
         self.logger, self.telemetry = logger, telemetry
         self.notifier = notifier or Notifier()
@@ -120,6 +123,10 @@ class Service:
         on = telemetry is not None and telemetry.settings.enabled and telemetry.settings.control
         self.control = ControlServer(controller, telemetry.settings.key_prefix) if on else None  # type: ignore
         self.realtime: RealtimeClaim | None = None  # what the cycle thread got from the OS (None before run)
+        # hil run's start-up measurement of this machine's cycle (hil.service.rate_check); None: not measured
+        self.rate_check = rate_check
+        if self.control is not None:
+            self.control.core.rate_check = rate_check
 
     def request_stop(self, reason: str = "stop requested") -> None:
         self.stop_reason = reason
@@ -245,6 +252,8 @@ class Service:
         self.realtime = claim(self.controller.config.control.realtime)
         for refusal in self.realtime.refused:
             log.warning("real-time scheduling: %s; the loop runs without it", refusal)
+        if self.rate_check is not None:
+            self._start_rate_check(self.rate_check)
         t0 = time.monotonic()
         k = 0
         prev_start = None
@@ -287,16 +296,33 @@ class Service:
                     # kernels were warmed up ahead of the loop: hil.warmup)
                     self.notifier.notify("READY=1")
                 self.notifier.watchdog(now)
-                k += 1
-                end = time.monotonic()
-                if end > t0 + k * self.period:
-                    # overran the next deadline: count it and skip ahead instead of bursting to catch up
-                    timing.overruns += 1
-                    k = int((end - t0) / self.period) + 1
+                # overran the next deadline: counted, and the schedule skips ahead instead of bursting to catch up
+                k, missed = next_slot(time.monotonic(), t0, k + 1, self.period)
+                timing.overruns += missed
+                if self.rate_check is not None and self.rate_check.measuring:
+                    self._check_rate(self.rate_check, time.monotonic() - t0)
         finally:
             release()
             self._shutdown()
         return self.final_state or self.controller.lifecycle.state
+
+    def _start_rate_check(self, check: RateCheck) -> None:
+        """The bare deadline grid on the cycle's thread, as claimed, before the first cycle; an arm asked for at
+        start-up goes ahead now only when a rate that does not hold may arm anyway."""
+        check.bare = bare_loop(self.controller.config.control.rate_hz, BARE_S, stop=self._stop.is_set)
+        if check.arm_requested and check.allow_overrun:
+            self.controller.arm()
+
+    def _check_rate(self, check: RateCheck, elapsed_s: float) -> None:
+        """After the first second of cycles (inactive: valves at null): the verdict, said once, and the arm asked
+        for at start-up if it holds."""
+        timing = self.timing
+        if not check.done(elapsed_s, timing.cycles):
+            return
+        verdict = check.finish(timing.compute_us, timing.overruns)
+        (log.info if verdict.holds else log.warning if verdict.allow_overrun else log.error)("%s", verdict.line())
+        if check.arm_requested and verdict.holds and not verdict.allow_overrun:
+            self.controller.arm()
 
     def _sender_period(self) -> float:
         """The rig's displacement frame period as the filter has learnt it (s). Until it has settled, 0: the

@@ -36,6 +36,7 @@ from hil.leg.kinematics import foot_position
 from hil.service.control.stream import StreamCounters, StreamSource
 from hil.service.controller import Controller
 from hil.service.lifecycle import State
+from hil.service.rate_check import RateCheck
 from hil.service.trajectory_source import TrajectorySource
 
 
@@ -110,6 +111,9 @@ class ControlCore:
     _rejection_noted: float = -float("inf")
     _rejected_since_note: int = 0
     _stream_solver: EiknnSolver | None = None
+    # hil run's start-up measurement of its own cycle (hil.service.rate_check): arms wait for it, and it refuses
+    # them on a machine that cannot hold the rate; None where the shell does not measure (tools, tests)
+    rate_check: RateCheck | None = None
 
     @property
     def stream(self) -> StreamSource | None:
@@ -178,6 +182,8 @@ class ControlCore:
         if state is State.FAULT:
             detail = f" ({lc.fault_detail})" if lc.fault_detail else ""
             return f"in fault: {lc.fault.value if lc.fault else '?'}{detail}; rearm first, then arm"
+        if self.rate_check is not None and self.rate_check.refusal:
+            return self.rate_check.refusal
         if state is State.STARTING:
             return "starting: no feedback from the rig yet; check that it runs and sends on the bus"
         age = self._feedback_age(now)
@@ -306,7 +312,8 @@ class ControlCore:
                 "mode": "stream" if isinstance(shown, StreamSource) else "trajectory", "phase": c.phase,
                 "holding": c.holding, "loop": bool(shown.loop),
                 "armed_by": (self.armed_by or "startup (control.arm or --arm)") if armed else None,
-                "cycle": c.cycle, "targets": self.target_counts(), "plan": path_plan(shown)}  # fmt: skip
+                "cycle": c.cycle, "targets": self.target_counts(), "plan": path_plan(shown),
+                "rate": None if self.rate_check is None else self.rate_check.as_dict()}  # fmt: skip
 
     def target_counts(self) -> dict[str, Any]:
         k = self.counters

@@ -96,6 +96,10 @@ STATUS: dict[str, Any] = {
                                                   "(null: the start network's guess) and trim (null: none; else "
                                                   "trim_segments, trim_nonzero, trim_saving: the fraction of model-P "
                                                   "energy it saves, trim_complete)"},
+        "rate": {"type": ["object", "null"], "description": "hil run's start-up measurement of its own cycle "
+                                                          "(hil/service/rate_check.py): rate_hz, holds (null while "
+                                                          "measuring), would_hold_hz, compute_p99_us, miss_pct, "
+                                                          "bare_miss_pct, cycles, allow_overrun; null: not measured"},
     }, "required": ["state", "fault", "trajectory", "mode", "armed_by"]}
 
 REPLY: dict[str, Any] = {
