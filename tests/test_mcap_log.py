@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from host_speed import scaled, slowdown
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -110,6 +111,7 @@ def test_sigkill_while_writing_loses_at_most_max_loss(tmp_path: Path) -> None:
                              stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None and child.stdout.readline().strip() == "running"
+        slow = slowdown()  # the writer thread's latency is CPU time: 0.3 s allowed on the build machine idle
         # wall clock, shared with the child, whose log times are time.time_ns()
         kill_ns = time.time_ns()
         os.kill(child.pid, signal.SIGKILL)
@@ -125,8 +127,8 @@ def test_sigkill_while_writing_loses_at_most_max_loss(tmp_path: Path) -> None:
     states = read_log(recovery.recovered)["/state"]
     assert recovery.messages == len(states) > 0
     assert [r["cycle"] for _, r in states] == list(range(len(states)))  # a gap-free prefix
-    # everything older than max_loss_s (+ writer thread latency on a busy 2-core CI machine) is there
-    assert states[-1][0] >= kill_ns - (max_loss_s + 0.3) * S
+    # everything older than max_loss_s (+ the writer thread's latency on a busy 2-core machine, times its slowdown)
+    assert states[-1][0] >= kill_ns - (max_loss_s + scaled(0.3, slow)) * S, (kill_ns - states[-1][0]) / S
     assert recover_unfinished(tmp_path) == []  # the recovered file is finished; .broken is not looked at again
 
 
