@@ -13,16 +13,20 @@ import copy
 import json
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+from unittest.mock import patch
 
 import numpy as np
 import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
-from firmware_sim.firmware import FirmwareConfig
+from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.plant import PlantConfig
+from hil.service import closed_loop
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import load_config
 from hil.service.control.core import Command, ControlCore
@@ -43,24 +47,24 @@ SILENCE = (0.5, 1.5)  # s: the rig sends nothing, so the first arm is refused fo
 CLIENT = "hil ctl lab@rig pid 7"
 
 
-def back_csv() -> str:
+def back_csv(pass_s: float = PASS_S) -> str:
     """The way back, END to START, with the first pass's rest-to-rest quintic timing (what the scenario writes)."""
     u = np.linspace(0.0, 1.0, 31)
     s = u**3 * (10 - 15 * u + 6 * u**2)
     x, y = END[0] + (START[0] - END[0]) * s, END[1] + (START[1] - END[1]) * s
-    return "t,x,y\n" + "".join(f"{t:.3f},{a:.6f},{b:.6f}\n" for t, a, b in zip(PASS_S * u, x, y, strict=True))
+    return "t,x,y\n" + "".join(f"{t:.3f},{a:.6f},{b:.6f}\n" for t, a, b in zip(pass_s * u, x, y, strict=True))
 
 
-def _config() -> Any:
+def _config(pass_s: float = PASS_S) -> Any:
     """rig.toml's settings, but for the approach speed (shipped: 0.5) and the staleness limit (3.5 periods, not the
     scenario's 1 s floor: the silence refuses the first arm sooner), and without the energy comparison's child."""
     c = load_config()
     return replace(c,
                    control=replace(c.control, rate_hz=RATE, stale_periods=3, following_error=0.05,
-                                   stuck_sensor_quanta=0, energy_comparison=False),
+                                   stuck_sensor_quanta=0, energy_comparison=False, settle_timeout=10.0),
                    servo=replace(c.servo, kp=4.0, ki=10.0),
                    estimator=replace(c.estimator, max_age_s=3.5 / RATE, noise_sigma=1e-4),
-                   trajectory=replace(c.trajectory, kind="table8", start=START, end=END, duration=PASS_S,
+                   trajectory=replace(c.trajectory, kind="table8", start=START, end=END, duration=pass_s,
                                       loop=False))  # fmt: skip
 
 
@@ -71,11 +75,12 @@ class Operator:
     --track 7 of 12 s). Keeps what the scenario would leave: scenario.env's entries, the replies, the records with
     their log times."""
 
-    def __init__(self, config: Any, load_while_moving: bool) -> None:
+    def __init__(self, config: Any, load_while_moving: bool, pass_s: float = PASS_S) -> None:
         self.controller = build_controller(config)
         probe = build_controller(config)  # validation uses its own solver, as the server does
-        self.load = Command("load", CLIENT, source=loaded_source({"csv": back_csv(), "name": "back"}, config,
+        self.load = Command("load", CLIENT, source=loaded_source({"csv": back_csv(pass_s), "name": "back"}, config,
                                                                  probe.solver))  # fmt: skip
+        self.pass_s = pass_s
         self.core = ControlCore(self.controller)
         self.moving = load_while_moving
         self.step, self.since = "arm", 0.0
@@ -102,7 +107,7 @@ class Operator:
             commands = [(Command("arm", CLIENT), "start")]
         elif self.step == "started" and status["phase"] == "track":  # after the start's approach and settle
             self.env["second_tracking_at"], self.step, self.since = f"{t}", "tracking", t
-        elif self.step == "tracking" and t >= self.since + 7 / 12 * PASS_S:
+        elif self.step == "tracking" and t >= self.since + 7 / 12 * self.pass_s:
             self.env["link_down_at"] = f"{t}"
             self.stop.set()
         if commands:
@@ -118,12 +123,45 @@ class Operator:
                 self.env["second_path_at"], self.step, self.since = f"{t}", "started", t
 
 
-def operated_run(folder: Path, load_while_moving: bool = False) -> Path:
-    config = _config()
-    op = Operator(config, load_while_moving)
-    silence = FaultSchedule([make_fault({"kind": "bus_silence", "at_s": SILENCE[0], "until_s": SILENCE[1]})])
-    run_lockstep(config, 30.0, firmware=FirmwareConfig(command_timeout=5.0 / RATE), faults=silence, arm=False,
-                 controller=op.controller, on_cycle=op, stop=op.stop, plant=PlantConfig(step=1e-4))  # fmt: skip
+class SlowRig(Rig):
+    """The rig in slow motion, as firmware-sim --when-late slow leaves it on a CPU too slow for real time (the VM
+    guest): its clock runs at SPEED of the service's; a frame leaves when its sample's time comes on the rig's clock,
+    received at the service's time. Commands act from the rig's time of their arrival."""
+
+    speed = 1.0
+
+    def step_until(self, t: float) -> None:
+        super().step_until(self.speed * t)
+
+    def handle_frame(self, msg: Any, t: float | None = None) -> Any:
+        return super().handle_frame(msg) if t is None else super().handle_frame(msg, t=self.speed * t)
+
+    def frames_due(self, t: float) -> list[Any]:
+        out = super().frames_due(self.speed * t)
+        for msg in out:
+            msg.timestamp /= self.speed
+        return out
+
+
+@contextmanager
+def rig_at(speed: float) -> Iterator[None]:
+    """run_lockstep's rig in slow motion at ``speed`` (1: as fast as the service's clock)."""
+    slow = type("SlowRigAt", (SlowRig,), {"speed": speed})
+    with patch.object(closed_loop, "Rig", slow):
+        yield
+
+
+def operated_run(folder: Path, load_while_moving: bool = False, pass_s: float = PASS_S, speed: float = 1.0) -> Path:
+    """The scenario's operation on the simulated rig, its passes ``pass_s`` long, the rig at ``speed`` of real time
+    (the service's clock): the bus silence at the same service time, the run as much longer as the rig is slower."""
+    config = _config(pass_s)
+    op = Operator(config, load_while_moving, pass_s)
+    silence = FaultSchedule([make_fault({"kind": "bus_silence", "at_s": SILENCE[0] * speed,
+                                         "until_s": SILENCE[1] * speed})])  # fmt: skip
+    seconds = (30.0 + 4 * (pass_s - PASS_S)) / speed  # the link goes down before: op.stop ends it there
+    with rig_at(speed):
+        run_lockstep(config, seconds, firmware=FirmwareConfig(command_timeout=5.0 / RATE), faults=silence, arm=False,
+                     controller=op.controller, on_cycle=op, stop=op.stop, plant=PlantConfig(step=1e-4))  # fmt: skip
     assert op.stop.is_set(), f"the operation did not get to the link-down point: {op.step}, {op.env}"
     logger = McapLogger(LogSettings(dir=folder / "logs"), run_id="rig")
     logger.start()
@@ -133,7 +171,7 @@ def operated_run(folder: Path, load_while_moving: bool = False) -> Path:
     (folder / "scenario.env").write_text("".join(f"{k}={v}\n" for k, v in op.env.items()))
     for name, reply in op.replies.items():
         (folder / f"ctl-{name}.json").write_text(json.dumps(reply) + "\n")
-    (folder / "back.csv").write_text(back_csv())
+    (folder / "back.csv").write_text(back_csv(pass_s))
     return folder
 
 
@@ -227,6 +265,31 @@ def _slowed(ev: rig_check.Evidence, lag: int, off_m: float = 0.0) -> rig_check.E
     return ev
 
 
+def test_the_scenario_passes_with_the_rig_at_half_speed(tmp_path: Path) -> None:
+    """The operation with the scenario's own 12 s passes on a rig in slow motion at half speed (SlowRig; the VM
+    guest's rig runs at 0.3-0.9x real time): the tracking bound and the operation's checks hold, while the error
+    against the setpoint of the same cycle grows as the rig slows (reported). Measured with SPEED 1 / 0.5 / 0.25:
+    off the path at most 1.65 / 2.93 / 4.1 % of its length; behind its setpoint up to 1.7 / 4.4 / 5.5 % of travel
+    (40 s of compute each: the suite runs the half speed)."""
+    speed = 0.5
+    ev = rig_check.gather(operated_run(tmp_path, pass_s=12.0, speed=speed))
+    fig, found = rig_check.assess(ev)
+    print(f"rig at {speed:g}x: off its path {fig['path_error_pct']} %, second path {fig['second_path_error_pct']} %; "
+          f"behind its setpoint {fig['peak_error_pct']} % of travel")
+    assert max(fig["path_error_pct"], fig["second_path_error_pct"]) <= rig_check.PATH_BOUND_PCT, fig
+    assert operation_problems_only(found) == [], found
+    assert fig["second_path_progress"] >= rig_check.MIN_SECOND_PATH_PROGRESS and fig["tracked_s"] >= 10.0
+
+
+def operation_problems_only(found: list[str]) -> list[str]:
+    """The problems a lockstep run can have: not those of the scenario's processes and files, which it has none of
+    (the broken run, exit statuses, telemetry, the link's lines)."""
+    absent = ("hil run --channel vcan9", "process exit status", "frames not exchanged", "checksum errors",
+              "subscriber", "no can_error", "did not return to inactive", "log lacks the line", "firmware-sim did not",
+              "achieved control rate")  # fmt: skip
+    return [p for p in found if not any(a in p for a in absent)]
+
+
 def test_the_tracking_bound_does_not_depend_on_the_rigs_speed(good: rig_check.Evidence) -> None:
     """A leg behind its setpoint along the path (a rig at half speed and slower: 5 to 20 cycles at 10 Hz, up to 2 s
     behind) passes; a leg off its path by more than the bound fails at any speed."""
@@ -234,6 +297,8 @@ def test_the_tracking_bound_does_not_depend_on_the_rigs_speed(good: rig_check.Ev
         fig, found = rig_check.assess(_slowed(good, lag))
         assert fig["path_error_pct"] < 0.5 and not any("left its path" in p for p in found), (lag, fig, found)
         assert max(fig["peak_error_pct"]) > rig_check.PATH_BOUND_PCT  # behind the setpoint: reported, not judged
+    # the bound as stated down to half speed; below it the settle's transient grows (wound-up integrator): wider
+    assert [rig_check.path_bound_pct(f) for f in (None, 1.0, 0.5, 0.25, 0.1)] == [5.0, 5.0, 5.0, 10.0, 15.0]
     off = 0.012  # 12 mm across the 112 mm line: 10.7 % of it
     for lag in (0, 10):
         fig, found = rig_check.assess(_slowed(good, lag, off))
