@@ -53,10 +53,13 @@ def poll_status(endpoint: str, until: Any, timeout: float, demo: subprocess.Pope
 def demo_waiting_for_arm(tmp_path: Path, seconds: float = 45) -> Iterator[tuple[str, subprocess.Popen[str]]]:
     """`hil demo --wait-arm` on the simulated clock, paced to the wall clock (the machine's load cannot starve the
     rig; the real-time loop with hil ctl: tests/test_control_access.py, the VM rig scenario); its endpoint. At the
-    end of the block SIGINT ends it, as its --seconds would, and it must exit 0; its MCAP is in tmp_path/logs."""
+    end of the block SIGINT ends it, as its --seconds would, and it must exit 0; its MCAP is in tmp_path/logs.
+    ``seconds`` is for the build machine idle: the block's hil ctl calls are processes whose start is CPU time, so the
+    demo runs as much longer as the host is slower now (tests/host_speed.py), rather than end under them."""
     port = free_port()
+    seconds = scaled(seconds, slowdown())
     demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds",
-                             str(seconds), "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
+                             f"{seconds:g}", "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     out = err = ""
     try:

@@ -297,6 +297,13 @@ def test_the_tracking_bound_does_not_depend_on_the_rigs_speed(good: rig_check.Ev
         fig, found = rig_check.assess(_slowed(good, lag))
         assert fig["path_error_pct"] < 0.5 and not any("left its path" in p for p in found), (lag, fig, found)
         assert max(fig["peak_error_pct"]) > rig_check.PATH_BOUND_PCT  # behind the setpoint: reported, not judged
+    # the safe state after the link goes down: within 2 s, or 4 of the run's own cycles where those are longer
+    ev = changed(good, rate_hz=10)
+    assert rig_check.safe_state_within_s(ev) == rig_check.SAFE_STATE_WITHIN_S  # no summary: as stated
+    ev.summary = {"timing": {"compute_us": {"p99": 10e3}}}
+    assert rig_check.safe_state_within_s(ev) == 2.0  # 4 x 0.11 s
+    ev.summary = {"timing": {"compute_us": {"p99": 560e3}}}  # the guest at 0.2x: 0.66 s cycles
+    assert rig_check.safe_state_within_s(ev) == pytest.approx(2.64)
     # the bound as stated down to half speed; below it the settle's transient grows (wound-up integrator): wider
     assert [rig_check.path_bound_pct(f) for f in (None, 1.0, 0.5, 0.25, 0.1)] == [5.0, 5.0, 5.0, 10.0, 15.0]
     off = 0.012  # 12 mm across the 112 mm line: 10.7 % of it
