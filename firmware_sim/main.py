@@ -28,11 +28,11 @@ import numpy as np
 from firmware_sim.faults import FaultFileError, FaultSchedule, load_faults
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.plant import PlantConfig
+from firmware_sim.warmup import warm_up_rig
 from hil.bus import BusOpenError, open_bus
 from hil.leg.drive import joint_angle
 from hil.leg.legfile import load_leg
 from hil.leg.params import LEG
-from hil.warmup import warm_up_rig
 
 TICK = 1e-3  # s, the loop's deadline period (the plant is stepped at least this often)
 HOME_DISPLACEMENT = np.full(3, 0.035)  # mid-stroke: the rig's pistons at power-up

@@ -118,11 +118,14 @@ def guest_config(shipped: Path = ROOT / "ops" / "hil.toml") -> str:
     # scenario's guest); the unit, its lifecycle and the watchdog are what this scenario proves
     # start "network": the start search's 20 rollouts took 234 s in this guest at host load 14 (2026-12-22), at each
     # start (the first and the watchdog's restart), and the 900 s READY limit ran out; the search is tested on the host
+    # allow_overrun: under TCG the cycle's compute is p50 26-29 ms, p99 79-114 ms at 10 Hz with a few overruns
+    # (docs/rig.md), so the start-up rate check (hil.service.rate_check) says 10 Hz does not hold in the guest, and
+    # would refuse the arm; the scenario proves the unit, not the emulated CPU's speed (the line is in the journal)
     # realtime: the unit's LimitRTPRIO= and system-call filter must let the cycle thread have SCHED_FIFO and its CPUs
     config["control"].update(rate_hz=RATE_HZ, stale_periods=3, approach_speed=0.1, following_error=0.05,
                              stuck_sensor_quanta=0, energy_comparison=False, trim="none", start="network",
                              realtime_priority=REALTIME_PRIORITY,
-                             cpu_affinity=sorted(os.sched_getaffinity(0)))  # fmt: skip
+                             cpu_affinity=sorted(os.sched_getaffinity(0)), allow_overrun=True)  # fmt: skip
     config["estimator"] = {"max_age_s": 1.0, "noise_sigma": 1.0e-4}
     config["trajectory"] = {"kind": "table8", "start": [0.278, -0.758], "end": [0.178, -0.708], "duration": 20.0,
                             "loop": True}  # fmt: skip

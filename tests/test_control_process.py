@@ -14,6 +14,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from host_speed import scaled, slowdown
+
 from hil.service.mcap_log import read_log
 
 # 20 s of slow motion: still moving when the second load comes
@@ -51,10 +53,13 @@ def poll_status(endpoint: str, until: Any, timeout: float, demo: subprocess.Pope
 def demo_waiting_for_arm(tmp_path: Path, seconds: float = 45) -> Iterator[tuple[str, subprocess.Popen[str]]]:
     """`hil demo --wait-arm` on the simulated clock, paced to the wall clock (the machine's load cannot starve the
     rig; the real-time loop with hil ctl: tests/test_control_access.py, the VM rig scenario); its endpoint. At the
-    end of the block SIGINT ends it, as its --seconds would, and it must exit 0; its MCAP is in tmp_path/logs."""
+    end of the block SIGINT ends it, as its --seconds would, and it must exit 0; its MCAP is in tmp_path/logs.
+    ``seconds`` is for the build machine idle: the block's hil ctl calls are processes whose start is CPU time, so the
+    demo runs as much longer as the host is slower now (tests/host_speed.py), rather than end under them."""
     port = free_port()
+    seconds = scaled(seconds, slowdown())
     demo = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--wait-arm", "--lockstep", "--seconds",
-                             str(seconds), "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
+                             f"{seconds:g}", "--port", str(port), "--rate", "100", "--log-dir", str(tmp_path / "logs")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     out = err = ""
     try:
@@ -104,10 +109,13 @@ def test_lab_workflow_wait_arm_load_arm_refusals_disarm_and_the_log(tmp_path: Pa
 
 
 def test_no_service_at_the_endpoint_is_exit_2_within_a_few_seconds() -> None:
+    slow = slowdown()
     start = time.monotonic()
     rc, reply, err = ctl(f"tcp/127.0.0.1:{free_port()}", "status")
     assert rc == 2 and reply is None and "no Zenoh peer" in err
-    assert time.monotonic() - start < 15  # --wait 3 s plus the interpreter's start
+    took = time.monotonic() - start
+    print(f"no service: exit 2 after {took:.1f} s (host slowdown {slow:.2f})")
+    assert took < 3 + scaled(12, slow)  # --wait 3 s (wall clock) plus the interpreter's start (CPU)
     rc, _, err = ctl("nonsense", "arm")
     assert rc == 2 and "endpoint" in err
 

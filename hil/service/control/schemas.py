@@ -102,6 +102,10 @@ STATUS: dict[str, Any] = {
                                                           "model_digest (the leg its model was trained on; null: "
                                                           "not recorded) and mismatch (true: trained on another "
                                                           "leg, also a warning in the service's log)"},
+        "rate": {"type": ["object", "null"], "description": "hil run's start-up measurement of its own cycle "
+                                                          "(hil/service/rate_check.py): rate_hz, holds (null while "
+                                                          "measuring), would_hold_hz, compute_p99_us, miss_pct, "
+                                                          "bare_miss_pct, cycles, allow_overrun; null: not measured"},
     }, "required": ["state", "fault", "trajectory", "mode", "armed_by"]}
 
 REPLY: dict[str, Any] = {
