@@ -257,6 +257,14 @@ def assess(ev: Evidence) -> tuple[dict[str, Any], list[str]]:
     if not (frames.get("sent") and frames.get("received") and loop.get("frames_sent") and loop.get("frames_handled")):
         problems.append(f"frames not exchanged both ways: service {fig['frames_service']}, "
                         f"firmware {fig['frames_firmware']}")  # fmt: skip
+    # the rig's leg is not the service's (ops/rig-scenario's rig-leg.toml; rig.toml names no [model] leg, so the
+    # service believes the nominal one): the tracking above was judged on a leg that differs from the model
+    from hil.leg.params import LEG
+
+    fig["rig_leg"] = ev.truth.get("leg")
+    if fig["rig_leg"] in (None, LEG.digest()):
+        problems.append(f"firmware-sim did not run rig-leg.toml's leg (firmware-sim --leg): its truth names "
+                        f"{fig['rig_leg']}, the service's own is {LEG.digest()}")  # fmt: skip
     if fig["bad_checksum"] != {"service": 0, "firmware": 0}:
         problems.append(f"checksum errors: {fig['bad_checksum']} (expected zero on both sides)")
 
@@ -419,6 +427,7 @@ def format_figures(fig: dict[str, Any]) -> str:
         ("frames", f"service {fig.get('frames_service')}, firmware {fig.get('frames_firmware')}"),
         ("checksum errors", f"{fig.get('bad_checksum')}; other rejections {fig.get('rejected_service') or 'none'}"),
         ("bus errors", str(fig.get("bus_errors"))),
+        ("rig's leg", f"{fig.get('rig_leg')} (rig-leg.toml; the service runs the nominal leg)"),
         ("telemetry", f"{fig.get('telemetry_messages')} messages received by the subscriber; channels "
                       f"{fig.get('telemetry_channels')}; states {fig.get('telemetry_states')}"),
         ("link down", f"fault {fig.get('fault')} {fig.get('link_down_to_fault_s')} s after; log: "

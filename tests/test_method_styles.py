@@ -16,8 +16,8 @@ from hil.offline.method_styles import (
     line_kwargs,
     ordered,
 )
+from hil.service.log_records import foot_phases
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD
-from hil.service.report import foot_phases
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -81,7 +81,7 @@ def test_after_an_overrun_the_setpoint_skips_ahead_without_a_velocity_burst() ->
 
 
 def test_the_motion_starts_only_once_the_leg_has_settled_at_the_start() -> None:
-    tolerance = 20e-6  # m: below where the approach ends at 100 Hz, so the settle has to wait
+    tolerance = 2e-6  # m: below where the approach ends at 100 Hz (3-6 µm with the adaptive servo), so the settle waits
     cycles = Cycles()
     result, _, _ = run_lockstep(config(settle_tolerance=tolerance), 3.6, FIRMWARE, on_cycle=cycles)
     assert result.state == "active", result.fault

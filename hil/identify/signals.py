@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.cli import UsageError
-from hil.service.report import load
+from hil.service.log_records import load
 
 Array = NDArray[np.float64]
 

@@ -74,6 +74,10 @@ _HEARTBEAT_STATE = {
     State.STOPPING: ControllerState.SHUTTING_DOWN,
 }
 NULL_COMMAND = (0.0, 0.0, 0.0)
+# a cycle whose time since the last one is off the period by more than this fraction is irregular: the servo's
+# adaptation skips the two periods it spans (hil.service.servo.LegServo.forget_commands); scheduling jitter is less
+IRREGULAR_PERIOD = 0.25
+ADAPT_MIN_RATE_HZ = 50.0  # Hz: below it the servo's adaptation is off (Controller.__init__ says why)
 
 
 @dataclass
@@ -160,7 +164,11 @@ class Controller:
         # gains (hydraulic limit, hil.service.servo) are far below these caps.
         gains = config.servo
         T = self.period
-        self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg)
+        # the adaptation learns over two periods (hil.service.servo): below ADAPT_MIN_RATE_HZ that window spans the
+        # motion it should learn from, and at 10 Hz (the VM rig's rate) it took the foot from 1.7 to 3.8 % of the path
+        # off it, its leakage term alone to 6 % at half speed (tests/test_rig_check.py): the nominal law drives there
+        self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg,
+                              adapt=config.control.rate_hz >= ADAPT_MIN_RATE_HZ)  # fmt: skip
         self.accounting = EnergyAccountant(leg)
         self.cmd_counter = RollingCounter(CODEC.layout(ValveCommand).counter_modulus)
         self.hb_counter = RollingCounter(CODEC.layout(ControllerHeartbeat).counter_modulus)
@@ -171,6 +179,7 @@ class Controller:
         self._unchanged_frames = [0, 0, 0]  # frames since each reading last changed
         self._dx_last: tuple[float, ...] | None = None
         self._dx_last_t = 0.0
+        self._servo_at: float | None = None  # s, when the servo last commanded (its adaptation needs regular periods)
         self.cycle = 0
         self.t0: float | None = None
         self._next_heartbeat = -np.inf
@@ -294,6 +303,9 @@ class Controller:
         x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now if deadline is None else deadline, est.positions)
         t_ik = clock()
 
+        if self._servo_at is not None and abs(now - self._servo_at - self.period) > IRREGULAR_PERIOD * self.period:
+            self.servo.forget_commands()  # a late cycle or skipped deadlines: its motion teaches the adaptation nothing
+        self._servo_at = now
         out = self.servo.command(Setpoint(x_ref, v_ref, self._no_acceleration), est.positions, est.velocities,
                                  fb.p1, fb.p2, self._pressures_ok[pressures_ok], self.period)  # fmt: skip
         t_servo = clock()

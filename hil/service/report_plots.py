@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hil.offline.method_styles import bar_entries, draw_energy_bars, line_kwargs, ordered
-from hil.service.report import Log, Records, column, foot_phases, times
+from hil.service.log_records import Log, Records, column, foot_phases, times
 from hil.service.schemas import HDUS
 
 

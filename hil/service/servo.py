@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -246,15 +246,19 @@ def servo_law(
 class LegServo:
     """The servo law with its integrator state, for the three HDUs of a leg: :func:`limit_setpoint` and
     :func:`servo_law` in one compiled call (:func:`hil.service.cycle_kernels.servo_kernel`, held to them by the
-    tests)."""
+    tests). ``adapt`` False: the nominal law alone, as before the adaptation (no learning, no leakage term: κ̂ = 0),
+    for rates too low to learn from (hil.service.controller.ADAPT_MIN_RATE_HZ)."""
 
-    def __init__(self, gains: ServoGains = ServoGains(), leg: Leg = LEG) -> None:
+    def __init__(self, gains: ServoGains = ServoGains(), leg: Leg = LEG, adapt: bool = True) -> None:
+        if not adapt:
+            gains = replace(gains, adapt_rate=0.0, offset_rate=0.0, leak_rate=0.0)
         self.gains = gains
         self.leg = leg
+        self._kappa0 = 1.0 if adapt else 0.0  # κ̂ at start: the nominal leakage compensated, or none
         self.integral = np.zeros(3)
         self.flow_gain = np.ones((2, 3))
         self.offset = np.zeros(3)
-        self.leakage = np.ones(3)
+        self.leakage = np.full(3, self._kappa0)
         self.last = no_command()
         g, h, lim = gains, leg.hdu, leg.limits
         (p1_ext, p2_ext), (p1_ret, p2_ret) = nominal_pressures(h)
@@ -270,7 +274,13 @@ class LegServo:
         self.integral = np.zeros(3)
         self.flow_gain = np.ones((2, 3))
         self.offset = np.zeros(3)
-        self.leakage = np.ones(3)
+        self.leakage = np.full(3, self._kappa0)
+        self.last = no_command()
+
+    def forget_commands(self) -> None:
+        """Learn nothing from the commands sent so far, keep what was learnt: the adaptation compares the motion over
+        the last two periods with what their commands asked for, which holds only over regular periods (a cycle that
+        came late or after skipped deadlines would read as a flow-gain error)."""
         self.last = no_command()
 
     def command(

@@ -55,7 +55,7 @@ def _check(args: argparse.Namespace) -> None:
 def main(args: argparse.Namespace) -> int:
     import zenoh
 
-    from hil.service.report import load
+    from hil.service.log_records import load
     from hil.service.telemetry import TelemetrySetupError
     from hil.view.live import run_live
     from hil.view.replay import play
