@@ -88,6 +88,14 @@ def _init_worker() -> None:
     numba.set_num_threads(1)
 
 
+def _cluster_dp_job(job: tuple[Any, LatticeSettings, Leg]) -> DpPolicy | str:
+    """``_dp_job`` on a dask worker, with one numba thread as in the pool: a worker per core, each with numba's
+    default thread per core, contend (on 2 cores, 2 workers: the recipe's DP 96.6 s against 24.0 s; the pool 17.3 s).
+    set_num_threads holds for the calling thread, the worker's task thread."""
+    _init_worker()
+    return _dp_job(job)
+
+
 def solve_policies(trajectories: Sequence[Any], settings: LatticeSettings, workers: int | None = None,
                    scheduler: str | None = None, leg: Leg = LEG,
                    progress: Callable[[int], None] | None = None) -> list[DpPolicy | str]:  # fmt: skip
@@ -99,7 +107,7 @@ def solve_policies(trajectories: Sequence[Any], settings: LatticeSettings, worke
     if scheduler is not None:
         from hil.offline.cluster import map_on_cluster
 
-        return map_on_cluster(_dp_job, jobs, scheduler, progress)
+        return map_on_cluster(_cluster_dp_job, jobs, scheduler, progress)
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers <= 1 or len(jobs) <= 1:
         out = []
