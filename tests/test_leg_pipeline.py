@@ -105,7 +105,9 @@ def test_firmware_sim_runs_its_leg_and_says_which(tmp_path: Path) -> None:
 def _demo(tmp_path: Path, capsys: pytest.CaptureFixture[str], *legs: str) -> dict[str, Any]:
     # without the searches and the methods' comparison at load: seconds each, not what this test is about
     quick = _write(tmp_path, "quick.toml", '[control]\ntrim = "none"\nenergy_comparison = false\n')
-    argv = ["demo", "--lockstep", "--seconds", "1", "--no-telemetry", "--json", "--log-dir", str(tmp_path / "logs"),
+    # a log folder per run: a log's name is its start's second, and two 1 s lockstep demos can start in one
+    logs = tmp_path / f"logs{len(list(tmp_path.glob('logs*')))}"
+    argv = ["demo", "--lockstep", "--seconds", "1", "--no-telemetry", "--json", "--log-dir", str(logs),
             "--config", str(quick)]
     assert cli.main(argv + list(legs)) == 0
     return json.loads(capsys.readouterr().out)
