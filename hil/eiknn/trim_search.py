@@ -10,9 +10,13 @@ by segment the network is rolled out with a change of its trim on that segment (
 acceleration), the trims chosen so far on the others; candidates are ranked over the segment and HORIZON_S after
 it, and the best is kept where the whole rollout then spends less model-P energy (rollouts within the HDU speed and
 acceleration limits first, as in the start search) and the cycle can follow it (_Setpoints). Passes over the
-segments repeat until one changes nothing, MAX_PASSES at most, within a budget of MAX_ROLLOUT_SAMPLES. Each kept
-change lowers the whole rollout's energy, so the trimmed rollout never spends more than the untrimmed one on the
-model.
+segments repeat until one changes nothing, MAX_PASSES at most. Each kept change lowers the whole rollout's energy, so
+the trimmed rollout never spends more than the untrimmed one on the model.
+
+This descent ends in a local optimum (a change on one segment at a time cannot leave it, larger steps included), and
+which one depends on the ranking horizon and on the network: the band clamp makes the energy jump where a rollout
+meets the band's edge. So it runs once per horizon of HORIZONS, each from no trim, and the cheapest result is kept
+(on the model never dearer than either alone), all within one budget of MAX_ROLLOUT_SAMPLES.
 
 The network still answers every step; the trim is added to its answer, at the sample's time along the pass
 (TrajectorySource.trim). A candidate's rollout goes on from the sample before its segment (the rollout before it is
@@ -42,10 +46,13 @@ SEGMENT_S = 0.25  # s of path per trim value at most
 MIN_SEGMENTS = 20  # a shorter path gets shorter segments (a 2 s line: 0.1 s; 0.25 s left S2T3 above DLS)
 STEPS = (0.5, 1.0, 2.0, 4.0)  # rad/s²: the changes tried on a segment's trim, each with both signs
 MAX_PASSES = 6  # passes over the segments at most
-# s after a segment over which its candidates are rolled out and ranked (None: to the path's end). 1 s: the same
-# energies as to the end on the default set (heldout-403-1 better, +2.7 % against +4.4 %), 3x faster on the 10 s
-# heldout-403-0 (8.3 s against 24 s); 0.5 s lost up to 0.5 points
-HORIZON_S: float | None = 1.0
+# s after a segment over which its candidates are rolled out and ranked (None: to the path's end), one descent per
+# horizon and the cheapest kept. 1 s alone: the same energies as to the end on the nominal default set but for
+# heldout-403-1 (+2.7 % against +4.4 %), 3x faster on the 10 s heldout-403-0 (8.3 s against 24 s); 0.5 s lost up to
+# 0.5 points. But the descent ends in a local optimum that moves with the network: on held-out rig 2201's leg
+# (docs/identify.md) the networks trained on that leg ended at +12 % on heldout-403-1 with 1 s and at +2.5 to +5.5 %
+# with the whole path, the shipped one +5.7 % against +1.9 %; neither horizon is the better on every network
+HORIZONS: tuple[float | None, ...] = (1.0, None)
 WARM_UP = 10  # samples of a rollout scored before the segment it changes (_Ranking.score)
 # The search's budget, in samples rolled out (at RANK_PERIOD; each costs ~7 µs on the 2-core build machine, scoring
 # included): on a long path each kept change rolls out the rest of it, so the cost grows faster than the path (1-3 s
@@ -184,15 +191,18 @@ class _Setpoints:
 
 def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None = None, leg: Leg = LEG,
                 cycle_t: Array | None = None, segment_s: float | None = None, steps: tuple[float, ...] = STEPS,
-                max_passes: int = MAX_PASSES, horizon_s: float | None = HORIZON_S,
+                max_passes: int = MAX_PASSES, horizons: tuple[float | None, ...] = HORIZONS,
                 max_samples: int = MAX_ROLLOUT_SAMPLES) -> AccelTrim | None:  # fmt: skip
     """The trim of ``net``'s exact-closure rollouts along ``path`` (one pass of what the cycle follows) from hip
     angle ``start_theta1`` (None: the start network's guess), for a cycle that steps at times ``cycle_t`` along
     the path (None: not checked at the cycle's samples, see _Setpoints); ``segment_s`` None: SEGMENT_S, shorter on
-    a path under MIN_SEGMENTS of it. None when the untrimmed rollout leaves the limits (the network alone then
-    stands, and the path's own check says what is wrong)."""
+    a path under MIN_SEGMENTS of it. One descent from no trim per ranking horizon of ``horizons`` (HORIZONS), the
+    cheapest kept, all within one budget of ``max_samples``. None when the untrimmed rollout leaves the limits (the
+    network alone then stands, and the path's own check says what is wrong)."""
     if not isinstance(net, PolicyNet):
         raise TypeError("the trim search is for a policy network (the paper's network answers no acceleration)")
+    if not horizons:
+        raise ValueError("the trim search needs at least one ranking horizon")
     started = time.perf_counter()
     ranking = _Ranking(net, path, start_theta1, leg)
     t = ranking.foot.t
@@ -201,44 +211,75 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     n_seg = max(1, math.ceil(t[-1] / segment_s - 1e-9))
     setpoints = None if cycle_t is None else _Setpoints(net, path, start_theta1, leg, cycle_t, segment_s, n_seg)
     segment = segment_index(t, segment_s, n_seg)
-    first = np.searchsorted(segment, np.arange(n_seg))  # each segment's first sample
-    n = len(t)
-    horizon = None if horizon_s is None else max(1, round(horizon_s / RANK_PERIOD))
-    values = np.zeros(n_seg)
-    theta = ranking.roll(values[segment])
-    untrimmed = best = ranking.score(theta)
+    theta = ranking.roll(np.zeros(n_seg)[segment])
+    untrimmed = ranking.score(theta)
     if not math.isfinite(untrimmed[1]):
         return None
-    passes, changed, complete = 0, True, True
-    while changed and passes < max_passes and complete:
-        passes += 1
-        changed = False
-        for i in range(n_seg):
-            if ranking.samples >= max_samples:
-                complete = False
-                break
-            k0 = int(first[i])
-            k_end = n if horizon is None else min(n, int(first[i + 1]) + horizon if i + 1 < n_seg else n)
-            before_ok = ranking.rates_before(theta, k0)
-            current = ranking.score(theta[:k_end], k0, before_ok)
-            better: list[tuple[tuple[bool, float], float]] = []
-            for step in (s * sign for s in steps for sign in (1.0, -1.0)):
-                trial = values.copy()
-                trial[i] += step
-                scored = ranking.score(ranking.roll(trial[segment], theta, k0, k_end), k0, before_ok)
-                if scored < current:
-                    better.append((scored, trial[i]))
-            for _, value in sorted(better):
-                trial = values.copy()
-                trial[i] = value
-                # kept only where the whole rollout gains too (the horizon ranked it), and the cycle can follow it
-                whole = ranking.roll(trial[segment], theta, k0)
-                scored = ranking.score(whole)
-                if scored < best and (setpoints is None or not setpoints.active
-                                      or setpoints.keeps(trial)):  # fmt: skip
-                    theta, values, best = whole, trial, scored
-                    changed = True
-                    break
+    descent = _Descent(ranking, setpoints, segment, steps, max_samples)
+    kept: tuple[tuple[bool, float], Array, int] | None = None
+    passes, complete = 0, True
+    for horizon_s in horizons:
+        if ranking.samples >= max_samples:
+            complete = False
+            break
+        horizon = None if horizon_s is None else max(1, round(horizon_s / RANK_PERIOD))
+        best, values, n_passes, done = descent.run(theta, untrimmed, horizon, max_passes)
+        passes += n_passes
+        complete = complete and done
+        if kept is None or best < kept[0]:
+            kept = (best, values, n_passes)
+    assert kept is not None
+    best, values, _ = kept
     return AccelTrim(segment_s=segment_s, values=values, energy_J=best[1], untrimmed_energy_J=untrimmed[1],
                      within_rate_limits=not best[0], rollouts=ranking.rollouts, passes=passes,
                      seconds=time.perf_counter() - started, complete=complete)  # fmt: skip
+
+
+class _Descent:
+    """Coordinate descent over the segments' trims from no trim, candidates ranked over a horizon (search_trim)."""
+
+    def __init__(self, ranking: _Ranking, setpoints: _Setpoints | None, segment: NDArray[np.int64],
+                 steps: tuple[float, ...], max_samples: int) -> None:  # fmt: skip
+        self.ranking, self.setpoints, self.segment = ranking, setpoints, segment
+        self.steps, self.max_samples = steps, max_samples
+        self.n_seg = int(segment[-1]) + 1
+        self.first = np.searchsorted(segment, np.arange(self.n_seg))  # each segment's first sample
+
+    def run(self, theta: Array, untrimmed: tuple[bool, float], horizon: int | None,
+            max_passes: int) -> tuple[tuple[bool, float], Array, int, bool]:  # fmt: skip
+        """(score, trim values, passes, complete) from the untrimmed rollout ``theta``; passes until one keeps
+        nothing, ``max_passes`` at most, or until the budget is spent (complete False)."""
+        ranking, setpoints, segment, n_seg, first = self.ranking, self.setpoints, self.segment, self.n_seg, self.first
+        n = len(ranking.foot.t)
+        values, best = np.zeros(n_seg), untrimmed
+        passes, changed, complete = 0, True, True
+        while changed and passes < max_passes and complete:
+            passes += 1
+            changed = False
+            for i in range(n_seg):
+                if ranking.samples >= self.max_samples:
+                    complete = False
+                    break
+                k0 = int(first[i])
+                k_end = n if horizon is None else min(n, int(first[i + 1]) + horizon if i + 1 < n_seg else n)
+                before_ok = ranking.rates_before(theta, k0)
+                current = ranking.score(theta[:k_end], k0, before_ok)
+                better: list[tuple[tuple[bool, float], float]] = []
+                for step in (s * sign for s in self.steps for sign in (1.0, -1.0)):
+                    trial = values.copy()
+                    trial[i] += step
+                    scored = ranking.score(ranking.roll(trial[segment], theta, k0, k_end), k0, before_ok)
+                    if scored < current:
+                        better.append((scored, trial[i]))
+                for _, value in sorted(better):
+                    trial = values.copy()
+                    trial[i] = value
+                    # kept only where the whole rollout gains too (the horizon ranked it), and the cycle can follow it
+                    whole = ranking.roll(trial[segment], theta, k0)
+                    scored = ranking.score(whole)
+                    if scored < best and (setpoints is None or not setpoints.active
+                                          or setpoints.keeps(trial)):  # fmt: skip
+                        theta, values, best = whole, trial, scored
+                        changed = True
+                        break
+        return best, values, passes, complete
