@@ -1,7 +1,7 @@
 """The simulated rig's kernels compiled or loaded before ``firmware-sim`` says it runs, not in its first frames.
 
 The rig's own: it needs the plant, the firmware and the cache (:mod:`hil.compile_watch`), nothing of the service
-(whose warm-up, :mod:`hil.warmup`, runs this rig and the service together).
+(whose warm-up, :mod:`hil.service.warmup`, runs this rig and the service together).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "policy": ("hil.offline.policy_cli", "train the policy network (the default) on the DP's policy with DAgger"),
     "evaluate": ("hil.offline.evaluate_cli", "compare EIKNN with DP and the baselines (error, energy, limits)"),
     "run": ("hil.service.run", "run the controller service on a CAN bus"),
-    "demo": ("hil.service.demo", "run the simulated rig and the service together on a virtual bus"),
+    "demo": ("hil.sim.demo", "run the simulated rig and the service together on a virtual bus"),
     "monitor": ("hil.service.monitor", "show live telemetry from Zenoh"),
     "ctl": ("hil.service.ctl", "operate the running service: status, arm, disarm, rearm, load, stream, target"),
     "report": ("hil.service.report", "summarise an MCAP log and plot it"),

@@ -1,6 +1,7 @@
 """Counting numba's compiles: a compile in a running loop is a stall of seconds, so each command that runs one
-compiles or loads its kernels first (:mod:`hil.warmup` for the service, :mod:`firmware_sim.warmup` for the rig) and
-then counts what still compiles. A floor below both: it knows numba and the cache, nothing of the service or the rig.
+compiles or loads its kernels first (:mod:`hil.service.warmup` for the service, :mod:`firmware_sim.warmup` for the
+rig) and then counts what still compiles. A floor below both: it knows numba and the cache, nothing of the service or
+the rig.
 """
 
 from __future__ import annotations

@@ -8,4 +8,4 @@ python3 -m venv .venv
 .venv/bin/pip install -q -e ".[test]"
 # compile the numba kernels once, into the one cache every command uses (hil/numba_cache.py): the first `hil demo`
 # must not spend its first seconds compiling
-.venv/bin/python -m hil.warmup
+.venv/bin/python -m hil.service.warmup

@@ -209,7 +209,7 @@ def test_hil_run_opens_the_bus_before_it_imports_the_service_stack() -> None:
     compiler nor the filter nor the model (Zenoh, light, comes with the telemetry settings): in the VM guest those
     imports are most of a minute, and the rig scenario's broken run waited that long for its one line. A fresh
     interpreter, as the command starts."""
-    heavy = ("numba", "filterpy", "scipy", "torch", "hil.service.controller")
+    heavy = ("numba", "filterpy", "scipy", "torch", "hil.cycle.controller")
     probe = ("import sys, hil.cli, hil.service.run; "
              f"print(','.join(m for m in {heavy!r} if m in sys.modules))")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True)

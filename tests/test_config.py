@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from hil.cycle.estimator import EstimatorSettings
+from hil.cycle.servo import ServoGains
 from hil.service.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
-from hil.service.estimator import EstimatorSettings
 from hil.service.mcap_log import LogSettings
-from hil.service.servo import ServoGains
 from hil.service.telemetry import TelemetrySettings
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)

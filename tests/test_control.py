@@ -12,13 +12,13 @@ import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
 from firmware_sim.firmware import FirmwareConfig
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.eiknn import PAPER_MODEL
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import load_config, parse_config
 from hil.service.control import schemas
 from hil.service.control.core import Command, ControlCore, Target
 from hil.service.control.paths import check_commanded, loaded_source
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import TrajectoryError
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)

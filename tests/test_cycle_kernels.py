@@ -1,4 +1,4 @@
-"""The compiled per-cycle kernels (hil.service.cycle_kernels) against the numpy definitions they replace."""
+"""The compiled per-cycle kernels (hil.cycle.cycle_kernels) against the numpy definitions they replace."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hil.cycle import cycle_kernels
+from hil.cycle.accounting import EnergyAccountant
+from hil.cycle.servo import LegServo, ServoGains, Setpoint, limit_setpoint, servo_law
 from hil.leg.drive import drive_constants, hdu_displacement, joint_angle
 from hil.leg.kinematics import foot_position
 from hil.leg.params import LEG
 from hil.leg.valve import supply_flow
-from hil.service import cycle_kernels
-from hil.service.accounting import EnergyAccountant
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config
-from hil.service.servo import LegServo, ServoGains, Setpoint, limit_setpoint, servo_law
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

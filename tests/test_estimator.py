@@ -9,7 +9,7 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from scipy.linalg import solve_discrete_are
 
-from hil.service.estimator import ArrivalJitter, EstimatorSettings, HduEstimator, LegEstimator, fill_process_noise
+from hil.cycle.estimator import ArrivalJitter, EstimatorSettings, HduEstimator, LegEstimator, fill_process_noise
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

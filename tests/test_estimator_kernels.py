@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.service.estimator import EstimatorSettings, HduEstimator, LegEstimator
+from hil.cycle.estimator import EstimatorSettings, HduEstimator, LegEstimator
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -9,15 +9,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.eiknn import load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.drive import hdu_velocity
-from hil.service import ctl, demo
+from hil.service import ctl
 from hil.service.closed_loop import build_controller
 from hil.service.config import KNOWN_PATHS, load_config, parse_config
 from hil.service.control.paths import check_commanded, foot_path
 from hil.service.path_start import plan_path
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
+from hil.sim import demo
 from hil.trajectory import TrajectoryError
 from hil.trajectory.excite import EXCITE_DURATION, excite_path
 from hil.trajectory.reference import band_reference

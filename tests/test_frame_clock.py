@@ -1,11 +1,11 @@
-"""The sender's clock from the frame counter (hil.service.frame_clock): drift, jitter, bursts, restarts, gaps."""
+"""The sender's clock from the frame counter (hil.cycle.frame_clock): drift, jitter, bursts, restarts, gaps."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hil.service.frame_clock import ClockSettings, SenderClock
+from hil.cycle.frame_clock import ClockSettings, SenderClock
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

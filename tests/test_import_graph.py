@@ -4,6 +4,11 @@ Every import counts, at module level or inside a function (a deferred import is 
 process start-up imported the service through one). A circle means neither module can be read, tested or moved
 without the other; issue 23 found two (firmware_sim/main.py → hil/warmup.py → hil/service/closed_loop.py →
 firmware_sim/main.py, and hil/leg/feasibility.py ↔ hil/leg/kinematics.py).
+
+The floors (README "What is where"), lowest first: the model and its parts (hil.leg, hil.energy, hil.codec,
+hil.eiknn, ..., hil.cli's UsageError), the simulated rig (firmware_sim), the pure control cycle (hil.cycle), the
+service shell (hil.service), the in-process tools (hil.sim), the benches, identification and viewer (hil.bench,
+hil.identify, hil.view). A module imports its own floor and those below, never one above.
 """
 
 from __future__ import annotations
@@ -101,6 +106,7 @@ def test_the_checker_finds_a_circle_and_reads_relative_imports() -> None:
     assert "hil.leg.params" in edges["hil.leg.kinematics"]  # absolute
     assert "hil.service.runner" in edges["hil.service.run"]  # inside a function
     assert "firmware_sim.warmup" in edges["firmware_sim.main"]
+    assert "hil.service.config" in edges["hil.cycle.controller"]  # under TYPE_CHECKING: still drawn
 
 
 def test_no_import_circle_in_hil_or_firmware_sim() -> None:
@@ -110,7 +116,7 @@ def test_no_import_circle_in_hil_or_firmware_sim() -> None:
 
 def test_the_rig_never_imports_the_service() -> None:
     """firmware_sim stands below the service: it may use the leg model, the codec, the bus and the numba cache, never
-    hil.service (or what imports it), at module level or deferred."""
+    hil.cycle, hil.service or hil.sim (or what imports them), at module level or deferred."""
     edges = graph()
     reach: dict[str, set[str]] = {}
 
@@ -123,5 +129,69 @@ def test_the_rig_never_imports_the_service() -> None:
 
     for name in edges:
         if name.startswith("firmware_sim"):
-            above = sorted(m for m in reachable(name) if m.startswith(("hil.service", "hil.warmup")))
+            above = sorted(m for m in reachable(name) if m.startswith(("hil.cycle", "hil.service", "hil.sim")))
             assert above == [], f"{name} imports {above}"
+
+
+# lowest first; a module belongs to the floor of its longest matching prefix, hil's others to the floor 0
+FLOORS: tuple[tuple[str, ...], ...] = (
+    ("hil",),
+    ("firmware_sim",),
+    ("hil.cycle",),
+    ("hil.service",),
+    ("hil.sim",),
+    ("hil.bench", "hil.identify", "hil.view"),
+)
+# The cycle names two of the service's types in its signatures (the configuration it is built from, the energy
+# comparison job the service hands it), under TYPE_CHECKING only: nothing of the shell is imported at run time.
+# Each such edge is listed here; a new one, or one of these imported at run time, fails.
+TYPE_ONLY_UP = {
+    ("hil.cycle.controller", "hil.service.config"),
+    ("hil.cycle.controller", "hil.service.path_energy"),
+    ("hil.cycle.trajectory_source", "hil.service.config"),
+}
+
+
+def floor(name: str) -> int:
+    best, level = "", 0
+    for i, prefixes in enumerate(FLOORS):
+        for prefix in prefixes:
+            if (name == prefix or name.startswith(prefix + ".")) and len(prefix) > len(best):
+                best, level = prefix, i
+    return level
+
+
+def upward(edges: dict[str, set[str]]) -> list[str]:
+    """Every import from a lower floor to a higher one, as 'a (floor) -> b (floor)'."""
+    return sorted(f"{a} ({floor(a)}) -> {b} ({floor(b)})" for a, targets in edges.items() for b in targets
+                  if floor(b) > floor(a))  # fmt: skip
+
+
+def type_only(path: Path) -> set[str]:
+    """The modules imported under ``if TYPE_CHECKING:`` in a file (absolute imports: the package uses no others)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            for inner in node.body:
+                if isinstance(inner, ast.ImportFrom) and inner.module:
+                    found.add(inner.module)
+    return found
+
+
+def test_the_floor_checker_finds_an_upward_import() -> None:
+    assert floor("hil.leg.params") == 0 and floor("firmware_sim.main") == 1 and floor("hil.cycle.servo") == 2
+    assert floor("hil.service.control.core") == 3 and floor("hil.sim.demo") == 4 and floor("hil.view.cli") == 5
+    assert upward({"hil.cycle.servo": {"hil.service.runner"}, "hil.sim.demo": {"hil.cycle.servo"}}) == [
+        "hil.cycle.servo (2) -> hil.service.runner (3)"]  # fmt: skip
+    assert upward({"firmware_sim.main": {"hil.sim.demo", "hil.leg.params"}}) == [
+        "firmware_sim.main (1) -> hil.sim.demo (4)"]  # fmt: skip
+
+
+def test_no_import_from_a_lower_floor_to_a_higher_one() -> None:
+    edges = graph()
+    known = modules()
+    for a, b in TYPE_ONLY_UP:
+        assert b in type_only(known[a]), f"{a} imports {b} at run time: the cycle must not need the shell"
+        edges[a] = edges[a] - {b}
+    found = upward(edges)
+    assert found == [], "upward imports (floors in tests/test_import_graph.py): " + "; ".join(found)

@@ -226,11 +226,11 @@ def test_no_part_of_the_service_falls_back_to_the_nominal_leg(tmp_path: Path) ->
     """The service's way (build, a lockstep run on a rig of the same leg, a loaded path, the other trajectory kinds)
     on a leg that differs in every table, traced (nominal_leg_calls)."""
     from firmware_sim.plant import PlantConfig
+    from hil.cycle.trajectory_source import build_trajectory
     from hil.eiknn import EiknnSolver
     from hil.service.closed_loop import run_lockstep
     from hil.service.control.paths import loaded_source
-    from hil.service.demo import demo_firmware, ride_through_pauses
-    from hil.service.trajectory_source import build_trajectory
+    from hil.sim.demo import demo_firmware, ride_through_pauses
 
     leg = leg_from_mapping(EVERY_PART)
     config = load_config(None)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.service.lifecycle import FaultReason, Lifecycle, LifecycleSettings, Observations, State
+from hil.cycle.lifecycle import FaultReason, Lifecycle, LifecycleSettings, Observations, State
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -1,8 +1,8 @@
-"""The mismatch campaign (hil.service.mismatch): the service, tuned for the nominal leg, on rigs whose leg differs.
+"""The mismatch campaign (hil.sim.mismatch): the service, tuned for the nominal leg, on rigs whose leg differs.
 
 Lockstep and deterministic: every case of the grid (each parameter alone at both ends of its range, four combined
 corners, seeded random combinations) on the Table-8 line and on the gait tracks within 1 % of travel, stays
-active and never sends an unvalidated command. RELIABILITY.md carries the table (python -m hil.service.mismatch).
+active and never sends an unvalidated command. RELIABILITY.md carries the table (python -m hil.sim.mismatch).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
 from hil.service.closed_loop import HOME_DISPLACEMENT
 from hil.service.config import load_config
-from hil.service.mismatch import BOUND_PCT, RANGES, TRAJECTORIES, Case, cases, rig_leg, run_case
+from hil.sim.mismatch import BOUND_PCT, RANGES, TRAJECTORIES, Case, cases, rig_leg, run_case
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from firmware_sim.firmware import FirmwareConfig, Rig
+from hil.cycle.controller import STUCK_FRAMES, CycleOutput
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import Config, ConfigError, parse_config
-from hil.service.controller import STUCK_FRAMES, CycleOutput
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import load_model
 from hil.offline.evaluate import EvaluateSettings, run_method, score
 from hil.service import schemas
@@ -20,7 +21,6 @@ from hil.service.path_energy import (
     sample_times,
     service_path,
 )
-from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, swing_gait
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)

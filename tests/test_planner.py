@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 
 from firmware_sim.firmware import FirmwareConfig
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.dp.planner import PlannedSolver, plan_hip
 from hil.offline.evaluate import EvaluateSettings, evaluate
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config, ConfigError, parse_config
 from hil.service.config import _check_together as check_together
-from hil.service.demo import configure, demo_config
 from hil.service.path_energy import sample_times, service_path
-from hil.service.trajectory_source import TrajectorySource
+from hil.sim.demo import configure, demo_config
 from hil.trajectory import quintic_line, swing_gait
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)

@@ -84,7 +84,7 @@ def test_null_command_gives_no_flow_and_saturation() -> None:
 
 
 def test_supply_flow_is_the_supply_edge_and_what_the_plant_draws() -> None:
-    """The accounting's q_s (hil.service.accounting) and the rig's true drawn power (firmware_sim.plant's E_drawn
+    """The accounting's q_s (hil.cycle.accounting) and the rig's true drawn power (firmware_sim.plant's E_drawn
     rate) are the same p_s·q_s: P→A's q1 when extending, −q2 through P→B when retracting."""
     from firmware_sim.plant import E_DRAWN, N_STATE, P1, P2, PlantConfig, plant_arrays, plant_rhs_jit
     from hil.leg.kinematics import joint_limits

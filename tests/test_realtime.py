@@ -23,6 +23,7 @@ from host_speed import MAX_SLOWDOWN, scaled, slowdown
 
 from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.truth import TruthRecorder
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.eiknn import load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.params import LEG
@@ -30,11 +31,10 @@ from hil.offline.evaluate import EvaluateSettings, run_method, score
 from hil.service import schemas
 from hil.service.closed_loop import run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, load_config
-from hil.service.demo import DEMO_PAUSE_S, ride_through_pauses
 from hil.service.mcap_log import is_finished, read_log
 from hil.service.path_energy import PATH_METHODS
 from hil.service.path_start import plan_path
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
+from hil.sim.demo import DEMO_PAUSE_S, ride_through_pauses
 
 LINE = replace(Config().trajectory, kind="table8", start=(0.0, -0.6), end=(0.4, -0.7), duration=2.0, loop=False)
 

@@ -31,11 +31,11 @@ from host_speed import scaled, slowdown
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.main import run as run_rig_realtime
 from hil.codec import CODEC, ValveCommand
+from hil.cycle.controller import CycleOutput
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
 from hil.service.closed_loop import HOME_DISPLACEMENT, build_controller
 from hil.service.config import Config, load_config
-from hil.service.controller import CycleOutput
 from hil.service.mcap_log import LogSettings, McapLogger, is_finished, read_log
 from hil.service.runner import Service
 

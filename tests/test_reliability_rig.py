@@ -18,12 +18,12 @@ import pytest
 
 from firmware_sim.faults import FaultSchedule, make_fault
 from firmware_sim.firmware import BOOT_TIME, Rig
+from hil.cycle.controller import Controller, CycleOutput
 from hil.leg.drive import joint_angle
 from hil.leg.kinematics import foot_position
 from hil.leg.params import LEG
 from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import Config
-from hil.service.controller import Controller, CycleOutput
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

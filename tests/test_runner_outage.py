@@ -16,11 +16,11 @@ import can
 
 from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.main import run as run_rig
+from hil.cycle.controller import CycleOutput
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
 from hil.service.closed_loop import HOME_DISPLACEMENT, build_controller
 from hil.service.config import Config
-from hil.service.controller import CycleOutput
 from hil.service.runner import Service
 
 

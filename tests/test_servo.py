@@ -7,9 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.leg.params import LEG
-from hil.leg.valve import no_load_speeds, valve_flows
-from hil.service.servo import (
+from hil.cycle.servo import (
     LegServo,
     ServoGains,
     Setpoint,
@@ -19,6 +17,8 @@ from hil.service.servo import (
     nominal_pressures,
     servo_law,
 )
+from hil.leg.params import LEG
+from hil.leg.valve import no_load_speeds, valve_flows
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

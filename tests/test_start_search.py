@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.firmware import FirmwareConfig
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver, load_model, load_paper_model
 from hil.eiknn.start_search import search_start
 from hil.leg.kinematics import hip_band
@@ -19,7 +20,6 @@ from hil.service.closed_loop import build_controller, run_lockstep
 from hil.service.config import ConfigError, load_config, parse_config
 from hil.service.control.paths import loaded_source
 from hil.service.path_energy import path_energy, service_path
-from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)

@@ -20,12 +20,12 @@ import pytest
 from firmware_sim.faults import FaultSchedule, make_fault
 from firmware_sim.firmware import FirmwareConfig, Rig
 from hil.bench.bunching import compare
+from hil.cycle.controller import CycleOutput
 from hil.leg.drive import joint_angle
 from hil.leg.kinematics import foot_position
 from hil.leg.params import LEG
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config
-from hil.service.controller import CycleOutput
 
 HOLD = {"kind": "hold", "at_s": 0.0, "params": {"hold_s": 0.04, "every_s": 1.5}}
 

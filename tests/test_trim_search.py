@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.firmware import FirmwareConfig
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver, load_model, load_paper_model
 from hil.eiknn.policy import path_preview
 from hil.eiknn.start_search import search_start
@@ -24,7 +25,6 @@ from hil.service.control.core import path_plan
 from hil.service.control.paths import check_planned, loaded_source
 from hil.service.ctl import describe
 from hil.service.path_energy import path_energy, sample_times, service_path
-from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory import quintic_line, random_set
 from hil.trajectory.joint import setpoints_within_rates
 from hil.trajectory.table8 import table8_lines

@@ -76,7 +76,7 @@ from hil.eiknn import EiknnSolver
 from hil.service.closed_loop import build_controller
 from hil.service.config import Config
 from hil.service.control.paths import loaded_source
-from hil.warmup import warm_up
+from hil.service.warmup import warm_up
 
 warm_up()
 def overloads():

@@ -49,13 +49,13 @@ def _codec(quick: bool) -> dict[str, Any]:
 
 
 def _estimator(quick: bool) -> dict[str, Any]:
-    from hil.service.estimator import measure
+    from hil.cycle.estimator import measure
 
     return measure(cycles=2000 if quick else 20000)
 
 
 def _servo(quick: bool) -> dict[str, Any]:
-    from hil.service.servo import measure
+    from hil.cycle.servo import measure
 
     return measure(cycles=2000 if quick else 20000)
 

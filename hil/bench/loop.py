@@ -42,7 +42,7 @@ RIG_PRIORITY = 40
 BARE_MAX_S = 10.0
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
-# Controller stages (hil.service.controller) and the runner's publish, by the names the issue uses.
+# Controller stages (hil.cycle.controller) and the runner's publish, by the names the issue uses.
 # "ik" is the whole setpoint (trajectory, EIKNN, drive map); "write" runs from the servo's end to the frames encoded,
 # so it holds the lifecycle update too.
 STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy",

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from hil.cycle.controller import CycleOutput
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config
-from hil.service.controller import CycleOutput
 
 WARM_S = 0.5
 

@@ -60,8 +60,8 @@ def excite_log(rig: Leg, log_dir: Path, duration: float, rate_hz: float = RATE_H
     the run ended."""
     from hil.service.closed_loop import run_lockstep
     from hil.service.config import load_config
-    from hil.service.demo import DEMO_PLANT, demo_firmware, ride_through_pauses
     from hil.service.mcap_log import McapLogger
+    from hil.sim.demo import DEMO_PLANT, demo_firmware, ride_through_pauses
 
     config = load_config()
     config = ride_through_pauses(replace(

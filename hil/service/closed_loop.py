@@ -25,20 +25,20 @@ from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import run as run_rig_realtime
 from firmware_sim.plant import DEFAULT_PLANT, PlantConfig
+from hil.cycle.controller import Controller, CycleOutput
+from hil.cycle.leg_check import LegCheck
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.drive import joint_angle
 from hil.leg.params import Leg
 from hil.service.config import Config
-from hil.service.controller import Controller, CycleOutput
-from hil.service.leg_check import LegCheck
 from hil.service.mcap_log import McapLogger
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
 from hil.service.path_start import FOR_SIGNALS, plan_path
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
 log = logging.getLogger("hil.service")
 

@@ -20,13 +20,13 @@ from typing import Any
 
 import can
 
+from hil.cycle.lifecycle import LifecycleSettings
+from hil.cycle.tuning import EstimatorSettings, ServoGains
 from hil.leg.legfile import LegFileError, load_leg
 from hil.leg.params import LEG, Leg
-from hil.service.lifecycle import LifecycleSettings
 from hil.service.mcap_log import LogSettings
 from hil.service.realtime import RealtimeSettings
 from hil.service.telemetry import TelemetrySettings
-from hil.service.tuning import EstimatorSettings, ServoGains
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "default.toml"
 
@@ -415,7 +415,7 @@ def parse_config(data: Mapping[str, Any], base: Path = Path("."), source: Path |
 
 
 def _check_together(c: Config) -> None:
-    """Rules that tie fields of different sections (see hil.service.servo and estimator for the reasons)."""
+    """Rules that tie fields of different sections (see hil.cycle.servo and estimator for the reasons)."""
     period = c.control.period
     if c.servo.kp * period >= 1.0:
         raise ConfigError(f"servo.kp = {c.servo.kp:g} with control.rate_hz = {c.control.rate_hz:g}: the sampled "

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import Eiknn
 from hil.leg.params import LEG, Leg
 from hil.offline.evaluate import RATE_DT, EvaluateSettings, run_method, score
-from hil.service.trajectory_source import TrajectorySource
 from hil.trajectory.foot import FootTrajectory
 
 Array = NDArray[np.float64]

@@ -11,13 +11,13 @@ import math
 
 import numpy as np
 
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import Eiknn, PolicyNet
 from hil.eiknn.start_search import StartChoice, search_start
 from hil.eiknn.trim_search import AccelTrim, search_trim
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config
 from hil.service.path_energy import sample_times, service_path
-from hil.service.trajectory_source import TrajectorySource
 
 log = logging.getLogger("hil.service")
 

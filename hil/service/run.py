@@ -18,7 +18,7 @@ from hil.cli import UsageError
 from hil.service.config import ConfigError, load_config
 
 if TYPE_CHECKING:
-    from hil.service.controller import Controller
+    from hil.cycle.controller import Controller
 
 log = logging.getLogger("hil.service")
 
@@ -82,8 +82,8 @@ def main(args: argparse.Namespace) -> int:
     from hil.service.rate_check import RateCheck
     from hil.service.runner import Service
     from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
+    from hil.service.warmup import CompileWatch, warm_up
     from hil.trajectory import TrajectoryError
-    from hil.warmup import CompileWatch, warm_up
 
     try:
         controller = build_controller(config)

@@ -1,6 +1,6 @@
 """The service's I/O shell: the CAN bus, the clock, the MCAP log, Zenoh telemetry, signals and systemd.
 
-It owns everything the pure :class:`~hil.service.controller.Controller` does not: it paces cycles by absolute
+It owns everything the pure :class:`~hil.cycle.controller.Controller` does not: it paces cycles by absolute
 deadlines (an overrun is counted and the schedule skips ahead instead of bursting) or, with ``control.trigger =
 "feedback"``, starts each cycle when the rig's displacement frame arrives (the deadline grid locked onto the frames,
 the deadline's half period after it as the timeout), drains received frames without blocking, sends what the
@@ -25,9 +25,9 @@ import can
 import numpy as np
 
 from hil.codec import CODEC, EncodedFrame, HduDisplacement
+from hil.cycle.controller import Controller, CycleOutput
+from hil.cycle.lifecycle import FaultReason, State
 from hil.service.control.server import ControlServer
-from hil.service.controller import Controller, CycleOutput
-from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
 from hil.service.pacing import bare_loop, next_slot
 from hil.service.rate_check import BARE_S, RateCheck
@@ -293,7 +293,7 @@ class Service:
                 if k == 0:
                     # READY once the first cycle has run: systemd arms the watchdog at READY, so no start-up
                     # work may fall after it (a first cycle in the VM guest once took over 2 s, before the
-                    # kernels were warmed up ahead of the loop: hil.warmup)
+                    # kernels were warmed up ahead of the loop: hil.service.warmup)
                     self.notifier.notify("READY=1")
                 self.notifier.watchdog(now)
                 # overran the next deadline: counted, and the schedule skips ahead instead of bursting to catch up

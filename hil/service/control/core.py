@@ -30,14 +30,14 @@ from typing import Any
 
 import numpy as np
 
+from hil.cycle.controller import Controller
+from hil.cycle.lifecycle import State
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import joint_angle
 from hil.leg.kinematics import foot_position
 from hil.service.control.stream import StreamCounters, StreamSource
-from hil.service.controller import Controller
-from hil.service.lifecycle import State
 from hil.service.rate_check import RateCheck
-from hil.service.trajectory_source import TrajectorySource
 
 
 @dataclass(frozen=True)

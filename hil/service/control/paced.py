@@ -12,8 +12,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from hil.cycle.controller import Controller
 from hil.service.control.server import ControlServer
-from hil.service.controller import Controller
 from hil.service.telemetry import TelemetryPublisher
 
 

@@ -15,12 +15,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.eiknn import EiknnSolver
 from hil.leg.params import LEG, Leg
 from hil.service.config import Config, ConfigError, parse_config
 from hil.service.control.schemas import KINDS
 from hil.service.path_start import plan_path
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import FootTrajectory, TrajectoryError
 from hil.trajectory.csvfile import parse_trajectory_csv
 from hil.trajectory.joint import ACCEL_TOLERANCE, setpoint_rates

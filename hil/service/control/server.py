@@ -26,11 +26,11 @@ from typing import Any
 
 import zenoh
 
+from hil.cycle.controller import Controller
 from hil.eiknn import EiknnSolver
 from hil.service.control import schemas
 from hil.service.control.core import Command, ControlCore, Outcome, Target
 from hil.service.control.paths import loaded_source
-from hil.service.controller import Controller
 from hil.service.schemas import encode
 from hil.trajectory import TrajectoryError
 

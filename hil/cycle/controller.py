@@ -42,20 +42,20 @@ from hil.codec import (
     RollingCounter,
     ValveCommand,
 )
+from hil.cycle.accounting import EnergyAccountant
+from hil.cycle.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
+from hil.cycle.estimator import LegEstimate, LegEstimator
+from hil.cycle.frame_clock import SenderClock
+from hil.cycle.lifecycle import Lifecycle, Observations, State
+from hil.cycle.servo import LegServo, Setpoint
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
-from hil.service.accounting import EnergyAccountant
-from hil.service.config import Config
-from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
-from hil.service.estimator import LegEstimate, LegEstimator
-from hil.service.frame_clock import SenderClock
-from hil.service.lifecycle import Lifecycle, Observations, State
-from hil.service.servo import LegServo, Setpoint
-from hil.service.trajectory_source import TrajectorySource
 
-if TYPE_CHECKING:
-    from hil.service.leg_check import LegCheck
+if TYPE_CHECKING:  # the service's types, named in signatures only: the cycle imports nothing of the shell
+    from hil.cycle.leg_check import LegCheck
+    from hil.service.config import Config
     from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
@@ -75,7 +75,7 @@ _HEARTBEAT_STATE = {
 }
 NULL_COMMAND = (0.0, 0.0, 0.0)
 # a cycle whose time since the last one is off the period by more than this fraction is irregular: the servo's
-# adaptation skips the two periods it spans (hil.service.servo.LegServo.forget_commands); scheduling jitter is less
+# adaptation skips the two periods it spans (hil.cycle.servo.LegServo.forget_commands); scheduling jitter is less
 IRREGULAR_PERIOD = 0.25
 ADAPT_MIN_RATE_HZ = 50.0  # Hz: below it the servo's adaptation is off (Controller.__init__ says why)
 
@@ -161,10 +161,10 @@ class Controller:
         # command applied within the period it was computed in, the PI loop e⁺ = (1 − kp·T)·e − T·∫ is deadbeat at
         # kp·T = 1 and stays well damped, with room for a ±20 % flow-model error, for kp·T ≤ 0.8 and ki·T² ≤ 0.05;
         # at low rates (the paper's 5 Hz) the configured gains are capped to keep it so. At ≥ 100 Hz the configured
-        # gains (hydraulic limit, hil.service.servo) are far below these caps.
+        # gains (hydraulic limit, hil.cycle.servo) are far below these caps.
         gains = config.servo
         T = self.period
-        # the adaptation learns over two periods (hil.service.servo): below ADAPT_MIN_RATE_HZ that window spans the
+        # the adaptation learns over two periods (hil.cycle.servo): below ADAPT_MIN_RATE_HZ that window spans the
         # motion it should learn from, and at 10 Hz (the VM rig's rate) it took the foot from 1.7 to 3.8 % of the path
         # off it, its leakage term alone to 6 % at half speed (tests/test_rig_check.py): the nominal law drives there
         self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg,
@@ -219,7 +219,7 @@ class Controller:
         self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
         # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
         self.path_energy: PathEnergyJob | None = None
-        # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
+        # the leg it runs and the one its model was trained on (hil.cycle.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
 
     # ---- requests from the shell -----------------------------------------------------------------------------
@@ -544,7 +544,7 @@ class Controller:
         return {"path_model_P": table.at(k), "path_t": k * self.period}
 
     def _adapted(self) -> dict[str, list[float]]:
-        """/command's adapted servo values after this cycle (hil.service.servo; nominal while not commanding)."""
+        """/command's adapted servo values after this cycle (hil.cycle.servo; nominal while not commanding)."""
         servo = self.servo
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
                 "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip

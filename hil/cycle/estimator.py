@@ -18,7 +18,7 @@ Robustness, in the order the cycle meets it:
   the time predicted over, so the gate widens on its own.
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
   the lifecycle decides what a stale estimate means (the policy lives there, not here).
-- *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.service.frame_clock`, which times
+- *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.cycle.frame_clock`, which times
   it by its counter) and arriving δ after it was sampled while the piston moves at v reads v·δ off.
   :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed period, and the leg's filter
   adds σ_t²·v̂² to R (and so to the gate) for such readings. With exact timestamps it adds nothing; in the VM rig
@@ -27,7 +27,7 @@ Robustness, in the order the cycle meets it:
 filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
 ``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
 update per cycle, with results identical to three 2-state filters (block-diagonal F, Q, H, R keep P block diagonal).
-The rules above run compiled around those two calls (:mod:`hil.service.estimator_kernels`): in Python they cost
+The rules above run compiled around those two calls (:mod:`hil.cycle.estimator_kernels`): in Python they cost
 more than the filter.
 :func:`measure` prints the figure for the three HDUs of a leg.
 """
@@ -42,8 +42,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from hil.service import estimator_kernels as kernels
-from hil.service.tuning import EstimatorSettings
+from hil.cycle import estimator_kernels as kernels
+from hil.cycle.tuning import EstimatorSettings
 
 Array = NDArray[np.float64]
 
@@ -126,7 +126,7 @@ def _inverse_diagonal(S: Array) -> Array:
 
 
 class FilterBlocks:
-    """The policy's state of the HDU blocks of one filter (the arrays :mod:`hil.service.estimator_kernels` works
+    """The policy's state of the HDU blocks of one filter (the arrays :mod:`hil.cycle.estimator_kernels` works
     on): each HDU's filter time (NaN before its first measurement), its newest accepted measurement's time and its
     counts."""
 
@@ -166,7 +166,7 @@ class HduStatus:
 class HduEstimator:
     """Filter of one HDU on its own 2-state filterpy filter. Feed it ``update(t, z)`` for each decoded displacement,
     ``predict(t)`` when none came. The rules are the compiled ones of the leg's filter
-    (:mod:`hil.service.estimator_kernels`, on one block): the two cannot drift apart."""
+    (:mod:`hil.cycle.estimator_kernels`, on one block): the two cannot drift apart."""
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
         self.settings = settings
@@ -271,7 +271,7 @@ class LegEstimator:
     Their states are the blocks of one 6-state filterpy filter, so a cycle costs one predict and one update for the
     leg instead of three of each. F, Q, H and R are block diagonal, so P stays block diagonal (its off-block entries
     are exact zeros) and the result is the three independent 2-state filters'. The rules around the filter run
-    compiled, on the three HDUs at once (:mod:`hil.service.estimator_kernels`).
+    compiled, on the three HDUs at once (:mod:`hil.cycle.estimator_kernels`).
     """
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
@@ -307,7 +307,7 @@ class LegEstimator:
         than the last one, and is folded in at its own time). ``periods``: the sender's periods since its previous
         frame (the frame counter's step; 0 when unknown), for the arrival-jitter estimate. ``arrival``: when the
         frame arrived, given when ``t_meas`` is its sampling time from the sender's schedule
-        (:mod:`hil.service.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
+        (:mod:`hil.cycle.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
         ``t_meas`` is the arrival and R grows by the scatter."""
         kf, b, verdict = self._kf, self._blocks, self._verdict
         rows = 0

@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.cycle.cycle_kernels import energy_kernel
 from hil.energy.friction import lugre_step_compiled
 from hil.energy.hydraulics import hydraulic_loss_power
 from hil.energy.losses import friction_loss_power
 from hil.leg.params import LEG, Leg
 from hil.leg.valve import flow_gain, supply_flow
-from hil.service.cycle_kernels import energy_kernel
 
 Array = NDArray[np.float64]
 
@@ -58,7 +58,7 @@ _lugre_step = lugre_step_compiled  # plain floats, compiled once (hil.energy.fri
 
 class EnergyAccountant:
     """Integrates the loss and hydraulic powers with the cycle's own period (rectangle rule). The step is one
-    compiled call (:func:`hil.service.cycle_kernels.energy_kernel`); beyond the tables, the model in numpy.
+    compiled call (:func:`hil.cycle.cycle_kernels.energy_kernel`); beyond the tables, the model in numpy.
     ``leg``: the service's leg (the valve constants and p_s of the drawn power, the loss model's parameters)."""
 
     def __init__(self, leg: Leg = LEG) -> None:

@@ -5,7 +5,7 @@ A first compile costs seconds (the plant's RK4 alone about 10 s of CPU on the bu
 stale-feedback or following-error fault. :func:`warm_up` runs the service and the simulated rig together for a few
 simulated seconds in lockstep (a virtual bus, no clock, no files): the same code paths as a real run, so the same
 kernels with the same argument types, whatever a module adds later. With the cache filled (``ops/setup.sh`` runs
-``python -m hil.warmup``) it takes a fraction of a second; the cache is :mod:`hil.numba_cache`'s.
+``python -m hil.service.warmup``) it takes a fraction of a second; the cache is :mod:`hil.numba_cache`'s.
 
 :class:`~hil.compile_watch.CompileWatch` listens to numba's compile events from then on: ``hil run`` and ``hil demo``
 report how many kernels compiled after the warm-up (zero is the expected figure, and a test holds it). The simulated
@@ -71,7 +71,7 @@ def _warm_load(controller: Any) -> None:
 
 
 def main() -> int:
-    """``python -m hil.warmup``: fill the cache (``ops/setup.sh`` runs it once)."""
+    """``python -m hil.service.warmup``: fill the cache (``ops/setup.sh`` runs it once)."""
     report = warm_up()
     print(f"numba kernels: {len(report.compiled)} compiled, the rest loaded from {report.cache} "
           f"({report.seconds:.1f} s)", file=sys.stderr)  # fmt: skip

@@ -2,7 +2,7 @@
 kinematics of the measured foot.
 
 Each is one ``numba.njit(cache=True)`` call per cycle on the three HDUs at once, written as plain scalar loops.
-The readable numpy forms stay the definitions (:func:`hil.service.servo.servo_law`,
+The readable numpy forms stay the definitions (:func:`hil.cycle.servo.servo_law`,
 :func:`hil.leg.valve.valve_command_for_flow`, :mod:`hil.energy`, :func:`hil.leg.kinematics.foot_position` of
 :func:`hil.leg.drive.joint_angle`); tests/test_cycle_kernels.py holds each kernel to its definition, NaN handling
 included. Why: in numpy each is a dozen ufunc calls on 3-element arrays, tens of µs of dispatch for nanoseconds of

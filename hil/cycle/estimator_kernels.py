@@ -1,6 +1,6 @@
 """The estimator's policy around filterpy's algebra, compiled: the per-HDU arithmetic of one step, for n HDUs at once.
 
-:mod:`hil.service.estimator` states the rules (timestamps, gating, re-initialisation, extrapolation, staleness);
+:mod:`hil.cycle.estimator` states the rules (timestamps, gating, re-initialisation, extrapolation, staleness);
 these kernels are those rules and nothing else, and filterpy's ``KalmanFilter.predict``/``update`` still does the
 filter between them. A step is three calls:
 
@@ -15,7 +15,7 @@ Why compiled: in Python the same rules cost more than filterpy itself (three HDU
 reads and writes each, lists turned into arrays every cycle: LegEstimator.step 168 -> 144 µs p50 inside the 1 kHz
 lockstep loop, filterpy's predict + update 97 µs of it; measured with perf_counter_ns spans on the loaded build
 machine). The arithmetic is written in the order the Python had it (no fastmath): the estimates and the closed-loop
-runs came out the same to the bit. The standalone :class:`~hil.service.estimator.HduEstimator` runs the same
+runs came out the same to the bit. The standalone :class:`~hil.cycle.estimator.HduEstimator` runs the same
 kernels on one block, so tests/test_estimator.py holds both to the rules, and tests/test_estimator_kernels.py the
 leg's filter to three independent HDU filters.
 

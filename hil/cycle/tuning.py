@@ -3,7 +3,7 @@
 ``hil.service.config`` reads these sections; keeping them here means reading a configuration imports no compiler
 stack (numba, filterpy, scipy): `hil run` says a wrong CAN channel within a second of starting (minutes of import
 in the VM guest, docs/rig.md) instead of after the whole service is loaded. The modules that use them
-(:mod:`hil.service.estimator`, :mod:`hil.service.servo`) say what each figure means.
+(:mod:`hil.cycle.estimator`, :mod:`hil.cycle.servo`) say what each figure means.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ class EstimatorSettings:
     max_age_s: float = 0.005  # older accepted measurement -> stale
     v_sigma0: float = LEG.limits.v_max  # initial velocity uncertainty
     # "counter": each displacement frame at its sampling time, from its counter and the sender's learnt schedule
-    # (hil.service.frame_clock; by arrival until that is learnt or when the sender keeps no schedule); "arrival":
+    # (hil.cycle.frame_clock; by arrival until that is learnt or when the sender keeps no schedule); "arrival":
     # always by arrival
     timing: str = "counter"
 
@@ -37,7 +37,7 @@ class EstimatorSettings:
 
 @dataclass(frozen=True)
 class ServoGains:
-    """Gains of the servo law (same for the three HDUs); :mod:`hil.service.servo` gives the reasons for the defaults."""
+    """Gains of the servo law (same for the three HDUs); :mod:`hil.cycle.servo` gives the reasons for the defaults."""
 
     kp: float = 8.0  # 1/s position error → velocity demand
     kv: float = 0.0  # velocity error gain (dimensionless)
@@ -46,7 +46,7 @@ class ServoGains:
     dp_floor: float = 5.0e5  # Pa smallest drop the valve inversion divides by
     i_max: float = 0.01  # m/s largest integrator contribution (anti-windup clamp)
     position_margin: float = 0.5e-3  # m kept clear of each stroke end
-    # adapted flow gain θ̂ per HDU and flow direction (hil.service.servo gives the argument for the rate and bounds)
+    # adapted flow gain θ̂ per HDU and flow direction (hil.cycle.servo gives the argument for the rate and bounds)
     adapt_rate: float = 40.0  # 1/s, how fast θ̂ follows the measured flow (normalised gradient); 0: no adaptation
     adapt_coupling: float = 0.5  # of each step also taken by the other direction's θ̂ (a common valve or supply error)
     adapt_speed: float = 0.01  # m/s, normalising speed: commands much slower than it teach θ̂ little

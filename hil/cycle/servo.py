@@ -65,7 +65,7 @@ within a fraction of a pass of the path (the approach to its start already teach
 moves in); at 100 Hz γT = 0.4, 0.5; at 1 kHz 0.04, 0.05, each step then averaging over the hydraulic transient.
 The coupling c = 0.5 lets one direction's step start the other's, as a rated-area or supply error scales both.
 The leakage term (γ_κ = 20 s⁻¹) brought the weak, heavy, leaky corner's gait from 1.03 % to 0.97 % of travel.
-The mismatch campaign (hil.service.mismatch, RELIABILITY.md) measures all of it over issue 22's ranges.
+The mismatch campaign (hil.sim.mismatch, RELIABILITY.md) measures all of it over issue 22's ranges.
 """
 
 from __future__ import annotations
@@ -77,10 +77,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.cycle.cycle_kernels import servo_kernel
+from hil.cycle.tuning import ServoGains
 from hil.leg.params import LEG, Hdu, Leg, Limits, Oil
 from hil.leg.valve import flow_gain, valve_command_for_flow
-from hil.service.cycle_kernels import servo_kernel
-from hil.service.tuning import ServoGains
 
 Array = NDArray[np.float64]
 
@@ -245,9 +245,9 @@ def servo_law(
 
 class LegServo:
     """The servo law with its integrator state, for the three HDUs of a leg: :func:`limit_setpoint` and
-    :func:`servo_law` in one compiled call (:func:`hil.service.cycle_kernels.servo_kernel`, held to them by the
+    :func:`servo_law` in one compiled call (:func:`hil.cycle.cycle_kernels.servo_kernel`, held to them by the
     tests). ``adapt`` False: the nominal law alone, as before the adaptation (no learning, no leakage term: κ̂ = 0),
-    for rates too low to learn from (hil.service.controller.ADAPT_MIN_RATE_HZ)."""
+    for rates too low to learn from (hil.cycle.controller.ADAPT_MIN_RATE_HZ)."""
 
     def __init__(self, gains: ServoGains = ServoGains(), leg: Leg = LEG, adapt: bool = True) -> None:
         if not adapt:

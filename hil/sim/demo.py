@@ -18,16 +18,16 @@ from typing import Any
 from firmware_sim.firmware import FirmwareConfig
 from firmware_sim.plant import PlantConfig
 from hil.cli import UsageError
+from hil.cycle.controller import Controller
 from hil.dp.planner import PlanError, PlannedSolver
 from hil.leg.params import LEG
 from hil.leg_option import add_leg_option, leg_of
 from hil.service.closed_loop import ClosedLoopResult, run_lockstep, run_realtime
 from hil.service.config import DEFAULT_CONFIG, Config, ConfigError, load_config, with_leg
-from hil.service.controller import Controller
 from hil.service.mcap_log import LogSetupError, McapLogger
 from hil.service.path_energy import energy_line
 from hil.service.telemetry import TelemetryPublisher, TelemetrySetupError
-from hil.warmup import CompileWatch, warm_up
+from hil.service.warmup import CompileWatch, warm_up
 
 # The rig's plant and the service share one interpreter in the demo (the service alone, across processes:
 # BENCHMARKS.md). Measured on the 2-core build machine with telemetry on, 4 s runs: 100 Hz missed 0 deadlines of 400

@@ -10,7 +10,7 @@ none that the rig's firmware rejected.
 The ranges are issue 22's (the service assumes the nominal leg): valve rated area A0 x0.7-1.3, supply p_s 8-12 MPa,
 friction (F_c, F_s) and viscous damping B_p x0.5-2, link masses x0.8-1.5, internal leakage C_ip x1-5, oil viscosity
 x0.5-3; each alone at both ends, four combined corners, and seeded random combinations. tests/test_mismatch.py runs
-the grid; ``python -m hil.service.mismatch`` prints the table (RELIABILITY.md carries it).
+the grid; ``python -m hil.sim.mismatch`` prints the table (RELIABILITY.md carries it).
 """
 
 from __future__ import annotations
@@ -24,14 +24,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hil.cycle.controller import CycleOutput
+from hil.cycle.lifecycle import State
 from hil.leg.params import LEG, Leg
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config, load_config
-from hil.service.controller import CycleOutput
-from hil.service.demo import DEMO_PLANT, GAIT_PERIOD, demo_firmware
-from hil.service.lifecycle import State
+from hil.sim.demo import DEMO_PLANT, GAIT_PERIOD, demo_firmware
 
-RATE_HZ = 100.0  # the demo's rate (hil.service.demo.DEMO_RATE): the issue's figures were taken there
+RATE_HZ = 100.0  # the demo's rate (hil.sim.demo.DEMO_RATE): the issue's figures were taken there
 SECONDS = 5.0  # per run: the approach (about 1 s) and 4 s of tracking, one gait step or two passes of the line
 BOUND_PCT = 1.0  # Table 8: peak foot error within 1 % of travel
 TRAJECTORIES = ("table8", "gait")
@@ -161,13 +161,13 @@ def table_row(r: CaseResult) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.service.mismatch", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m hil.sim.mismatch", description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=SECONDS, help=f"per run (default {SECONDS:g} s)")
     parser.add_argument("--case", action="append", default=None,
                         help="run only the case of this name (repeatable; default: all)")
     args = parser.parse_args(argv)
     if not args.seconds > 0:
-        print(f"python -m hil.service.mismatch: --seconds {args.seconds}: must be positive", file=sys.stderr)
+        print(f"python -m hil.sim.mismatch: --seconds {args.seconds}: must be positive", file=sys.stderr)
         return 2
     every = cases()
     chosen = every
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         names = {c.name for c in every}
         unknown = [n for n in args.case if n not in names]
         if unknown:
-            print(f"python -m hil.service.mismatch: unknown case {unknown[0]!r}; cases: {', '.join(sorted(names))}",
+            print(f"python -m hil.sim.mismatch: unknown case {unknown[0]!r}; cases: {', '.join(sorted(names))}",
                   file=sys.stderr)  # fmt: skip
             return 2
         chosen = [c for c in every if c.name in args.case]
