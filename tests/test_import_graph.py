@@ -195,3 +195,26 @@ def test_no_import_from_a_lower_floor_to_a_higher_one() -> None:
         edges[a] = edges[a] - {b}
     found = upward(edges)
     assert found == [], "upward imports (floors in tests/test_import_graph.py): " + "; ".join(found)
+
+
+def unresolved(path: Path, known: dict[str, Path]) -> list[str]:
+    """The imports of ours in a file that name no module (a module moved and an import left behind: after a merge
+    of a branch written before the move, say); relative imports are the package's own and resolve by construction."""
+    missing = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names = [node.module]
+        else:
+            continue
+        missing += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names
+                    if n.split(".")[0] in PACKAGES and n not in known]  # fmt: skip
+    return missing
+
+
+def test_every_import_of_ours_names_a_module() -> None:
+    known = modules()
+    files = [*known.values(), *sorted((ROOT / "tests").rglob("*.py")), *sorted((ROOT / "ops").glob("*.py"))]
+    found = [line for path in files for line in unresolved(path, known)]
+    assert found == [], "imports of no module: " + "; ".join(found)
