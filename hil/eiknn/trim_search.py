@@ -55,11 +55,13 @@ MAX_PASSES = 6  # passes over the segments at most
 HORIZONS: tuple[float | None, ...] = (1.0, None)
 WARM_UP = 10  # samples of a rollout scored before the segment it changes (_Ranking.score)
 # The search's budget, in samples rolled out (at RANK_PERIOD; each costs ~7 µs on the 2-core build machine, scoring
-# included): on a long path each kept change rolls out the rest of it, so the cost grows faster than the path (1-3 s
-# for 2 s, 3.8 s for 10 s, 27 s for a 38 s random path). Past the budget the search stops before the next segment and
-# keeps what it has kept (each kept change lowered the energy): heldout-403-0 (10 s) uses a fifth of it (575 k), so
-# no path of the default set or of the 24 further held-out paths reaches it; the 38 s path stops after 4 passes in
-# 20 s, 8.6 % saved against 8.7 % without the budget, and `hil ctl load` answers within its 30 s wait.
+# included), for all its descents together: on a long path each kept change rolls out the rest of it, so the cost
+# grows faster than the path (one 1 s descent: 1-3 s for 2 s, 3.8 s for 10 s, 27 s for a 38 s random path). Past the
+# budget the search stops before the next segment and keeps what it has kept (each kept change lowered the energy).
+# heldout-403-0 (10 s): 575 k samples with the 1 s descent, 2.68 M with both (the descent ranked to the end rolls out
+# the rest of the path for every candidate), under the budget; the 38 s path spends it in the first descent (4
+# passes, 20 s on a quiet machine, 8.6 % saved against 8.7 % without the budget), so `hil ctl load` answers within
+# its 30 s wait on a quiet machine.
 MAX_ROLLOUT_SAMPLES = 3_000_000
 
 
