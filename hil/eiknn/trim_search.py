@@ -15,8 +15,10 @@ the trimmed rollout never spends more than the untrimmed one on the model.
 
 This descent ends in a local optimum (a change on one segment at a time cannot leave it, larger steps included), and
 which one depends on the ranking horizon and on the network: the band clamp makes the energy jump where a rollout
-meets the band's edge. So it runs once per horizon of HORIZONS, each from no trim, and the cheapest result is kept
-(on the model never dearer than either alone), all within one budget of MAX_ROLLOUT_SAMPLES.
+meets the band's edge. So where the first descent's rollout meets it (exact closure moves the hip off the trimmed
+network's answer somewhere: the band clamp or the speed projection), it runs again from no trim with the next
+horizon of HORIZONS, and the cheapest result is kept (on the model never dearer than either alone), all within one
+budget of MAX_ROLLOUT_SAMPLES; where exact closure follows the trimmed network everywhere, one descent.
 
 The network still answers every step; the trim is added to its answer, at the sample's time along the pass
 (TrajectorySource.trim). A candidate's rollout goes on from the sample before its segment (the rollout before it is
@@ -51,17 +53,20 @@ MAX_PASSES = 6  # passes over the segments at most
 # heldout-403-1 (+2.7 % against +4.4 %), 3x faster on the 10 s heldout-403-0 (8.3 s against 24 s); 0.5 s lost up to
 # 0.5 points. But the descent ends in a local optimum that moves with the network: on held-out rig 2201's leg
 # (docs/identify.md) the networks trained on that leg ended at +12 % on heldout-403-1 with 1 s and at +2.5 to +5.5 %
-# with the whole path, the shipped one +5.7 % against +1.9 %; neither horizon is the better on every network
-HORIZONS: tuple[float | None, ...] = (1.0, None)
+# with the whole path, the shipped one +5.7 % against +1.9 %; neither horizon is the better on every network. 3 s
+# gave there what the whole path gave, for all three, at a cost that grows with the path's length and not with its
+# square (to the end, a 20 s path's search took 1.46 M samples instead of 160 k; 3 s 545 k, and hil ctl load still
+# ran past its 30 s wait at load 11): so the descents after the first run only where its rollout has exact closure
+# override the network (search_trim), as on that path they need not
+HORIZONS: tuple[float | None, ...] = (1.0, 3.0)
 WARM_UP = 10  # samples of a rollout scored before the segment it changes (_Ranking.score)
 # The search's budget, in samples rolled out (at RANK_PERIOD; each costs ~7 µs on the 2-core build machine, scoring
 # included), for all its descents together: on a long path each kept change rolls out the rest of it, so the cost
 # grows faster than the path (one 1 s descent: 1-3 s for 2 s, 3.8 s for 10 s, 27 s for a 38 s random path). Past the
 # budget the search stops before the next segment and keeps what it has kept (each kept change lowered the energy).
-# heldout-403-0 (10 s): 575 k samples with the 1 s descent, 2.68 M with both (the descent ranked to the end rolls out
-# the rest of the path for every candidate), under the budget; the 38 s path spends it in the first descent (4
-# passes, 20 s on a quiet machine, 8.6 % saved against 8.7 % without the budget), so `hil ctl load` answers within
-# its 30 s wait on a quiet machine.
+# heldout-403-0 (10 s): 575 k samples with the 1 s descent alone, 1.73 M with the 3 s one after it, under the
+# budget; the 38 s path spends it in the first descent (4 passes, 20 s on a quiet machine, 8.6 % saved against 8.7 %
+# without the budget), so `hil ctl load` answers within its 30 s wait on a quiet machine.
 MAX_ROLLOUT_SAMPLES = 3_000_000
 
 
@@ -143,6 +148,14 @@ class _Ranking:
             return True, math.inf
         return not (before_ok and peak_rates_within(t, window, leg)), float(trajectory_energy(t, window, leg).E_P)
 
+    def overridden(self, values: Array, segment: NDArray[np.int64]) -> bool:
+        """Exact closure moves the hip off the trimmed network's answer somewhere (the band clamp or the speed
+        projection) in the rollout with the per-segment trim ``values``."""
+        foot = self.foot
+        solution = self.solver.solve(self.X_prev, foot.X, self.preview, trim=values[segment],
+                                     start_theta1=self.start_theta1, stop_at_fault=True)  # fmt: skip
+        return bool(np.any(solution.clamped))
+
     @staticmethod
     def window(k0: int) -> int:
         return max(0, k0 - WARM_UP)
@@ -198,8 +211,9 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     """The trim of ``net``'s exact-closure rollouts along ``path`` (one pass of what the cycle follows) from hip
     angle ``start_theta1`` (None: the start network's guess), for a cycle that steps at times ``cycle_t`` along
     the path (None: not checked at the cycle's samples, see _Setpoints); ``segment_s`` None: SEGMENT_S, shorter on
-    a path under MIN_SEGMENTS of it. One descent from no trim per ranking horizon of ``horizons`` (HORIZONS), the
-    cheapest kept, all within one budget of ``max_samples``. None when the untrimmed rollout leaves the limits (the
+    a path under MIN_SEGMENTS of it. A descent from no trim ranked over the first of ``horizons`` (HORIZONS), then,
+    while exact closure overrides the best trimmed rollout so far somewhere, one per further horizon; the cheapest
+    kept, all within one budget of ``max_samples``. None when the untrimmed rollout leaves the limits (the
     network alone then stands, and the path's own check says what is wrong)."""
     if not isinstance(net, PolicyNet):
         raise TypeError("the trim search is for a policy network (the paper's network answers no acceleration)")
@@ -220,7 +234,9 @@ def search_trim(net: PolicyNet, path: FootTrajectory, start_theta1: float | None
     descent = _Descent(ranking, setpoints, segment, steps, max_samples)
     kept: tuple[tuple[bool, float], Array, int] | None = None
     passes, complete = 0, True
-    for horizon_s in horizons:
+    for n, horizon_s in enumerate(horizons):
+        if n and not ranking.overridden(kept[1] if kept is not None else np.zeros(n_seg), segment):
+            break  # exact closure follows the trimmed network everywhere: no band edge, no jump (module docstring)
         if ranking.samples >= max_samples:
             complete = False
             break
