@@ -12,7 +12,10 @@ Rigid coupling: the joints *are* the piston states, x_i = s_i(θ_i) − L0, v_i 
     (M(θ) + diag(m_t J_s²)) θ̈ = τ − m_t J_s H_s θ̇² − C(θ, θ̇)θ̇ − G(θ)
 
 (the m_t J_s H_s θ̇² term is the piston's own centripetal part: its acceleration is J_s θ̈ + H_s θ̇²).
-Hydraulics, valve and LuGre as docs/model.md §4.2. Modelling choices (see docs/firmware-sim.md):
+Hydraulics, valve and LuGre as docs/model.md §4.2; each metering edge has its chamber's line in series (supply or
+return hose and the valve↔chamber passage, model P's pipes and oil: hil.leg.valve.valve_flow_kernel), so the valve
+sees the supply less the supply line's drop at its flow, and the chamber pressures depend on the oil's viscosity.
+Modelling choices (see docs/firmware-sim.md):
 - no cavitation or relief model: a pressure at 0 or at ``hdu.p_max`` may not move further out (its rate is
   zeroed there, and RK4 clips each step);
 - end stops outside [0, L]: F_stop = −k_s·penetration − c_s·v (``hdu.k_stop``, ``hdu.c_stop``);
@@ -29,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.energy.friction import lugre_rate_kernel
+from hil.energy.hydraulics import line_coefficients
 from hil.leg.drive import drive_constants, drive_kernel
 from hil.leg.dynamics import chain_constants, coriolis_kernel, cylinder_load, gravity_kernel, mass_matrix_kernel
 from hil.leg.params import GRAVITY, LEG, Leg, Masses
@@ -43,9 +47,10 @@ N_STATE = 21
 # scalar parameter vector layout (one HDU parameter set shared by the three HDUs)
 (
     I_KQ, I_PS, I_P0, I_A1, I_A2, I_V1, I_V2, I_L, I_L0, I_MT, I_BETA, I_K, I_BP, I_CIP, I_CEP, I_KXV, I_UMAX,
-    I_WV, I_VALVE_DYN, I_KS, I_CS, I_PMAX, I_G, I_VS, I_FC, I_FS, I_S0, I_S1, I_S2,
-) = range(29)  # fmt: skip
-N_PARAM = 29
+    I_WV, I_VALVE_DYN, I_KS, I_CS, I_PMAX, I_G, I_VS, I_FC, I_FS, I_S0, I_S1, I_S2, I_LINE1,
+) = range(30)  # fmt: skip
+I_LINE2 = I_LINE1 + 8  # each chamber's line: the 8 coefficients of hil.energy.hydraulics.line_coefficients
+N_PARAM = I_LINE2 + 8
 
 STEP = 20e-6
 """s, default RK4 step: 7× below the smallest RK4 stability limit of docs/model.md §4.3 (147 µs) and 1.6× below the
@@ -103,6 +108,7 @@ def plant_arrays(config: PlantConfig = DEFAULT_PLANT) -> tuple[Array, Array]:
     P[I_KS], P[I_CS], P[I_PMAX] = h.k_stop, h.c_stop, h.p_max
     P[I_G] = config.effective_gravity
     P[I_VS], P[I_FC], P[I_FS], P[I_S0], P[I_S1], P[I_S2] = f.v_s, f.F_c, f.F_s, f.sigma0, f.sigma1, f.sigma2
+    P[I_LINE1:N_PARAM] = line_coefficients(leg.lines, leg.oil).ravel()
     D = np.vstack([*drive_constants(leg), *chain_constants(leg)]).astype(np.float64)
     return P, np.ascontiguousarray(D)
 
@@ -153,7 +159,8 @@ def plant_rhs(y: Array, u: Array, P: Array, D: Array, dy: Array, work: Array) ->
         else:
             x_v = target
             dy[XV + i] = 0.0
-        q1, q2 = _valve(x_v, p1, p2, P[I_KQ], p_s, p_0)
+        # each edge through its chamber's line (hose and passage): the valve sees p_s less the supply line's drop
+        q1, q2 = _valve(x_v, p1, p2, P[I_KQ], p_s, p_0, P[I_LINE1:I_LINE2], P[I_LINE2:N_PARAM])
         # V stays positive even deep in an end stop (penetration is µm at k_s = 1e8 N/m)
         V1 = max(P[I_V1] + A1 * x, 0.1 * P[I_V1])
         V2 = max(P[I_V2] + A2 * (P[I_L] - x), 0.1 * P[I_V2])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +20,11 @@ from hil.service.mcap_log import LogSettings, McapLogger, is_finished
 
 pytestmark = pytest.mark.compute  # lockstep and fitting: nothing here is timed by the wall clock
 
-RIG = draw_rig_leg(TEST_SEEDS[0])
-EXCITE_S = 30.0
+# seed 1's rig with thicker oil: its draw has ν 0.57 times nominal, whose lines' drop a 30 s log does not resolve (ν's
+# interval ±29 %: left nominal, as it should be); at 2.5 times nominal ν is identified, and that is what is tested
+_DRAWN = draw_rig_leg(TEST_SEEDS[0])
+RIG = replace(_DRAWN, oil=replace(_DRAWN.oil, nu=2.5 * LEG.oil.nu))
+EXCITE_S = 30.0  # at heldout's 200 Hz: ν needs it (at 100 Hz the flow balance reads ν 6-11 % high)
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +48,9 @@ def test_the_identified_parameters_are_the_rigs_within_10_percent_or_their_inter
     report = json.loads(stdout)
     estimates = report["estimates"]
     identified = [name for name, e in estimates.items() if e["identified"]]
-    assert set(identified) == {"A0", "p_s", "C_ip", "m1", "m2", "m3", "F_c", "F_s", "B_p"}
-    assert report["not_identified"] == ["nu"] and estimates["nu"]["value"] == LEG.oil.nu
+    # ν too: the lines' laminar drop in series with the valve's edges makes the flows depend on it
+    assert set(identified) == {"A0", "p_s", "C_ip", "nu", "m1", "m2", "m3", "F_c", "F_s", "B_p"}
+    assert report["not_identified"] == []
     for name in identified:
         e, truth = estimates[name], truth_of(name, RIG)
         lo, hi = e["ci95"]
@@ -56,8 +61,9 @@ def test_the_identified_parameters_are_the_rigs_within_10_percent_or_their_inter
     # the leg file reads back as the identified leg: those values, the rest nominal
     leg = load_leg(out)
     assert leg.digest() == report["digest"]
-    assert (leg.hdu.A0, leg.masses.m[2]) == (estimates["A0"]["value"], estimates["m3"]["value"])
-    assert leg.oil == LEG.oil and leg.geometry == LEG.geometry
+    assert (leg.hdu.A0, leg.masses.m[2], leg.oil.nu) == (estimates["A0"]["value"], estimates["m3"]["value"],
+                                                          estimates["nu"]["value"])  # fmt: skip
+    assert leg.oil.rho == LEG.oil.rho and leg.geometry == LEG.geometry
 
 
 def test_a_crashed_log_is_identified_from_its_complete_chunks(rig_log: Path, tmp_path: Path,

@@ -21,13 +21,17 @@ from firmware_sim.plant import (
     rk4_advance_jit,
 )
 from hil.leg.drive import hdu_displacement, joint_angle
-from hil.leg.params import LEG, LuGre
+from hil.leg.params import LEG, Lines, LuGre
 from hil.leg.valve import no_load_speeds
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 
-# The valve-only bench: no viscous damping, friction or leakage, so docs/model.md's +0.408 / −0.326 m/s apply.
-NO_LOSS = replace(LEG, hdu=replace(LEG.hdu, B_p=0.0, C_ip=0.0), friction=LuGre(0.0103, 0.0, 0.0, 0.0, 0.0, 0.0))
+# Lines that take no pressure (no local, no along-path loss): the bare valve of hil.leg.valve's no-load speeds
+_FREE = {"zeta": 0.0, "lam_C": 0.0}
+NO_LINES = Lines(*(replace(pipe, **_FREE) for pipe in (LEG.lines.hose, LEG.lines.passage1, LEG.lines.passage2)))
+# The valve-only bench: no viscous damping, friction, leakage or line loss: docs/model.md's +0.408 / −0.326 m/s.
+NO_LOSS = replace(LEG, hdu=replace(LEG.hdu, B_p=0.0, C_ip=0.0), friction=LuGre(0.0103, 0.0, 0.0, 0.0, 0.0, 0.0),
+                  lines=NO_LINES)  # fmt: skip
 MID = LEG.limits.L0 + 0.035
 
 
@@ -44,13 +48,18 @@ def test_full_command_no_load_speeds() -> None:
 
 
 def test_rig_damping_slows_the_no_load_speed() -> None:
-    plant = Plant(joint_angle(np.full(3, MID)), PlantConfig(detached=True))
-    plant.set_command(np.array([10.0, -10.0, 0.0]))
-    plant.advance_to(0.02)
-    v = plant.state().v
+    speeds = []
+    for leg in (replace(LEG, lines=NO_LINES), LEG):
+        plant = Plant(joint_angle(np.full(3, MID)), PlantConfig(leg=leg, detached=True))
+        plant.set_command(np.array([10.0, -10.0, 0.0]))
+        plant.advance_to(0.02)
+        speeds.append(plant.state().v)
+    bare, rig = speeds
     # B_p = 2000 N·s/m and the plausible Coulomb force: the steady force balance of hil.leg.valve's docstring
-    assert v[0] == pytest.approx(0.379, rel=0.01)
-    assert v[1] == pytest.approx(-0.296, rel=0.01)
+    assert bare[0] == pytest.approx(0.379, rel=0.01)
+    assert bare[1] == pytest.approx(-0.296, rel=0.01)
+    # the rig's hoses and passages take their drop at the flow (docs/model.md §4.2): slower still, both ways
+    assert 0.7 * bare[0] < rig[0] < 0.97 * bare[0] and 0.7 * bare[1] > rig[1] > 0.97 * bare[1]
 
 
 def test_p_law_step_is_first_order() -> None:

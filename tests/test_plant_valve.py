@@ -1,12 +1,16 @@
-"""Servo-valve flow law (hil.leg.valve): inverse round trip, no-load speeds, numba kernel agreement."""
+"""Servo-valve flow law (hil.leg.valve): inverse round trip, no-load speeds, numba kernel agreement, the lines in
+series with the edges (model P's pipe loss, dissipated by the rig's valve law)."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numba
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from hil.energy.hydraulics import flow_paths, line_coefficients, line_drop_kernel
 from hil.leg.params import LEG
 from hil.leg.valve import (
     flow_gain,
@@ -30,7 +34,7 @@ def test_inverse_round_trip() -> None:
     p2 = rng.uniform(0.0, 7.0e6, 2000)
     u = valve_command_for_flow(v, p1, p2)
     assert np.all(np.abs(u) < H.u_max)  # inside range, so the round trip is exact
-    q1, q2 = valve_flows(u, p1, p2)
+    q1, q2 = valve_flows(u, p1, p2, lines=None)  # the inverse is the bare valve's (the servo adapts for the line)
     receiving = np.where(v >= 0, q1, -q2)
     want = np.where(v >= 0, H.A1 * v, H.A2 * np.abs(v))
     np.testing.assert_allclose(receiving, want, rtol=0, atol=1e-9 * H.A1)
@@ -54,8 +58,8 @@ def test_no_load_speeds_from_flow_equations() -> None:
 
     def imbalance(v: float, u: float) -> float:
         # For the given v, the chamber pressures that pass q1 = A1 v and q2 = A2 v through the valve:
-        p1 = brentq(lambda p: valve_flows(u, p, 0.0)[0] - H.A1 * v, -1e10, 1e10)
-        p2 = brentq(lambda p: valve_flows(u, 0.0, p)[1] - H.A2 * v, -1e10, 1e10)
+        p1 = brentq(lambda p: valve_flows(u, p, 0.0, lines=None)[0] - H.A1 * v, -1e10, 1e10)
+        p2 = brentq(lambda p: valve_flows(u, 0.0, p, lines=None)[1] - H.A2 * v, -1e10, 1e10)
         return p1 * H.A1 - p2 * H.A2
 
     v_ext = brentq(imbalance, 0.01, 1.0, args=(H.u_max,))
@@ -68,17 +72,57 @@ def test_kernel_matches_vectorised_and_compiles() -> None:
     kernel = numba.njit(cache=False)(valve_flow_kernel)
     rng = np.random.default_rng(2)
     K_q = flow_gain()
-    for _ in range(200):
-        u, p1, p2 = rng.uniform(-12, 12), rng.uniform(-1e6, 1.1e7), rng.uniform(-1e6, 1.1e7)
-        want = valve_flows(u, p1, p2)
-        x_v = float(spool_position(u))
-        assert kernel(x_v, p1, p2, K_q, H.p_s, H.p_0) == pytest.approx((float(want[0]), float(want[1])), rel=1e-12)
-        compiled = kernel(x_v, p1, p2, K_q, H.p_s, H.p_0)
-        assert valve_flow_kernel(x_v, p1, p2, K_q, H.p_s, H.p_0) == pytest.approx(compiled, rel=1e-12)
+    for oil in (LEG.oil, replace(LEG.oil, nu=0.3 * LEG.oil.nu)):  # the second runs the passages past Re 2300
+        c = line_coefficients(LEG.lines, oil)
+        for _ in range(200):
+            u, p1, p2 = rng.uniform(-12, 12), rng.uniform(-1e6, 1.1e7), rng.uniform(-1e6, 1.1e7)
+            want = valve_flows(u, p1, p2, oil=oil)
+            x_v = float(spool_position(u))
+            compiled = kernel(x_v, p1, p2, K_q, H.p_s, H.p_0, c[0], c[1])
+            assert compiled == pytest.approx((float(want[0]), float(want[1])), rel=1e-12)
+            assert valve_flow_kernel(x_v, p1, p2, K_q, H.p_s, H.p_0, c[0], c[1]) == pytest.approx(compiled, rel=1e-12)
+
+
+@pytest.mark.parametrize("nu_factor", [0.3, 1.0, 3.0])
+def test_each_edge_sees_its_drop_less_the_lines_at_its_own_flow(nu_factor: float) -> None:
+    """q = K_q·|x_v|·√(Δ − Δp_line(q)) on every edge, laminar or (thin oil, wide open) turbulent; the bare valve's
+    flow is the larger; the flow through a wide-open valve depends on ν (what makes it identifiable)."""
+    oil = replace(LEG.oil, nu=nu_factor * LEG.oil.nu)
+    c = line_coefficients(LEG.lines, oil)
+    rng = np.random.default_rng(4)
+    u, p1, p2 = rng.uniform(-10, 10, 3000), rng.uniform(1e6, 9e6, 3000), rng.uniform(1e6, 9e6, 3000)
+    q1, q2 = valve_flows(u, p1, p2, oil=oil)
+    k = flow_gain() * np.abs(spool_position(u))
+    ext = u >= 0
+    d1, d2 = np.where(ext, H.p_s - p1, p1 - H.p_0), np.where(ext, p2 - H.p_0, H.p_s - p2)
+    for q, d, line in ((q1, d1, c[0]), (q2, d2, c[1])):
+        seen = d - np.sign(d) * line_drop_kernel(q, line)[0]
+        # λ jumps at Re 2300 (C/Re against Blasius): within 2 % of it the law may have no exact root
+        clear = np.all(np.abs(np.abs(q)[:, None] * line[[3, 7]] / 2300.0 - 1.0) > 0.02, axis=1)
+        # exact while laminar; NEWTON_STEPS on the Blasius branch leave under 1e-7 of the flow
+        np.testing.assert_allclose(np.abs(q)[clear], (k * np.sqrt(np.abs(seen)))[clear],
+                                   rtol=1e-6 if nu_factor < 1 else 1e-9, atol=1e-15)  # fmt: skip
+        assert np.all(np.abs(q) <= k * np.sqrt(np.abs(d)) * 1.001)
+    bare = valve_flows(u, p1, p2, lines=None)
+    assert np.all(np.abs(q1) <= np.abs(bare[0]) + 1e-18) and np.all(np.abs(q2) <= np.abs(bare[1]) + 1e-18)
+    if nu_factor == 0.3:
+        assert np.max(np.abs(q1) * c[0][7]) > 2300.0  # the passage's Reynolds number: the Blasius branch ran
+    thick = valve_flows(10.0, 3e6, 2e6, oil=replace(oil, nu=2.0 * oil.nu))[0]
+    assert thick < valve_flows(10.0, 3e6, 2e6, oil=oil)[0] * 0.99
+
+
+def test_the_lines_dissipate_model_ps_pipe_loss() -> None:
+    """At steady motion (q1 = A1·v, q2 = A2·v) the power the lines of both edges take is model P's pipe loss power
+    (hil.energy.hydraulics.flow_paths): the rig dissipates what the accounting counts."""
+    v = np.linspace(-0.3, 0.3, 61)
+    c = line_coefficients()
+    q1, q2 = H.A1 * np.abs(v), H.A2 * np.abs(v)
+    taken = line_drop_kernel(q1, c[0])[0] * q1 + line_drop_kernel(q2, c[1])[0] * q2
+    np.testing.assert_allclose(taken, flow_paths(v).pipe_power, rtol=1e-12, atol=1e-12)
 
 
 def test_null_command_gives_no_flow_and_saturation() -> None:
-    assert valve_flows(0.0, 3e6, 2e6) == (0.0, 0.0)
+    assert tuple(map(float, valve_flows(0.0, 3e6, 2e6))) == (0.0, 0.0)
     np.testing.assert_allclose(valve_flows(25.0, 3e6, 2e6), valve_flows(H.u_max, 3e6, 2e6))
     assert flow_gain() == pytest.approx(1.98e-5, rel=2e-3)
 

@@ -33,7 +33,7 @@ from hil.identify.signals import Array, Signals
 from hil.leg.params import Leg
 from hil.leg.valve import valve_flows
 
-PARAMETERS = (("A0", "m²"), ("p_s", "Pa"), ("C_ip", "m³/(s·Pa)"))
+PARAMETERS = (("A0", "m²"), ("p_s", "Pa"), ("C_ip", "m³/(s·Pa)"), ("nu", "m²/s"))
 P_MIN = 1.0e5  # Pa: below it a chamber may be cavitating (the model has no cavitation)
 END_MARGIN = 5e-4  # m kept clear of each stroke end (the end stops are not part of these equations)
 
@@ -51,8 +51,10 @@ def flow_intervals(signals: Signals, leg: Leg) -> dict[str, Array]:
 
 
 def leg_with(leg: Leg, values: dict[str, float]) -> Leg:
-    """``leg`` with these HDU fields replaced."""
-    return replace(leg, hdu=replace(leg.hdu, **values))
+    """``leg`` with these HDU (and oil: ``nu``) fields replaced."""
+    oil = {k: v for k, v in values.items() if k == "nu"}
+    hdu = {k: v for k, v in values.items() if k != "nu"}
+    return replace(leg, hdu=replace(leg.hdu, **hdu), oil=replace(leg.oil, **oil))
 
 
 def fit_flow(signals: Signals, leg: Leg, on_iteration: Callable[[], None] | None = None) -> Fit:
@@ -62,15 +64,15 @@ def fit_flow(signals: Signals, leg: Leg, on_iteration: Callable[[], None] | None
     T, dx, x, p1, p2, dp1, dp2, u = (d[n].T[keep] for n in ("T", "dx", "x", "p1", "p2", "dp1", "dp2", "u"))
     h = leg.hdu
     names = [n for n, _ in PARAMETERS]
-    nominal = np.array([getattr(h, n) for n in names])
+    nominal = np.array([leg.oil.nu if n == "nu" else getattr(h, n) for n in names])
     scale = h.A1 * leg.limits.v_max * T  # m³: a full-speed piston's flow over the interval
     V1 = (h.V_g1 + h.V_d1 + h.A1 * x) / h.beta_e
     V2 = (h.V_g2 + h.V_d2 + h.A2 * (leg.limits.stroke - x)) / h.beta_e
     dp = p1 - p2
 
     def residual(theta: Array) -> Array:
-        A0, p_s, C_ip = nominal * theta
-        q1, q2 = valve_flows(u, p1, p2, replace(h, A0=A0, p_s=p_s), leg.oil)
+        A0, p_s, C_ip, nu = nominal * theta
+        q1, q2 = valve_flows(u, p1, p2, replace(h, A0=A0, p_s=p_s), replace(leg.oil, nu=nu), leg.lines)
         r1 = h.A1 * dx + T * C_ip * dp + V1 * dp1 - T * q1
         r2 = h.A2 * dx + T * C_ip * dp - V2 * dp2 - T * q2
         return np.concatenate([r1 / scale, r2 / scale])

@@ -3,10 +3,13 @@
 Each rig leg is drawn from the ranges of issue 22 (valve area ×0.7-1.3, supply 8-11 MPa, F_c, F_s, B_p ×0.5-2 each,
 link masses ×0.8-1.5 each, leakage ×1-5, viscosity ×0.5-3). The supply stays below 11 MPa: above it the simulated
 firmware raises FaultOverPressure at once (FirmwareConfig.relief_pressure is not part of the leg). The nominal
-service drives the excite path on that rig in lockstep (hil demo's rig and limits, 100 Hz, its MCAP log), and
+service drives the excite path on that rig in lockstep (hil demo's rig and limits, 200 Hz, its MCAP log), and
 ``hil identify``'s core fits the log. A parameter passes when its estimate is within 10 % of the truth or its
-95 % interval holds the truth. The tests draw their rigs from TEST_SEEDS, this campaign from HELDOUT_SEEDS: the
-sets are disjoint, so no held-out rig is one the tests saw.
+95 % interval holds the truth. Then the energy the service accounts with the identified leg: ``hil demo --lockstep
+--rig-leg RIG --model-leg IDENTIFIED`` (the 6 s Table-8 line), model P and the energy drawn from the supply against
+the rig's ground truth over the tracking window; model P passes within 3 %, the drawn energy within 5 %. The tests
+draw their rigs from TEST_SEEDS, this campaign from HELDOUT_SEEDS: the sets are disjoint, so no held-out rig is one
+the tests saw.
 
     python -m hil.identify.heldout [--seeds 2201 2202 ...] [--duration 60] [--rate 100] [--out DIR] [--json]
 """
@@ -30,7 +33,11 @@ from hil.leg.params import LEG, Leg
 TEST_SEEDS = (1, 2)  # the rigs of tests/test_identify.py
 HELDOUT_SEEDS = tuple(range(2201, 2209))  # the campaign's; never used by a test
 RELATIVE_TOLERANCE = 0.10
-RATE_HZ = 100.0  # hil demo's rate: rig and service in one interpreter
+MODEL_P_TOLERANCE, DRAWN_TOLERANCE = 0.03, 0.05  # issue 22: accounted against the rig's truth, identified leg
+# The service's shipped rate (hil/config/default.toml). At hil demo's 100 Hz the flow balance over 10 ms intervals
+# (the pressures inside one not resolved) read ν 6-11 % high on rigs 2201-2203 and model P came out 3.1-4.0 % high
+# after identification; at 200 Hz ν +0.9 % and model P +0.4 % on rig 2201 (docs/identify.md)
+RATE_HZ = 200.0
 
 
 def draw_rig_leg(seed: int, leg: Leg = LEG) -> Leg:
@@ -96,6 +103,31 @@ def score(result: Identification, rig: Leg) -> list[Scored]:
     return out
 
 
+def accounted_energy(rig: Leg, model: Leg, folder: Path) -> dict[str, Any]:
+    """``hil demo --lockstep --json`` on the rig of leg ``rig`` with the service believing ``model`` (both written
+    as leg files in ``folder``): the demo's energy figures, and whether model P and the drawn energy pass."""
+    import contextlib
+    import io
+
+    from hil import cli
+    from hil.leg.legfile import write_leg
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_leg(folder / "rig.toml", rig, "hil.identify.heldout: the rig's truth")
+    write_leg(folder / "identified.toml", model, "hil.identify.heldout: identified")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = cli.main(["demo", "--lockstep", "--no-telemetry", "--json", "--rig-leg", str(folder / "rig.toml"),
+                         "--model-leg", str(folder / "identified.toml"), "--log-dir", str(folder / "demo")])
+    e = json.loads(printed.getvalue())["energy_J"]
+    model_p = e["accounted_model_P"] / e["ground_truth"] - 1.0
+    drawn = e["accounted_drawn"] / e["ground_truth_drawn"] - 1.0
+    return {"exit": code, "accounted_model_P": e["accounted_model_P"], "ground_truth": e["ground_truth"],
+            "accounted_drawn": e["accounted_drawn"], "ground_truth_drawn": e["ground_truth_drawn"],
+            "model_P_error": model_p, "drawn_error": drawn,
+            "passed": code == 0 and abs(model_p) <= MODEL_P_TOLERANCE and abs(drawn) <= DRAWN_TOLERANCE}  # fmt: skip
+
+
 def run(seeds: tuple[int, ...], duration: float, out: Path, rate_hz: float = RATE_HZ,
         progress: bool = True) -> list[dict[str, Any]]:  # fmt: skip
     rows = []
@@ -107,11 +139,16 @@ def run(seeds: tuple[int, ...], duration: float, out: Path, rate_hz: float = RAT
         began = time.perf_counter()
         signals = read_signals([Path(log["mcap"])])
         result = identify(signals, LEG)
-        rows.append({"seed": seed, "run": log, "simulate_s": simulated, "identify_s": time.perf_counter() - began,
-                     "scores": [s.__dict__ for s in score(result, rig)]})  # fmt: skip
+        identify_s = time.perf_counter() - began
+        energy = accounted_energy(rig, result.leg, out / f"rig-{seed}" / "energy")
+        rows.append({"seed": seed, "run": log, "simulate_s": simulated, "identify_s": identify_s,
+                     "scores": [s.__dict__ for s in score(result, rig)], "energy": energy})  # fmt: skip
         if progress:
-            print(f"rig {seed}: {log['state']} {log['fault'] or ''}, identified in {rows[-1]['identify_s']:.1f} s",
-                  file=sys.stderr)
+            nu = next(e for e in result.estimates if e.name == "nu")
+            print(f"rig {seed}: {log['state']} {log['fault'] or ''}, identified in {identify_s:.1f} s; nu "
+                  f"{100 * (nu.value / rig.oil.nu - 1):+.1f} % (±{100 * nu.half_width / nu.value:.1f} %); model P "
+                  f"{100 * energy['model_P_error']:+.2f} %, drawn {100 * energy['drawn_error']:+.2f} %",
+                  file=sys.stderr)  # fmt: skip
     return rows
 
 
@@ -128,6 +165,14 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             lines.append(f"| {row['seed']} | {run_} | {s['name']} | {s['truth']:.4g} | {s['estimate']:.4g} | "
                          f"{interval} | {error} | {verdict} |")  # fmt: skip
             run_ = ""
+    lines += ["", "| rig | model P accounted / truth J | error | drawn accounted / truth J | error | pass |",
+              "|---|---|---|---|---|---|"]
+    for row in rows:
+        e = row["energy"]
+        lines.append(f"| {row['seed']} | {e['accounted_model_P']:.3f} / {e['ground_truth']:.3f} | "
+                     f"{100 * e['model_P_error']:+.2f} % | {e['accounted_drawn']:.1f} / "
+                     f"{e['ground_truth_drawn']:.1f} | {100 * e['drawn_error']:+.2f} % | "
+                     f"{'yes' if e['passed'] else '**no**'} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -144,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(tuple(args.seeds), args.duration, args.out, args.rate)
     print(json.dumps(rows) if args.json else markdown(rows))
     identified = [s for row in rows for s in row["scores"] if s["identified"]]
-    return 0 if all(s["passed"] for s in identified) else 1
+    return 0 if all(s["passed"] for s in identified) and all(row["energy"]["passed"] for row in rows) else 1
 
 
 if __name__ == "__main__":

@@ -1,10 +1,8 @@
 """The identified leg: both fits on the signals, and a Leg with what they determined (the rest as it was).
 
 Two sets of equations, fitted apart because they share no parameter: flow continuity (hil.identify.flow: A0, p_s,
-C_ip) and the force balance (hil.identify.force: link masses, F_c, F_s, B_p). The oil's viscosity ν is in
-neither: in the rig's plant no logged signal depends on it (the chamber pressures are measured at the cylinder,
-and the valve law has no line loss; ν enters only model P's pipe loss), so it is reported as not identifiable and
-kept. Pure: signals and a leg in, estimates and a leg out.
+C_ip and the oil's viscosity ν, through the lines' laminar drop in series with the valve's edges) and the force
+balance (hil.identify.force: link masses, F_c, F_s, B_p). Pure: signals and a leg in, estimates and a leg out.
 """
 
 from __future__ import annotations
@@ -17,9 +15,6 @@ from hil.identify.force import fit_force
 from hil.identify.lsq import Estimate, Fit
 from hil.identify.signals import Signals
 from hil.leg.params import Leg
-
-NU_REASON = ("no logged signal depends on it: the pressures are measured at the cylinder and the valve law has no "
-             "line loss (ν enters only model P's pipe loss)")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -40,9 +35,10 @@ def with_estimates(leg: Leg, estimates: tuple[Estimate, ...]) -> Leg:
     value = {e.name: e.value for e in estimates if e.identified}
     hdu = {k: value[k] for k in ("A0", "p_s", "C_ip", "B_p") if k in value}
     friction = {k: value[k] for k in ("F_c", "F_s") if k in value}
+    oil = {k: value[k] for k in ("nu",) if k in value}
     m = tuple(value.get(f"m{i + 1}", leg.masses.m[i]) for i in range(3))
     return replace(leg, hdu=replace(leg.hdu, **hdu), friction=replace(leg.friction, **friction),
-                   masses=replace(leg.masses, m=m))  # fmt: skip
+                   oil=replace(leg.oil, **oil), masses=replace(leg.masses, m=m))  # fmt: skip
 
 
 def identify(signals: Signals, leg: Leg, on_iteration: Callable[[str], None] | None = None) -> Identification:
@@ -51,6 +47,5 @@ def identify(signals: Signals, leg: Leg, on_iteration: Callable[[str], None] | N
     fits = {}
     for stage, fitter in (("flow", fit_flow), ("force", fit_force)):
         fits[stage] = fitter(signals, leg, on_iteration=(lambda s=stage: on_iteration(s)) if on_iteration else None)
-    nu = Estimate("nu", "m²/s", leg.oil.nu, leg.oil.nu, 0.0, False, NU_REASON)
-    estimates = (*fits["flow"].estimates, *fits["force"].estimates, nu)
+    estimates = (*fits["flow"].estimates, *fits["force"].estimates)
     return Identification(fits, estimates, with_estimates(leg, estimates))

@@ -6,9 +6,10 @@ simulated rig's ground truth, fed with the Kalman-filtered piston velocity; its 
 velocity.
 Beside it, from the measured chamber pressures: the hydraulic power delivered to the pistons, (p1·A1 − p2·A2)·v, and
 the power drawn from the supply, p_s·q_s, with q_s the flow through the supply-side metering edge given by the valve
-law (:func:`hil.leg.valve.supply_flow`) at the command the valves hold and the measured pressure of the chamber that
-edge feeds. What the rig spends, not what a model of it would: a leg with more friction or damping holds higher
-pressures for the same motion, and q_s follows them (docs/model.md §2.6, "Drawn from the supply").
+law (:func:`hil.leg.valve.supply_flow`, through the leg's supply line, whose drop at the flow is the pipe loss model
+P counts) at the command the valves hold and the measured pressure of the chamber that edge feeds. What the rig
+spends, not what a model of it would: a leg with more friction or damping holds higher pressures for the same
+motion, and q_s follows them (docs/model.md §2.6, "Drawn from the supply").
 The return flow's p_0 is not credited (p_s·q_s, not p_s·q_s − p_0·q_t): the return line's back-pressure is spent on
 the way to the tank and no pump gets it back; the rig's ground truth counts the same (firmware_sim/plant.py).
 """
@@ -21,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.energy.friction import lugre_step_compiled
-from hil.energy.hydraulics import hydraulic_loss_power
+from hil.energy.hydraulics import hydraulic_loss_power, line_coefficients
 from hil.energy.losses import friction_loss_power
 from hil.leg.params import LEG, Leg
 from hil.leg.valve import flow_gain, supply_flow
@@ -77,6 +78,7 @@ class EnergyAccountant:
         self._tables = np.stack([self._valve, self._pipe])
         self._lugre_k = np.array(self._lugre)
         self._hdu_k = np.array([h.A1, h.A2, self._viscous, flow_gain(h, leg.oil), h.K_xv, h.u_max, h.p_s])
+        self._lines_k = line_coefficients(leg.lines, leg.oil)
 
     def _losses(self, v: Array, dt: float) -> tuple[Array, Array, Array]:
         if np.any(np.abs(v) > _TABLE_SPAN):
@@ -89,7 +91,7 @@ class EnergyAccountant:
 
     def drawn_power(self, u: Array, p1: Array, p2: Array) -> Array:
         """p_s·q_s per HDU, W: the supply's power at valve command u (V) and measured pressures (the numpy form)."""
-        return self.leg.hdu.p_s * supply_flow(u, p1, p2, self.leg.hdu, self.leg.oil)
+        return self.leg.hdu.p_s * supply_flow(u, p1, p2, self.leg.hdu, self.leg.oil, self.leg.lines)
 
     def update(self, v: Array, p1: Array, p2: Array, u: Array, dt: float,
                pressures_ok: bool) -> dict[str, list[float]]:  # fmt: skip
@@ -100,7 +102,7 @@ class EnergyAccountant:
             self.pressures_valid = False  # a failed pressure sensor: the measured terms are unknown, not zero
         power = self._power
         if dt > 0.0 and energy_kernel(v, p1, p2, u, float(dt), pressures_ok, self._v, self._tables, self.z,
-                                      self._lugre_k, self._hdu_k, self._totals, power):  # fmt: skip
+                                      self._lugre_k, self._hdu_k, self._lines_k, self._totals, power):  # fmt: skip
             P, E = power.tolist(), self._totals.tolist()
             return {"p_valve": P[0], "p_pipe": P[1], "p_fric": P[2], "p_hyd_meas": P[3], "p_drawn": P[4],
                     "e_valve": E[0], "e_pipe": E[1], "e_fric": E[2], "e_hyd_meas": E[3], "e_drawn": E[4],

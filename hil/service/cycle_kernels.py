@@ -20,7 +20,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.leg.valve import metered_flow_kernel
+
 Array = NDArray[np.float64]
+
+_metered_flow = numba.njit(cache=True)(metered_flow_kernel)  # the valve law's edge with its line, on floats
 
 
 @numba.njit(cache=True)
@@ -151,7 +155,8 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
 
 @numba.njit(cache=True)
 def energy_kernel(v: Array, p1: Array, p2: Array, u: Array, dt: float, pressures_ok: bool, grid: Array,
-                  tables: Array, z: Array, lugre: Array, hdu: Array, totals: Array, out: Array) -> bool:  # fmt: skip
+                  tables: Array, z: Array, lugre: Array, hdu: Array, lines: Array, totals: Array,
+                  out: Array) -> bool:  # fmt: skip
     """One accounting step of length dt > 0 at velocity v under valve command u: the tabulated flow losses (linear
     interpolation on the uniform ``grid``, as ``np.interp``), the LuGre step (``z`` in place), friction, the measured
     piston power and the power drawn from the supply (:func:`hil.leg.valve.supply_flow` at the measured pressures);
@@ -160,7 +165,8 @@ def energy_kernel(v: Array, p1: Array, p2: Array, u: Array, dt: float, pressures
     beyond the table (the caller evaluates the model).
 
     tables (2, n): valve, pipe loss power on the grid; lugre: v_s, F_c, F_s, σ0, σ1, σ2; hdu: A1, A2, the viscous
-    coefficient counted with friction (B_p when σ2 = 0, else 0), K_q, K_xv, u_max, p_s.
+    coefficient counted with friction (B_p when σ2 = 0, else 0), K_q, K_xv, u_max, p_s; lines (2, 8): each
+    chamber's line, :func:`hil.energy.hydraulics.line_coefficients`.
     """
     n = grid.shape[0]
     v0, dv = grid[0], (grid[n - 1] - grid[0]) / (n - 1)
@@ -189,15 +195,17 @@ def energy_kernel(v: Array, p1: Array, p2: Array, u: Array, dt: float, pressures
         out[2, i] = F_f * vi + viscous * vi * vi
         if pressures_ok:
             out[3, i] = (p1[i] * A1 - p2[i] * A2) * vi
-            # supply_flow: the supply-side edge, P→A (x_v ≥ 0) or P→B, signed square root of its drop
+            # supply_flow: the supply-side edge, P→A (x_v ≥ 0) or P→B, through that chamber's line
             ui = u[i]
             if ui < -u_max:
                 ui = -u_max
             if ui > u_max:
                 ui = u_max
             x_v = K_xv * ui
-            drop = p_s - p1[i] if x_v >= 0.0 else p_s - p2[i]
-            out[4, i] = p_s * K_q * abs(x_v) * math.copysign(math.sqrt(abs(drop)), drop)
+            if x_v >= 0.0:
+                out[4, i] = p_s * _metered_flow(p_s - p1[i], K_q * abs(x_v), lines[0])
+            else:
+                out[4, i] = p_s * _metered_flow(p_s - p2[i], K_q * abs(x_v), lines[1])
         else:
             out[3, i] = np.nan
             out[4, i] = np.nan
@@ -253,7 +261,7 @@ def warm_up() -> None:
                  np.full((8, 3), np.nan), 1e-3, np.ones(18), hdu, np.zeros((16, 3)))
     grid = np.linspace(-1.0, 1.0, 3)
     energy_kernel(v3, v3, v3, v3, 1e-3, True, grid, np.zeros((2, 3)), np.zeros(3), np.ones(6), np.ones(7),
-                  np.zeros((5, 3)), out)  # fmt: skip
+                  np.zeros((2, 8)), np.zeros((5, 3)), out)  # fmt: skip
     foot_kernel(v3, 0.2, np.ones((4, 3)), np.ones(3), np.zeros(2))
     displacement_kernel(v3, 0.2, np.ones((4, 3)), np.zeros(3))
     angle_kernel(v3, 0.2, np.ones((4, 3)), np.zeros(3))
