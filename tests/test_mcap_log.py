@@ -20,7 +20,15 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from hil.service import schemas
-from hil.service.mcap_log import LogSettings, LogSetupError, McapLogger, is_finished, read_log, recover_unfinished
+from hil.service.mcap_log import (
+    LogSettings,
+    LogSetupError,
+    McapLogger,
+    is_finished,
+    read_log,
+    recover_unfinished,
+    run_id_at,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 S = 1_000_000_000  # ns per s
@@ -130,6 +138,24 @@ def test_sigkill_while_writing_loses_at_most_max_loss(tmp_path: Path) -> None:
     # everything older than max_loss_s (+ the writer thread's latency on a busy 2-core machine, times its slowdown)
     assert states[-1][0] >= kill_ns - (max_loss_s + scaled(0.3, slow)) * S, (kill_ns - states[-1][0]) / S
     assert recover_unfinished(tmp_path) == []  # the recovered file is finished; .broken is not looked at again
+
+
+def test_two_runs_started_in_one_second_into_one_folder_each_get_their_own_log(tmp_path: Path) -> None:
+    """A restart (or a second service) within the same second, even the same millisecond, into the same folder: each
+    run its own file, named in start order, and neither takes the other's live file for a crash's."""
+    started = 1_766_405_561.1234  # both in the same millisecond: the name's resolution alone cannot tell them apart
+    first, second = (McapLogger(LogSettings(dir=tmp_path, fsync=False), started_at=started) for _ in range(2))
+    first.start()
+    second.start()  # recover_unfinished at its start sees first's open file: in use, not a crash's
+    for i, logger in enumerate((first, second)):
+        assert logger.submit("/events", S, {"cycle": i, "t": 0.0, "kind": "info", "text": f"run {i}"})
+    assert first.stop() and second.stop()
+    assert first.run_id == run_id_at(started) == "20251222T121241.123Z"
+    assert second.run_id == "20251222T121241.124Z"  # the next free millisecond
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == [f"{first.run_id}_000.mcap", f"{second.run_id}_000.mcap"]
+    assert [read_log(f)["/events"][0][1]["text"] for f in files] == ["run 0", "run 1"]
+    assert all(is_finished(f) for f in files) and not first.stats().recovered and not second.stats().recovered
 
 
 def test_unfinished_file_is_recovered_at_start(tmp_path: Path) -> None:

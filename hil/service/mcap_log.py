@@ -20,6 +20,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import errno
+import fcntl
 import json
 import logging
 import os
@@ -43,6 +44,7 @@ _FOOTER_OPCODE = 0x02
 _FOOTER_RECORD = 1 + 8 + 20  # opcode, length, (summary_start, summary_offset_start, summary_crc)
 _POLL_S = 0.01  # how long the writer thread sleeps when the queue is empty; adds to the worst-case loss
 _RECORD_LIMIT = 1 << 30  # a torn tail can carry any length; refuse to allocate more than this
+_NAME_TRIES = 1000  # milliseconds after its start a run looks for a free name in (then "File exists")
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -174,24 +176,54 @@ def recover(path: Path, compression: str = "zstd") -> Recovery:
 
 def recover_unfinished(directory: Path, compression: str = "zstd") -> list[Recovery]:
     """Recover every unfinished `*.mcap` of `directory` (files a crash left behind)."""
-    return [recover(p, compression) for p in sorted(directory.glob("*.mcap")) if not is_finished(p)]
+    return [recover(p, compression) for p in sorted(directory.glob("*.mcap"))
+            if not is_finished(p) and not _in_use(p)]
 
 
 def _open_new(path: Path) -> IO[bytes]:
-    return open(path, "xb")  # exclusive: never overwrite an earlier run's log
+    stream = open(path, "xb")  # noqa: SIM115 - O_EXCL: never overwrite an earlier run's log nor share one
+    # held while this process writes it: a run started beside it in the same folder must not take it for a crash's
+    # (recover_unfinished skips a file another process holds)
+    fcntl.flock(stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return stream
+
+
+def _in_use(path: Path) -> bool:
+    """Another process (or another logger of this one) holds ``path`` open for writing (its flock)."""
+    try:
+        with open(path, "rb") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # released when f closes
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
+def run_id_at(t: float) -> str:
+    """The run id of a run started at ``t`` (s since the epoch, UTC): ISO 8601 basic to the millisecond, so names
+    sort by start time, e.g. 20261222T121241.123Z."""
+    ms = int(t * 1000)
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime(ms // 1000)) + f".{ms % 1000:03d}Z"
 
 
 class McapLogger:
     """Logs cycle records to MCAP files in `settings.dir`, named `<run_id>_<NNN>.mcap`.
+
+    Without a `run_id` it is the start's time to the millisecond (:func:`run_id_at`; `started_at`, default now); when
+    a run started in the same millisecond holds that name in the folder, the next free millisecond: a restart in
+    the same second (or a second process beside it) never fails on "File exists", and names still sort by start.
 
     `submit` may be called from any thread; the record is not copied, so hand over a fresh dict each time.
     `open_file` is the seam through which tests inject a failing file; the service leaves it alone.
     """
 
     def __init__(self, settings: LogSettings, run_id: str | None = None, metadata: Mapping[str, str] | None = None,
-                 *, open_file: Callable[[Path], IO[bytes]] = _open_new) -> None:
+                 *, open_file: Callable[[Path], IO[bytes]] = _open_new, started_at: float | None = None) -> None:
         self.settings = settings
-        self.run_id = run_id or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self._started_at = time.time() if started_at is None else started_at
+        self._own_id = run_id is None  # named by its start: a taken name moves on to the next millisecond
+        self.run_id = run_id or run_id_at(self._started_at)
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self._open_file = open_file
         self._queue: collections.deque[tuple[str, int, dict[str, Any]]] = collections.deque()
@@ -328,7 +360,17 @@ class McapLogger:
 
     def _open_next(self, first_ns: int | None = None) -> None:
         path = self.settings.dir / f"{self.run_id}_{len(self._files):03d}.mcap"
-        stream = self._open_file(path)
+        for later_ms in range(1, _NAME_TRIES):
+            try:
+                stream = self._open_file(path)
+                break
+            except FileExistsError:
+                if not self._own_id or self._files:
+                    raise  # a name given by the caller, or a later file of this run: not ours to rename
+                self.run_id = run_id_at(self._started_at + later_ms / 1000)
+                path = self.settings.dir / f"{self.run_id}_000.mcap"
+        else:
+            stream = self._open_file(path)
         self._files.append(path)
         self._stream = stream
         writer = Writer(stream, chunk_size=self.settings.chunk_size,
