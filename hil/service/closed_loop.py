@@ -35,6 +35,7 @@ from hil.service.controller import Controller, CycleOutput
 from hil.service.leg_check import LegCheck
 from hil.service.mcap_log import McapLogger
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
+from hil.service.path_publisher import PathPublisher
 from hil.service.path_start import FOR_SIGNALS, plan_path
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
@@ -246,6 +247,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
         logger.start()
     if telemetry is not None:
         telemetry.start()
+    paths = PathPublisher.beside(logger, telemetry)
+    paths.start(telemetry.session if telemetry is not None else None)
     T = config.control.period
     n = round(seconds / T)
     sent = received = 0
@@ -276,6 +279,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
             tracking.add(out)
             window.add(out)
             _log(logger, telemetry, out, t)
+            if out.path is not None:
+                paths.changed(out.path, int(t * 1e9))
             if on_cycle is not None:
                 on_cycle(k, t, out, rig)
         last = controller.stop("lockstep run finished")
@@ -284,6 +289,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
         stepper.advance(n * T)
         _log(logger, telemetry, last, n * T)
     finally:
+        paths.stop()
         if telemetry is not None:
             telemetry.stop()
         if logger is not None:

@@ -51,6 +51,7 @@ from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_ke
 from hil.service.estimator import LegEstimate, LegEstimator
 from hil.service.frame_clock import SenderClock
 from hil.service.lifecycle import Lifecycle, Observations, State
+from hil.service.path_record import PathChange
 from hil.service.servo import LegServo, Setpoint
 from hil.service.trajectory_source import TrajectorySource
 
@@ -105,6 +106,7 @@ class CycleOutput:
     records: dict[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``)
     events: list[dict[str, Any]]
     stages_us: dict[str, float]
+    path: PathChange | None = None  # the path changed at this cycle: the shell sends /path (hil.service.path_publisher)
 
 
 def _following_error(x_ref: Array, x_hat: Array) -> float:
@@ -221,6 +223,9 @@ class Controller:
         self.path_energy: PathEnergyJob | None = None
         # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
+        # the path or its timing changed since the last cycle's output: set where that happens (start, load, a
+        # streamed target, the motion's start and end), so a cycle that changes nothing does no work for /path
+        self.path_changed = True
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:
@@ -238,6 +243,7 @@ class Controller:
         self.trajectory = trajectory
         self._approach = self._motion_t0 = self._x_ref_prev = None
         self.solver.reset(trajectory.start_theta1)
+        self.path_changed = True
 
     def start_pose(self) -> tuple[Array, bool]:
         """The joint angles the motion starts from (the approach's goal) and whether they are within the limits: the
@@ -332,6 +338,8 @@ class Controller:
         active = self.lifecycle.commands_allowed
         if not active:
             self.servo.reset()
+            if self._motion_t0 is not None:
+                self.path_changed = True  # no longer following it: /path's t_start goes back to null
             self._approach = self._motion_t0 = None
             self.unsettled = ""
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
@@ -347,8 +355,9 @@ class Controller:
         stages = {"read": (t_read - t_start) / 1e3, "filter": (t_est - t_read - energy_ns) / 1e3,
                   "energy": energy_ns / 1e3, "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3,
                   "write": (t_write - t_servo) / 1e3, "records": (t_records - t_write) / 1e3}  # fmt: skip
+        path = self._path_change(now) if self.path_changed else None
         self.cycle += 1
-        return CycleOutput(sent, state, records, self._events(), stages)
+        return CycleOutput(sent, state, records, self._events(), stages, path)
 
     # ---- pieces ----------------------------------------------------------------------------------------------
     def _t(self) -> float:
@@ -473,6 +482,7 @@ class Controller:
                 if off <= control.settle_tolerance:
                     self._motion_t0 = now
                     self._x_ref_prev, self._k_ref = x_ref, 0
+                    self.path_changed = True  # its time 0 is now: /path's t_start
                 elif t >= self._approach.duration + control.settle_timeout:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
@@ -526,6 +536,14 @@ class Controller:
         notes, self._notes = self._notes, []
         out += [{"cycle": self.cycle, **note} for note in notes]  # a note carries its own t
         return out
+
+    def _path_change(self, now: float) -> PathChange:
+        """What /path needs to say the path changed at this cycle (the record is built off the cycle)."""
+        self.path_changed = False
+        t0 = self._t()
+        target = getattr(self.trajectory, "target", None)  # a stream's: copied now, the stream moves on
+        return PathChange(self.trajectory, None if self._motion_t0 is None else self._motion_t0 - t0, self.cycle,
+                          now - t0, None if target is None else (float(target[0]), float(target[1])))
 
     @property
     def tracked_sample(self) -> int:

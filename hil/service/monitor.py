@@ -65,6 +65,13 @@ def summary_line(channel: str, record: dict[str, Any]) -> str:
         return f"setpoint theta [rad] {_fmt(record.get('theta'), 1, 3)}  s_ref [mm] {_fmt(record.get('s_ref'), 1e3)}"
     if channel == "/command":
         return f"command  u [V] {_fmt(record.get('u'), 1, 2)}  enabled {record.get('enabled')}"
+    if channel == "/path":
+        if record.get("mode") == "stream":
+            return f"path     stream, target [mm] {_fmt(record.get('target'), 1e3)}"
+        start = record.get("t_start")
+        return (f"path     {record.get('name')}: {len(record.get('points') or [])} points over "
+                f"{record.get('duration', 0):.2f} s{' looped' if record.get('loop') else ''}, "
+                + ("not followed yet" if start is None else f"followed since t = {start:.2f} s"))
     if channel == "/events":
         return f"event    {record.get('kind')}: {record.get('text')}"
     return f"{channel.lstrip('/'):<8} {json.dumps(record)}"

@@ -30,6 +30,7 @@ from hil.service.controller import Controller, CycleOutput
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
 from hil.service.pacing import bare_loop, next_slot
+from hil.service.path_publisher import PathPublisher
 from hil.service.rate_check import BARE_S, RateCheck
 from hil.service.realtime import RealtimeClaim, claim, release
 from hil.service.telemetry import TelemetryPublisher
@@ -122,6 +123,7 @@ class Service:
         # commands over Zenoh (hil ctl) on the telemetry's session, applied between cycles
         on = telemetry is not None and telemetry.settings.enabled and telemetry.settings.control
         self.control = ControlServer(controller, telemetry.settings.key_prefix) if on else None  # type: ignore
+        self.paths = PathPublisher.beside(logger, telemetry)  # /path when it changes, off the cycle
         self.realtime: RealtimeClaim | None = None  # what the cycle thread got from the OS (None before run)
         # hil run's start-up measurement of this machine's cycle (hil.service.rate_check); None: not measured
         self.rate_check = rate_check
@@ -236,6 +238,8 @@ class Service:
                 self.telemetry.submit(channel, record)
             for event in out.events:
                 self.telemetry.submit("/events", event)
+        if out.path is not None:
+            self.paths.changed(out.path, t_ns)
         for event in out.events:
             (log.error if event["kind"] == "fault" else log.info)("%s", event["text"])
 
@@ -248,6 +252,7 @@ class Service:
             self.telemetry.start()
             if self.control is not None and self.telemetry.session is not None:
                 self.control.start(self.telemetry.session)
+        self.paths.start(self.telemetry.session if self.telemetry is not None else None)
         # after the logger and publisher threads started: they must not inherit the cycle's CPU and priority
         self.realtime = claim(self.controller.config.control.realtime)
         for refusal in self.realtime.refused:
@@ -400,7 +405,9 @@ class Service:
         self._publish(out, time.monotonic())
         if self.control is not None:
             self.control.stop()
+        self.paths.stop()
         if self.telemetry is not None:
             self.telemetry.stop()
         if self.logger is not None:
             self.logger.stop()
+

@@ -137,6 +137,31 @@ CHANNELS: dict[str, dict[str, Any]] = {
                                                              "[m] while commanding (0 otherwise); a fault above "
                                                              "control.following_error"},
     }, ["state", "fault", "rejected"]),
+    "/path": _object("eiknn.Path", "the foot path the cycle follows, sent when it changes (a load, a streamed target, "
+                                   "the configuration's trajectory at start, the motion's start after the approach, a "
+                                   "disarm), never per cycle; on Zenoh a `get` on `<prefix>/path` answers the latest", {
+        "mode": {"type": "string", "enum": ["path", "stream"],
+                 "description": "path: a known path (its samples in points); stream: streamed targets (no path "
+                                "ahead is known: the latest target in target)"},
+        "name": {"type": "string", "description": "the trajectory's name (a file's name, table8, gait, stream, ...)"},
+        "source": {"type": "string", "description": "where it came from: table8, gait, excite, random, file, stream"},
+        "loop": {"type": "boolean", "description": "points wrap around after duration (a cyclic path, or an open "
+                                                  "one played there and back); false: the leg holds the last point"},
+        "dt": {"type": "number", "description": "time between two points along the path [s] (a whole number of "
+                                                "control periods)"},
+        "duration": {"type": "number", "description": "time along the path that points span [s]: the loop's period, "
+                                                      "or the time of the last point"},
+        "points": {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 2,
+                                              "maxItems": 2},
+                   "description": "desired foot (x, y) in the hip frame [m] at times 0, dt, 2·dt, ... along the path "
+                                  "(the cycle's own samples, every dt/period-th); empty for a stream"},
+        "t_start": {"type": ["number", "null"], "description": "service time [s] (as t) at which the path's time 0 "
+                                                               "was taken: the motion's start after the approach; "
+                                                               "null while not following it (holding, approaching)"},
+        "target": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": 2, "maxItems": 2,
+                   "description": "stream: the latest streamed target (x, y) [m]; null before one (absent for a "
+                                  "path)"},
+    }, ["mode", "name", "loop", "dt", "duration", "points", "t_start"]),
     "/events": _object("eiknn.Event", "lifecycle transitions, faults, control commands and notes, when they happen", {
         "kind": {"type": "string", "enum": ["transition", "fault", "info", "command"]},
         "text": {"type": "string", "description": "what happened, for a person"},
@@ -175,6 +200,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                 "degraded_causes": [], "spikes_rejected": [0, 2, 0], "clamped_cycles": 0, "frame_timing": "counter",
                 "preview": "path",
                 "following_error": 0.0001},
+    "/path": {"cycle": 310, "t": 3.1, "mode": "path", "name": "table8", "source": "table8", "loop": True, "dt": 0.02,
+              "duration": 0.1, "points": [[0.0, -0.6], [0.0008, -0.6002], [0.006, -0.6015], [0.0008, -0.6002],
+                                          [0.0, -0.6]], "t_start": 2.4},
     "/events": {"cycle": 1200, "t": 1.2, "kind": "transition", "text": "activated by operator",
                 "from_state": "inactive", "to_state": "active"},
 }

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import threading
 from pathlib import Path
 
@@ -32,7 +31,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                                             "(default %(default)s: this machine only)")
     parser.add_argument("--port", type=int, default=8765, help="its port (default %(default)s, Foxglove's; 0: any)")
     parser.add_argument("--timeout", type=float, metavar="S",
-                        help="live: give up (exit 1) when no telemetry arrives for S seconds (default: wait)")
+                        help="live: give up when no telemetry arrives for S seconds: exit 2 when no Zenoh peer was "
+                             "reached at --connect, 1 when the service went quiet (default: wait for it)")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="log: play at X times real time (default 1)")
     parser.add_argument("--rate", type=float, default=_DEFAULTS.rate_hz, metavar="HZ",
@@ -74,13 +74,12 @@ def main(args: argparse.Namespace) -> int:
                                          key_prefix=args.prefix)  # fmt: skip
         except ValueError as exc:
             raise UsageError(str(exc)) from exc
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         server = ViewServer(args.host, args.port, name=f"eiknn-hil view {args.prefix}")
     except ServerStartError as exc:
-        print(f"hil view: error: {exc}", file=sys.stderr)
-        return 1
+        raise UsageError(str(exc)) from None
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if log is not None:
             return play(server, log, args.logs, args.speed, args.rate, stop, args.exit_at_end)

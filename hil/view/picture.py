@@ -1,4 +1,4 @@
-"""The service's records as a picture of the leg: Foxglove messages from `/state`, `/setpoint`, `/foot` (pure).
+"""The service's records as a picture of the leg: Foxglove messages from `/state`, `/setpoint`, `/foot`, `/path` (pure).
 
 `LegPicture.update(channel, record, payload, stamp_ns)` takes one telemetry record (a Zenoh sample live, a log
 message in replay: the same call) and returns what the view publishes for it, as `(topic, message)` pairs:
@@ -7,9 +7,12 @@ message in replay: the same call) and returns what the view publishes for it, as
 - `/state` → `/tf`: the measured tree `hip → measured/thigh → measured/shank → measured/foot` from the joint angles
   of the filtered HDU displacements (`hil.leg.drive.joint_angle`, the map the service's /foot uses), and `/scene`:
   the leg, its three HDUs as cylinders between their pins with the extension written beside each, the commanded
-  leg, the desired and actual foot and their paths;
+  leg, the desired and actual foot and their trails, and the foot's path ahead (`path/ahead`: a line strip of the
+  latest `/path` record's points due in the next AHEAD_S seconds after the /state record's time, :func:`path_ahead`;
+  for a stream, the line from the desired foot to the latest target);
 - `/setpoint` → `/tf`: the commanded tree `hip → commanded/...` from the IK's joint angles;
-- `/foot` → `/foot_error`: the distance between desired and actual foot, for the plot panel.
+- `/foot` → `/foot_error`: the distance between desired and actual foot, for the plot panel;
+- `/path` (sent by the service when its path changes, hil.service.path_record) is kept for the scene.
 
 Each frame sits at its link's proximal joint, x along the link, rotated by the joint angle about z (the leg's plane
 is the hip frame's x-y plane, docs/model.md §1.1); `foot` is the foot tip I, so its position in `hip` is
@@ -30,6 +33,7 @@ from foxglove.messages import (
     FrameTransform,
     FrameTransforms,
     LinePrimitive,
+    LinePrimitiveLineType,
     Point3,
     Pose,
     Quaternion,
@@ -55,6 +59,8 @@ HIP_HEIGHT = 1.0  # m of the hip above the ground grid: the foot reaches about 0
 EYE = 0.03  # m of piston rod drawn beyond the barrel at full retraction (a drawing choice, not a model parameter)
 TRAIL = 600  # points of the desired and actual foot paths kept: 30 s at the telemetry's 20 Hz
 TRAIL_STEP = 5e-4  # m the foot moves before a new trail point: a held foot does not fill the trail
+AHEAD_S = 2.0  # s of the path ahead drawn: 40 % of the demo's line there and back, a stride of the gait
+DUE_SLACK = 1e-9  # s: a point due now is ahead (service times are sums of periods: their rounding is far below)
 
 FOOT_ERROR_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema", "title": "eiknn.FootError", "type": "object",
@@ -71,6 +77,7 @@ _ROD = Color(r=0.85, g=0.87, b=0.90, a=1.0)
 _DESIRED = Color(r=0.15, g=0.75, b=0.30, a=1.0)
 _ACTUAL = Color(r=0.20, g=0.40, b=0.95, a=1.0)
 _TEXT = Color(r=1.0, g=1.0, b=1.0, a=1.0)
+_AHEAD = Color(r=1.0, g=0.85, b=0.15, a=0.9)
 _UPRIGHT = Quaternion(x=math.sqrt(0.5), y=0.0, z=0.0, w=math.sqrt(0.5))  # +90° about x: hip y → world z
 
 
@@ -108,6 +115,22 @@ def joint_transforms(tree: str, theta: np.ndarray, stamp_ns: int, leg: Leg = LEG
         frame(thigh, shank, l1, 0.0, t2),
         frame(shank, foot, l2 + l3 * math.cos(t3), l3 * math.sin(t3), t3),
     ])  # fmt: skip
+
+
+def path_ahead(path: dict[str, Any], t: float | None, horizon: float = AHEAD_S) -> np.ndarray:
+    """(m, 2) points of a /path record due within ``horizon`` s from service time ``t``, in the order the foot meets
+    them: from ``t − t_start`` along the path (wrapping around a looping path; none past an unlooped one's end), or
+    from its start while it is not being followed (``t_start`` null: holding, approaching its start)."""
+    points = np.asarray(path.get("points") or [], dtype=float).reshape(-1, 2)
+    if not len(points):
+        return points
+    t_start, duration = path.get("t_start"), float(path["duration"])
+    tau = 0.0 if t_start is None or t is None else t - float(t_start)
+    due = np.arange(len(points)) * float(path["dt"]) - tau  # s until the foot is at each point
+    if path.get("loop") and duration > 0:
+        due = (due + DUE_SLACK) % duration - DUE_SLACK
+    keep = np.flatnonzero((due >= -DUE_SLACK) & (due <= horizon + DUE_SLACK))
+    return points[keep[np.argsort(due[keep], kind="stable")]]
 
 
 def _point(xy: np.ndarray) -> Point3:
@@ -157,6 +180,8 @@ class LegPicture:
         self.foot: dict[str, Any] | None = None
         self.desired_path: collections.deque[np.ndarray] = collections.deque(maxlen=TRAIL)
         self.actual_path: collections.deque[np.ndarray] = collections.deque(maxlen=TRAIL)
+        self.path: dict[str, Any] | None = None  # the latest /path record
+        self.t: float | None = None  # service time of the latest /state record: where the path ahead begins
 
     def update(self, channel: str, record: dict[str, Any], payload: bytes, stamp_ns: int) -> list[tuple[str, Any]]:
         out: list[tuple[str, Any]] = [(channel, payload)]
@@ -166,6 +191,8 @@ class LegPicture:
                 theta = joint_angle(s + self.leg.limits.L0, self.leg)
                 if np.isfinite(theta).all():
                     self.measured, self.displacement = theta, s
+                    if isinstance(t := record.get("t"), int | float):
+                        self.t = float(t)
                     out += [(TF, joint_transforms("measured", theta, stamp_ns, self.leg)),
                             (SCENE, self.scene(stamp_ns))]
         elif channel == "/setpoint":
@@ -173,6 +200,9 @@ class LegPicture:
             if theta is not None:
                 self.commanded = theta
                 out.append((TF, joint_transforms("commanded", theta, stamp_ns, self.leg)))
+        elif channel == "/path":
+            if record.get("mode") in ("path", "stream") and isinstance(record.get("points"), list):
+                self.path = record
         elif channel == "/foot":
             desired, actual = _finite(record.get("desired")), _finite(record.get("actual"))
             if desired is not None and actual is not None:
@@ -211,7 +241,24 @@ class LegPicture:
                 lines=[LinePrimitive(points=[_point(p) for p in path], thickness=0.004, color=color)
                        for path, color in ((self.desired_path, _DESIRED), (self.actual_path, _ACTUAL))
                        if len(path) > 1]))  # fmt: skip
+        ahead = self.ahead()
+        if len(ahead) > 1:
+            entities.append(SceneEntity(timestamp=stamp, frame_id="hip", id="path/ahead", lines=[
+                LinePrimitive(type=LinePrimitiveLineType.LineStrip, points=[_point(p) for p in ahead],
+                              thickness=0.006, color=_AHEAD)]))  # fmt: skip
         return SceneUpdate(entities=entities)
+
+    def ahead(self) -> np.ndarray:
+        """The foot's path ahead as the scene draws it: the /path record's points due next; for a stream, from the
+        desired foot to the latest target."""
+        path = self.path
+        if path is None:
+            return np.empty((0, 2))
+        if path["mode"] == "stream":
+            target = _finite(path.get("target"))
+            desired = _finite(self.foot.get("desired")) if self.foot is not None else None
+            return np.array([desired, target]) if target is not None and desired is not None else np.empty((0, 2))
+        return path_ahead(path, self.t)
 
 
 def _extend(path: collections.deque[np.ndarray], point: np.ndarray) -> None:

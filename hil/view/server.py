@@ -21,7 +21,8 @@ from hil.view.picture import FOOT_ERROR, FOOT_ERROR_SCHEMA, SCENE, TF
 
 
 class ServerStartError(Exception):
-    """The WebSocket server could not listen; the message says what to do."""
+    """The WebSocket server could not listen (a port in use, an address not of this machine: the user's input, exit
+    2); the message says what to do."""
 
 
 class _Subscribed(ServerListener):
@@ -42,9 +43,12 @@ class ViewServer:
             self._server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
                                                  server_listener=self._listener)  # fmt: skip
         except RuntimeError as exc:
-            hint = ("is another hil view (or Foxglove bridge) running? stop it or choose --port"
-                    if "in use" in str(exc) else "use --host 127.0.0.1 or an address of this machine")
-            raise ServerStartError(f"Foxglove server on {host}:{port}: {exc}; {hint}") from None
+            why = str(exc).removeprefix("FoxgloveError: ")
+            if "in use" in why:
+                raise ServerStartError(f"Foxglove server on {host}:{port}: port {port} is in use (another hil view "
+                                       "or a Foxglove bridge?); stop it or pick another with --port") from None
+            raise ServerStartError(f"Foxglove server on {host}:{port}: {why}; use --host 127.0.0.1 or an address "
+                                   "of this machine") from None
         self.url = f"ws://{host}:{self._server.port}"
         self._channels: dict[str, Any] = {
             TF: FrameTransformsChannel(TF, context=self.context),

@@ -245,6 +245,7 @@ class ControlCore:
                 why = stream.offer(target.x, target.y, target.t, target.arrival)
                 if not why:
                     self._taken.append(target.arrival)
+                    self.controller.path_changed = True  # /path: the stream's new target
                     if resumed:
                         self._note(now, "info", f"stream resumed: target ({target.x:.4f}, {target.y:.4f}) m")
             if why:
