@@ -18,6 +18,7 @@ from hil.service.config import load_config, parse_config
 from hil.service.control import schemas
 from hil.service.control.core import Command, ControlCore, Target
 from hil.service.control.paths import check_commanded, loaded_source
+from hil.service.path_record import path_record
 from hil.service.trajectory_source import TrajectorySource, build_trajectory
 from hil.trajectory import TrajectoryError
 
@@ -50,6 +51,7 @@ class Script:
         self.states: list[str] = []
         self.phases: list[str] = []
         self.previews: list[str] = []
+        self.paths: dict[int, dict[str, Any]] = {}  # cycle -> the /path record of the cycles that changed it
 
     def __call__(self, k: int, t: float, out: Any, rig: Any) -> None:
         self.events += out.events
@@ -57,6 +59,8 @@ class Script:
         self.states.append(out.state.value)
         self.phases.append(self.core.controller.phase)
         self.previews.append(out.records["/health"]["preview"])
+        if out.path is not None:
+            self.paths[out.records["/health"]["cycle"]] = path_record(out.path)
         self.feet.append((out.records["/foot"]["desired"], out.records["/foot"]["actual"]))
         self.v_ref.append(out.records["/setpoint"]["v_ref"])
         commands = [(c, f"{c.name}@{k}") for c in self.at.get(k, [])]
@@ -109,6 +113,25 @@ def test_arm_load_disarm_follow_the_rules_and_every_command_is_an_event() -> Non
     assert [(e["command"], e["ok"]) for e in records] == [
         ("load", True), ("arm", True), ("load", False), ("rearm", False), ("disarm", True)]
     assert all(schemas_ok(e) for e in records) and records[1]["client"] == "tester"
+
+
+def test_the_path_is_sent_on_the_cycles_that_change_it_and_on_no_other() -> None:
+    """/path: the configuration's line at the first cycle, a load, the motion's start after the approach (t_start),
+    the disarm (t_start back to null); the cycles in between carry none."""
+    config = _config()
+    F = _load(config, F_CSV, "F", build_controller(config))
+    s = _run(config, 2.5, {20: [F], 21: [Command("arm", "tester")], 450: [Command("disarm", "tester")]})
+    settled = s.phases.index("track") - 1  # the settle's last cycle: its time is the path's time 0
+    assert sorted(s.paths) == [0, 21, settled, 451], sorted(s.paths)
+    first, loaded, started, stopped = (s.paths[k] for k in sorted(s.paths))
+    assert first["name"] == "table8" and loaded["name"] == started["name"] == stopped["name"] == "F"
+    np.testing.assert_array_equal(loaded["points"], F.source.samples[::round(0.02 * RATE)])  # every 20 ms
+    assert loaded["dt"] == pytest.approx(0.02) and not loaded["loop"]
+    assert [r["t_start"] for r in (first, loaded, stopped)] == [None, None, None]
+    assert started["t_start"] == pytest.approx(settled / RATE)
+    from hil.service.schemas import problems
+
+    assert all(problems("/path", r) == [] for r in s.paths.values())
 
 
 def test_arm_is_refused_before_any_feedback() -> None:
@@ -255,6 +278,9 @@ def test_streamed_targets_are_followed_within_the_limits_rejected_outside_and_he
     assert np.nanmax(np.linalg.norm(desired[track:] - actual[track:], axis=1)) < 3e-3
     texts = [e["text"] for e in s.events if e["kind"] == "info"]
     assert any("rejected" in t for t in texts) and any("stream silent" in t for t in texts)
+    # /path: in stream mode, each target taken (the one outside the workspace is not), at the cycle after it came
+    streamed = {k: r["target"] for k, r in s.paths.items() if r["mode"] == "stream" and r["target"] is not None}
+    assert streamed == {k + 1: list(xy) for k, (xy,) in line.items() if k != 155}
 
 
 def test_the_network_says_what_it_saw_of_the_path_ahead() -> None:
