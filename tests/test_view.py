@@ -270,16 +270,16 @@ def asked_path(session: Any, timeout: float = 60.0) -> dict[str, Any]:
 
 
 def path_lines(got: list[Received]) -> list[tuple[float, np.ndarray]]:
-    """(service time of the /state it was drawn for, the scene's path-ahead points) per scene that has one."""
+    """(service time of the /state it was drawn for, the scene's path-ahead points) per scene that has the entity."""
     times = {r.log_time: r.message["t"] for r in got if r.topic == "/state"}
     out = []
     for r in got:
         if r.topic == "/scene" and r.log_time in times:
             for entity in r.message.entities:
-                if entity.id == "path/ahead":
-                    (line,) = entity.lines
-                    assert line.type == 0  # LINE_STRIP
-                    out.append((times[r.log_time], np.array([[p.x, p.y] for p in line.points])))
+                if entity.id == "path/ahead":  # no line: nothing ahead (the leg holds at the path's end)
+                    assert len(entity.lines) <= 1 and all(line.type == 0 for line in entity.lines)  # LINE_STRIP
+                    points = [[p.x, p.y] for line in entity.lines for p in line.points]
+                    out.append((times[r.log_time], np.array(points).reshape(-1, 2)))
     return out
 
 
@@ -290,6 +290,8 @@ def ahead_of(record: dict[str, Any], t: float, ahead: np.ndarray) -> bool:
     tau = 0.0 if record["t_start"] is None else t - record["t_start"]
     due = np.arange(len(points)) * dt - tau
     expected = points[(due >= -DUE_SLACK) & (due <= AHEAD_S + DUE_SLACK)]
+    if len(expected) < 2:  # one point is no line: the scene draws none
+        expected = expected[:0]
     return expected.shape == ahead.shape and bool(np.allclose(expected, ahead, rtol=0, atol=1e-12))
 
 

@@ -241,11 +241,11 @@ class LegPicture:
                 lines=[LinePrimitive(points=[_point(p) for p in path], thickness=0.004, color=color)
                        for path, color in ((self.desired_path, _DESIRED), (self.actual_path, _ACTUAL))
                        if len(path) > 1]))  # fmt: skip
-        ahead = self.ahead()
-        if len(ahead) > 1:
+        if self.path is not None:  # sent even with nothing ahead (holding at the end): it replaces the last line
+            ahead = self.ahead()
             entities.append(SceneEntity(timestamp=stamp, frame_id="hip", id="path/ahead", lines=[
                 LinePrimitive(type=LinePrimitiveLineType.LineStrip, points=[_point(p) for p in ahead],
-                              thickness=0.006, color=_AHEAD)]))  # fmt: skip
+                              thickness=0.006, color=_AHEAD)] if len(ahead) > 1 else []))  # fmt: skip
         return SceneUpdate(entities=entities)
 
     def ahead(self) -> np.ndarray:
