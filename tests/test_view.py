@@ -33,6 +33,7 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from hil import cli
+from hil.cycle.trajectory_source import build_trajectory
 from hil.leg.drive import hdu_length, joint_angle
 from hil.leg.kinematics import foot_position, sample_joint_box
 from hil.leg.params import LEG
@@ -41,7 +42,6 @@ from hil.service import schemas
 from hil.service.config import DEFAULT_CONFIG, load_config
 from hil.service.mcap_log import is_finished, read_log
 from hil.service.telemetry import TelemetrySettings, open_session
-from hil.service.trajectory_source import build_trajectory
 from hil.view.client import FoxgloveClient, Received
 from hil.view.layout import LAYOUT_FILE, layout_json
 from hil.view.picture import AHEAD_S, DUE_SLACK, LegPicture, path_ahead

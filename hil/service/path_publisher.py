@@ -1,8 +1,8 @@
 """`/path` beside the cycle: the path it follows, logged and published when it changes, answered to latecomers.
 
 The cycle (or the lockstep loop) calls :meth:`PathPublisher.changed` on the few cycles whose output carries a
-:class:`~hil.service.path_record.PathChange`: it keeps the latest and wakes this module's thread, nothing else. The
-thread builds the record (hil.service.path_record), submits it to the MCAP log and to the telemetry publisher (its
+:class:`~hil.cycle.path_record.PathChange`: it keeps the latest and wakes this module's thread, nothing else. The
+thread builds the record (hil.cycle.path_record), submits it to the MCAP log and to the telemetry publisher (its
 `<prefix>/path` key, as every channel), and keeps its JSON: a queryable on `<prefix>/path` answers a `get` with it,
 so a view started after the service (or after the last change) still gets the path. Changes closer together than
 one telemetry period (a stream's targets) are published as the latest of them.
@@ -17,9 +17,9 @@ from typing import Any
 
 import zenoh
 
+from hil.cycle.path_record import PathChange, path_record
 from hil.service import schemas
 from hil.service.mcap_log import McapLogger
-from hil.service.path_record import PathChange, path_record
 from hil.service.telemetry import TelemetryPublisher
 
 log = logging.getLogger(__name__)

@@ -12,7 +12,7 @@ message in replay: the same call) and returns what the view publishes for it, as
   for a stream, the line from the desired foot to the latest target);
 - `/setpoint` → `/tf`: the commanded tree `hip → commanded/...` from the IK's joint angles;
 - `/foot` → `/foot_error`: the distance between desired and actual foot, for the plot panel;
-- `/path` (sent by the service when its path changes, hil.service.path_record) is kept for the scene.
+- `/path` (sent by the service when its path changes, hil.cycle.path_record) is kept for the scene.
 
 Each frame sits at its link's proximal joint, x along the link, rotated by the joint angle about z (the leg's plane
 is the hip frame's x-y plane, docs/model.md §1.1); `foot` is the foot tip I, so its position in `hip` is
