@@ -25,20 +25,21 @@ from firmware_sim.firmware import FirmwareConfig, Rig
 from firmware_sim.lockstep import LockstepRig
 from firmware_sim.main import run as run_rig_realtime
 from firmware_sim.plant import DEFAULT_PLANT, PlantConfig
+from hil.cycle.controller import Controller, CycleOutput
+from hil.cycle.leg_check import LegCheck
+from hil.cycle.trajectory_source import TrajectorySource, build_trajectory
 from hil.dp.planner import PlannedSolver, plan_hip
 from hil.eiknn import EiknnSolver, load_model
 from hil.eiknn.modelfile import SERVICE_MODEL
 from hil.leg.drive import joint_angle
 from hil.leg.params import Leg
 from hil.service.config import Config
-from hil.service.controller import Controller, CycleOutput
-from hil.service.leg_check import LegCheck
 from hil.service.mcap_log import McapLogger
 from hil.service.path_energy import PATH_METHODS, PLANNER_METHOD, PathEnergyJob, sample_times, service_path
+from hil.service.path_publisher import PathPublisher
 from hil.service.path_start import FOR_SIGNALS, plan_path
 from hil.service.runner import Service
 from hil.service.telemetry import TelemetryPublisher
-from hil.service.trajectory_source import TrajectorySource, build_trajectory
 
 log = logging.getLogger("hil.service")
 
@@ -246,6 +247,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
         logger.start()
     if telemetry is not None:
         telemetry.start()
+    paths = PathPublisher.beside(logger, telemetry)
+    paths.start(telemetry.session if telemetry is not None else None)
     T = config.control.period
     n = round(seconds / T)
     sent = received = 0
@@ -276,6 +279,8 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
             tracking.add(out)
             window.add(out)
             _log(logger, telemetry, out, t)
+            if out.path is not None:
+                paths.changed(out.path, int(t * 1e9))
             if on_cycle is not None:
                 on_cycle(k, t, out, rig)
         last = controller.stop("lockstep run finished")
@@ -284,6 +289,7 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
         stepper.advance(n * T)
         _log(logger, telemetry, last, n * T)
     finally:
+        paths.stop()
         if telemetry is not None:
             telemetry.stop()
         if logger is not None:

@@ -1,6 +1,6 @@
 """The service's I/O shell: the CAN bus, the clock, the MCAP log, Zenoh telemetry, signals and systemd.
 
-It owns everything the pure :class:`~hil.service.controller.Controller` does not: it paces cycles by absolute
+It owns everything the pure :class:`~hil.cycle.controller.Controller` does not: it paces cycles by absolute
 deadlines (an overrun is counted and the schedule skips ahead instead of bursting) or, with ``control.trigger =
 "feedback"``, starts each cycle when the rig's displacement frame arrives (the deadline grid locked onto the frames,
 the deadline's half period after it as the timeout), drains received frames without blocking, sends what the
@@ -25,11 +25,12 @@ import can
 import numpy as np
 
 from hil.codec import CODEC, EncodedFrame, HduDisplacement
+from hil.cycle.controller import Controller, CycleOutput
+from hil.cycle.lifecycle import FaultReason, State
 from hil.service.control.server import ControlServer
-from hil.service.controller import Controller, CycleOutput
-from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
 from hil.service.pacing import bare_loop, next_slot
+from hil.service.path_publisher import PathPublisher
 from hil.service.rate_check import BARE_S, RateCheck
 from hil.service.realtime import RealtimeClaim, claim, release
 from hil.service.telemetry import TelemetryPublisher
@@ -122,6 +123,7 @@ class Service:
         # commands over Zenoh (hil ctl) on the telemetry's session, applied between cycles
         on = telemetry is not None and telemetry.settings.enabled and telemetry.settings.control
         self.control = ControlServer(controller, telemetry.settings.key_prefix) if on else None  # type: ignore
+        self.paths = PathPublisher.beside(logger, telemetry)  # /path when it changes, off the cycle
         self.realtime: RealtimeClaim | None = None  # what the cycle thread got from the OS (None before run)
         # hil run's start-up measurement of this machine's cycle (hil.service.rate_check); None: not measured
         self.rate_check = rate_check
@@ -236,6 +238,8 @@ class Service:
                 self.telemetry.submit(channel, record)
             for event in out.events:
                 self.telemetry.submit("/events", event)
+        if out.path is not None:
+            self.paths.changed(out.path, t_ns)
         for event in out.events:
             (log.error if event["kind"] == "fault" else log.info)("%s", event["text"])
 
@@ -248,6 +252,7 @@ class Service:
             self.telemetry.start()
             if self.control is not None and self.telemetry.session is not None:
                 self.control.start(self.telemetry.session)
+        self.paths.start(self.telemetry.session if self.telemetry is not None else None)
         # after the logger and publisher threads started: they must not inherit the cycle's CPU and priority
         self.realtime = claim(self.controller.config.control.realtime)
         for refusal in self.realtime.refused:
@@ -293,7 +298,7 @@ class Service:
                 if k == 0:
                     # READY once the first cycle has run: systemd arms the watchdog at READY, so no start-up
                     # work may fall after it (a first cycle in the VM guest once took over 2 s, before the
-                    # kernels were warmed up ahead of the loop: hil.warmup)
+                    # kernels were warmed up ahead of the loop: hil.service.warmup)
                     self.notifier.notify("READY=1")
                 self.notifier.watchdog(now)
                 # overran the next deadline: counted, and the schedule skips ahead instead of bursting to catch up
@@ -400,7 +405,9 @@ class Service:
         self._publish(out, time.monotonic())
         if self.control is not None:
             self.control.stop()
+        self.paths.stop()
         if self.telemetry is not None:
             self.telemetry.stop()
         if self.logger is not None:
             self.logger.stop()
+

@@ -30,14 +30,14 @@ from typing import Any
 
 import numpy as np
 
+from hil.cycle.controller import Controller
+from hil.cycle.lifecycle import State
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import joint_angle
 from hil.leg.kinematics import foot_position
 from hil.service.control.stream import StreamCounters, StreamSource
-from hil.service.controller import Controller
-from hil.service.lifecycle import State
 from hil.service.rate_check import RateCheck
-from hil.service.trajectory_source import TrajectorySource
 
 
 @dataclass(frozen=True)
@@ -245,6 +245,7 @@ class ControlCore:
                 why = stream.offer(target.x, target.y, target.t, target.arrival)
                 if not why:
                     self._taken.append(target.arrival)
+                    self.controller.path_changed = True  # /path: the stream's new target
                     if resumed:
                         self._note(now, "info", f"stream resumed: target ({target.x:.4f}, {target.y:.4f}) m")
             if why:

@@ -42,20 +42,21 @@ from hil.codec import (
     RollingCounter,
     ValveCommand,
 )
+from hil.cycle.accounting import EnergyAccountant
+from hil.cycle.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
+from hil.cycle.estimator import LegEstimate, LegEstimator
+from hil.cycle.frame_clock import SenderClock
+from hil.cycle.lifecycle import Lifecycle, Observations, State
+from hil.cycle.path_record import PathChange
+from hil.cycle.servo import LegServo, Setpoint
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
-from hil.service.accounting import EnergyAccountant
-from hil.service.config import Config
-from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
-from hil.service.estimator import LegEstimate, LegEstimator
-from hil.service.frame_clock import SenderClock
-from hil.service.lifecycle import Lifecycle, Observations, State
-from hil.service.servo import LegServo, Setpoint
-from hil.service.trajectory_source import TrajectorySource
 
-if TYPE_CHECKING:
-    from hil.service.leg_check import LegCheck
+if TYPE_CHECKING:  # the service's types, named in signatures only: the cycle imports nothing of the shell
+    from hil.cycle.leg_check import LegCheck
+    from hil.service.config import Config
     from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
@@ -75,7 +76,7 @@ _HEARTBEAT_STATE = {
 }
 NULL_COMMAND = (0.0, 0.0, 0.0)
 # a cycle whose time since the last one is off the period by more than this fraction is irregular: the servo's
-# adaptation skips the two periods it spans (hil.service.servo.LegServo.forget_commands); scheduling jitter is less
+# adaptation skips the two periods it spans (hil.cycle.servo.LegServo.forget_commands); scheduling jitter is less
 IRREGULAR_PERIOD = 0.25
 ADAPT_MIN_RATE_HZ = 50.0  # Hz: below it the servo's adaptation is off (Controller.__init__ says why)
 
@@ -105,6 +106,7 @@ class CycleOutput:
     records: dict[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``)
     events: list[dict[str, Any]]
     stages_us: dict[str, float]
+    path: PathChange | None = None  # the path changed at this cycle: the shell sends /path (hil.service.path_publisher)
 
 
 def _following_error(x_ref: Array, x_hat: Array) -> float:
@@ -161,10 +163,10 @@ class Controller:
         # command applied within the period it was computed in, the PI loop e⁺ = (1 − kp·T)·e − T·∫ is deadbeat at
         # kp·T = 1 and stays well damped, with room for a ±20 % flow-model error, for kp·T ≤ 0.8 and ki·T² ≤ 0.05;
         # at low rates (the paper's 5 Hz) the configured gains are capped to keep it so. At ≥ 100 Hz the configured
-        # gains (hydraulic limit, hil.service.servo) are far below these caps.
+        # gains (hydraulic limit, hil.cycle.servo) are far below these caps.
         gains = config.servo
         T = self.period
-        # the adaptation learns over two periods (hil.service.servo): below ADAPT_MIN_RATE_HZ that window spans the
+        # the adaptation learns over two periods (hil.cycle.servo): below ADAPT_MIN_RATE_HZ that window spans the
         # motion it should learn from, and at 10 Hz (the VM rig's rate) it took the foot from 1.7 to 3.8 % of the path
         # off it, its leakage term alone to 6 % at half speed (tests/test_rig_check.py): the nominal law drives there
         self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg,
@@ -219,8 +221,11 @@ class Controller:
         self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
         # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
         self.path_energy: PathEnergyJob | None = None
-        # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
+        # the leg it runs and the one its model was trained on (hil.cycle.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
+        # the path or its timing changed since the last cycle's output: set where that happens (start, load, a
+        # streamed target, the motion's start and end), so a cycle that changes nothing does no work for /path
+        self.path_changed = True
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:
@@ -238,6 +243,7 @@ class Controller:
         self.trajectory = trajectory
         self._approach = self._motion_t0 = self._x_ref_prev = None
         self.solver.reset(trajectory.start_theta1)
+        self.path_changed = True
 
     def start_pose(self) -> tuple[Array, bool]:
         """The joint angles the motion starts from (the approach's goal) and whether they are within the limits: the
@@ -332,6 +338,8 @@ class Controller:
         active = self.lifecycle.commands_allowed
         if not active:
             self.servo.reset()
+            if self._motion_t0 is not None:
+                self.path_changed = True  # no longer following it: /path's t_start goes back to null
             self._approach = self._motion_t0 = None
             self.unsettled = ""
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
@@ -347,8 +355,9 @@ class Controller:
         stages = {"read": (t_read - t_start) / 1e3, "filter": (t_est - t_read - energy_ns) / 1e3,
                   "energy": energy_ns / 1e3, "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3,
                   "write": (t_write - t_servo) / 1e3, "records": (t_records - t_write) / 1e3}  # fmt: skip
+        path = self._path_change(now) if self.path_changed else None
         self.cycle += 1
-        return CycleOutput(sent, state, records, self._events(), stages)
+        return CycleOutput(sent, state, records, self._events(), stages, path)
 
     # ---- pieces ----------------------------------------------------------------------------------------------
     def _t(self) -> float:
@@ -473,6 +482,7 @@ class Controller:
                 if off <= control.settle_tolerance:
                     self._motion_t0 = now
                     self._x_ref_prev, self._k_ref = x_ref, 0
+                    self.path_changed = True  # its time 0 is now: /path's t_start
                 elif t >= self._approach.duration + control.settle_timeout:
                     self.unsettled = (f"the leg did not settle at the trajectory's start within "
                                       f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
@@ -527,6 +537,14 @@ class Controller:
         out += [{"cycle": self.cycle, **note} for note in notes]  # a note carries its own t
         return out
 
+    def _path_change(self, now: float) -> PathChange:
+        """What /path needs to say the path changed at this cycle (the record is built off the cycle)."""
+        self.path_changed = False
+        t0 = self._t()
+        target = getattr(self.trajectory, "target", None)  # a stream's: copied now, the stream moves on
+        return PathChange(self.trajectory, None if self._motion_t0 is None else self._motion_t0 - t0, self.cycle,
+                          now - t0, None if target is None else (float(target[0]), float(target[1])))
+
     @property
     def tracked_sample(self) -> int:
         """The trajectory sample the last tracking cycle took (counted from the start of the motion)."""
@@ -544,7 +562,7 @@ class Controller:
         return {"path_model_P": table.at(k), "path_t": k * self.period}
 
     def _adapted(self) -> dict[str, list[float]]:
-        """/command's adapted servo values after this cycle (hil.service.servo; nominal while not commanding)."""
+        """/command's adapted servo values after this cycle (hil.cycle.servo; nominal while not commanding)."""
         servo = self.servo
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
                 "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip
