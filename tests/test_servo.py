@@ -43,7 +43,7 @@ def test_inversion_reproduces_the_requested_flow_through_the_forward_law() -> No
         p2 = rng.uniform(0.0, HDU.p_s - 1e6, 3)
         out = feed_forward(v, p1, p2)
         inside = ~out.saturated
-        q1, q2 = valve_flows(out.u, p1, p2)
+        q1, q2 = valve_flows(out.u, p1, p2, lines=None)  # the servo inverts the bare valve (its gain adapts the line)
         want = np.where(v >= 0.0, HDU.A1 * v, HDU.A2 * v)  # into chamber 1, or out of 2 (negative) when retracting
         got = np.where(v >= 0.0, q1, q2)
         np.testing.assert_allclose(got[inside], want[inside], rtol=1e-9, atol=1e-18)
