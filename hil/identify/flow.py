@@ -1,18 +1,22 @@
 """The valve and chamber parameters from flow continuity (docs/model.md §4.2): the rated area A0, the supply
-pressure p_s and the internal leakage C_ip.
+pressure p_s, the internal leakage C_ip and the oil's viscosity ν.
 
 Per HDU and chamber, integrated over a control interval k → k + 1 (the command u_k held; T its length):
 
     chamber 1:  A1·Δx + T·C_ip·(p̄1 − p̄2) + V1/β_e·Δp1 = T·q1(u_k, p̄1, p̄2)
     chamber 2:  A2·Δx + T·C_ip·(p̄1 − p̄2) − V2/β_e·Δp2 = T·q2(u_k, p̄1, p̄2)
 
-with q1, q2 the valve law itself (hil.leg.valve.valve_flows), p̄ the mean of the interval's end pressures and
-V1 = V_g1 + A1·x̄, V2 = V_g2 + A2·(L − x̄). The integral form needs no differentiated signal: Δx is exact up to the
-sensor's noise. What separates what:
+with q1, q2 the valve law itself (hil.leg.valve.valve_flows, each edge through its chamber's line), p̄ the mean of
+the interval's end pressures and V1 = V_g1 + A1·x̄, V2 = V_g2 + A2·(L − x̄). The integral form needs no
+differentiated signal: Δx is exact up to the sensor's noise. What separates what:
 - A0 scales every metered flow; p_s only the supply edge's (P→A extending, P→B retracting), whose drop p_s − p
   varies with the load, while the return edge (B→T, A→T) sees p − p_0 with p_0 known: A0 from the return flow,
   p_s from the supply flow's dependence on the chamber pressure;
 - C_ip is the flow at rest: in the holds the valve supplies only the leak across the piston, proportional to p1 − p2;
+- ν is in the lines' laminar drop, which grows with the edge's own flow on the return edge as on the supply edge,
+  where p_s shifts only the supply edge's drop at any flow and A0 scales every flow alike: the speeds separate it,
+  weakly (a few per cent of the flow at speed). At 100 Hz the interval's error is of that order (ν read 6-11 %
+  high on held-out rigs, +0.9 to +3.5 % at 200 Hz on most: docs/identify.md "The rate");
 - β_e (the compressibility term, kept at the leg's value) is not fitted: fitted as well, on the nominal rig at
   100 Hz it came out 1.94 times nominal with a ±6 % interval, a model error (the pressures inside an interval
   are not resolved; p̄ is only their ends' mean), not information.
