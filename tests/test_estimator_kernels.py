@@ -1,4 +1,4 @@
-"""The leg's filter (one 6-state filterpy filter, the rules compiled for the three HDUs at once) against three
+"""The leg's filter (one 6-state filter, algebra and rules compiled for the three HDUs at once) against three
 independent 2-state HDU filters: the same estimates, verdicts and counts, spikes, sensor faults, re-initialisation,
 out-of-order frames and cycles without a frame included."""
 
@@ -43,7 +43,8 @@ def test_leg_filter_is_three_independent_hdu_filters() -> None:
         for i, h in enumerate(hdus):
             e = h.estimate(now)
             assert out.positions[i] == pytest.approx(e.position, rel=1e-12, nan_ok=True)
-            assert out.velocities[i] == pytest.approx(e.velocity, rel=1e-12, abs=1e-15, nan_ok=True)
+            # the leg's algebra is compiled scalar code, the HDU filter's numpy's dot: rounding apart, 1e-12 m/s
+            assert out.velocities[i] == pytest.approx(e.velocity, rel=1e-12, abs=1e-12, nan_ok=True)
             assert out.position_sigmas[i] == pytest.approx(e.position_sigma, rel=1e-9)
             assert bool(out.stale[i]) is e.stale
             assert out.ages[i] == e.age_s or (math.isinf(out.ages[i]) and math.isinf(e.age_s))

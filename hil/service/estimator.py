@@ -24,11 +24,13 @@ Robustness, in the order the cycle meets it:
   adds σ_t²·v̂² to R (and so to the gate) for such readings. With exact timestamps it adds nothing; in the VM rig
   (~10 ms of scatter) the shipped 2 µm R alone let the velocity swing by ±20 mm/s (docs/rig.md).
 
-filterpy's ``KalmanFilter`` does the algebra. Its predict+update costs tens of µs whatever the size (a dozen tiny
-``numpy.dot`` calls and defensive copies), so the leg keeps its three HDUs in one 6-state filter: one predict and one
-update per cycle, with results identical to three 2-state filters (block-diagonal F, Q, H, R keep P block diagonal).
-The rules above run compiled around those two calls (:mod:`hil.service.estimator_kernels`): in Python they cost
-more than the filter.
+filterpy's ``KalmanFilter`` is the filter's reference and design tool; its predict+update cost tens of µs whatever
+the size (a dozen tiny ``numpy.dot`` calls and defensive copies), more than the rest of the control cycle's
+arithmetic together. So the leg keeps its three HDUs in one 6-state filter whose F, Q, H and R are block diagonal
+(results identical to three 2-state filters), and its whole step, the rules above and filterpy's algebra on the
+2×2 blocks, is one compiled call (:func:`hil.service.estimator_kernels.leg_step_kernel`): 1.2e-14 from filterpy's
+``KalmanFilter`` with the same F, Q, H and R over 10⁵ steps of counter-timed frames with gaps and bunches
+(tests/test_filter_reference.py). :class:`HduEstimator` runs filterpy itself on one HDU, with the same rules.
 :func:`measure` prints the figure for the three HDUs of a leg.
 """
 
@@ -68,39 +70,46 @@ class EstimatorCounters:
     out_of_order: int = 0  # timestamp older than the filter's: applied without prediction
 
 
-@dataclass
 class ArrivalJitter:
     """The scatter of frame arrivals about the sender's fixed period, learnt online from consecutive arrivals.
 
     Each interval is divided by the sender's periods it spans (from the frame counter, so a dropped frame is not
     jitter). Independent delays δ on consecutive frames give var(interval) = 2·var(δ), so σ_t² is half the running
-    mean square deviation of the interval from the running period.
+    mean square deviation of the interval from the running period. The state is one array (``state``), which the
+    leg's compiled filter step updates in place (:func:`hil.service.estimator_kernels.jitter_add`).
     """
 
-    alpha: float = 0.05  # weight of the newest interval: a memory of about 20 frames
-    max_periods: int = 8  # a longer gap (a silence, a counter restart) says nothing about the jitter
-    period: float | None = None  # s, the sender's period as seen here
-    deviation_sq: float = 0.0  # s², running mean of (interval − period)²
-    intervals: int = 0  # intervals taken in so far (the period is settled after about 1/alpha of them)
-    _last: float | None = None
+    def __init__(self, alpha: float = 0.05, max_periods: int = 8) -> None:
+        # alpha: the weight of the newest interval (a memory of about 20 frames); max_periods: a longer gap (a
+        # silence, a counter restart) says nothing about the jitter
+        k = kernels
+        self.state = np.zeros(6)
+        self.state[k.J_ALPHA], self.state[k.J_MAX_PERIODS] = alpha, max_periods
+        self.state[k.J_PERIOD] = self.state[k.J_LAST] = math.nan
 
     def add(self, t: float, periods: int = 1) -> None:
         """A frame arrived at t, ``periods`` sender periods after the previous one (0: unknown, not an interval)."""
-        if self._last is not None and t > self._last and 1 <= periods <= self.max_periods:
-            interval = (t - self._last) / periods
-            self.intervals += 1
-            if self.period is None:
-                self.period = interval
-            else:
-                deviation = interval - self.period
-                self.deviation_sq += self.alpha * (deviation * deviation - self.deviation_sq)
-                self.period += self.alpha * deviation
-        self._last = t if self._last is None else max(self._last, t)
+        kernels.jitter_add(self.state, float(t), int(periods))
+
+    @property
+    def alpha(self) -> float:
+        return float(self.state[kernels.J_ALPHA])
+
+    @property
+    def period(self) -> float | None:
+        """s, the sender's period as seen here (None before the first interval)."""
+        period = float(self.state[kernels.J_PERIOD])
+        return None if math.isnan(period) else period
+
+    @property
+    def intervals(self) -> int:
+        """Intervals taken in so far (the period is settled after about 1/alpha of them)."""
+        return int(self.state[kernels.J_INTERVALS])
 
     @property
     def variance(self) -> float:
         """σ_t², s²: the variance of one frame's arrival delay."""
-        return 0.5 * self.deviation_sq
+        return 0.5 * float(self.state[kernels.J_DEVIATION_SQ])
 
 
 def fill_process_noise(Q: Array, dt: float, accel_sigma: float) -> Array:
@@ -266,32 +275,34 @@ class LegEstimate:
 
 
 class LegEstimator:
-    """The three HDUs (hip, knee, ankle) stepped together once per control cycle.
+    """The three HDUs (hip, knee, ankle) stepped together once per control cycle, in one compiled call.
 
-    Their states are the blocks of one 6-state filterpy filter, so a cycle costs one predict and one update for the
-    leg instead of three of each. F, Q, H and R are block diagonal, so P stays block diagonal (its off-block entries
-    are exact zeros) and the result is the three independent 2-state filters'. The rules around the filter run
-    compiled, on the three HDUs at once (:mod:`hil.service.estimator_kernels`).
+    Their states are the blocks of one 6-state filter (x (6, 1), P (6, 6), arrays this object owns). F, Q, H and R
+    are block diagonal, so P stays block diagonal (its off-block entries are exact zeros) and the result is the three
+    independent 2-state filters'. The rules and filterpy's algebra run compiled on the three HDUs at once
+    (:func:`hil.service.estimator_kernels.leg_step_kernel`); filterpy's ``KalmanFilter`` with the same F, Q, H and R
+    is the reference it is held to (tests/test_filter_reference.py), and :class:`HduEstimator` runs filterpy itself.
     """
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
         self.settings = settings
-        self._kf = _filter(3, dim_x=6)
+        self.x = np.zeros((6, 1))
+        self.P = np.eye(6)
         self._blocks = FilterBlocks(3)
         self.hdus = tuple(HduStatus(self._blocks, i) for i in range(3))
         self._F = np.eye(6)
         self._Q = np.zeros((6, 6))
-        self._H = np.zeros((3, 6))
-        self._H[0, 0] = self._H[1, 2] = self._H[2, 4] = 1.0
         self._R0 = settings.measurement_variance
         self._R = np.eye(3) * self._R0
-        self._z = np.zeros((3, 1))
-        self._accel_var = settings.accel_sigma * settings.accel_sigma
-        self._v_var0 = settings.v_sigma0**2
-        self._g = 0.5 * settings.accel_sigma
-        # the kernels' argument types, fixed (an int from a TOML file would compile another specialisation)
-        self._gate, self._reinit_after = float(settings.gate), int(settings.reinit_after)
-        self._max_age = float(settings.max_age_s)
+        k = kernels
+        self._settings = np.zeros(7)  # the kernel's (float64: an int from a TOML file would compile another one)
+        self._settings[k.S_ACCEL_VAR] = settings.accel_sigma * settings.accel_sigma
+        self._settings[k.S_R0] = self._R0
+        self._settings[k.S_GATE] = settings.gate
+        self._settings[k.S_REINIT_AFTER] = settings.reinit_after
+        self._settings[k.S_V_VAR0] = settings.v_sigma0**2
+        self._settings[k.S_G] = 0.5 * settings.accel_sigma
+        self._settings[k.S_MAX_AGE] = settings.max_age_s
         self._all = np.ones(3, dtype=np.bool_)
         self._nothing = np.zeros(3)
         self._verdict = np.zeros(3, dtype=np.int64)
@@ -309,39 +320,20 @@ class LegEstimator:
         frame arrived, given when ``t_meas`` is its sampling time from the sender's schedule
         (:mod:`hil.service.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
         ``t_meas`` is the arrival and R grows by the scatter."""
-        kf, b, verdict = self._kf, self._blocks, self._verdict
-        rows = 0
-        t = math.nan
+        b = self._blocks
+        t, z, measuring = math.nan, self._nothing, self._all
         if t_meas is not None and displacements is not None:
             t = float(t_meas)
             z = np.asarray(displacements, dtype=np.float64)
             measuring = self._all if valid is None else np.asarray(valid, dtype=np.bool_)
-            # one predict, of every HDU to the measurement time (none without a measurement: the estimate is
-            # extrapolated to now below, read-only, so a later frame sampled before now is still in the filter's
-            # future)
-            moved = kernels.advance_kernel(t, z, measuring, b.t, self._F, self._Q, self._accel_var)
-            if moved == kernels.NOT_FINITE:
-                bad = next(float(d) for d, m in zip(z, measuring, strict=True) if m and not math.isfinite(d))
-                raise ValueError(f"displacement {bad!r} is not finite; the codec must reject such a frame")
-            if moved == kernels.STEPPED:
-                kf.predict(F=self._F, Q=self._Q)
-            if moved != kernels.NO_MEASUREMENT:
-                # gate each measurement against its own prediction, then one update with the accepted ones; R grows
-                # by the error the arrival jitter makes at each HDU's predicted speed
-                self.jitter.add(t if arrival is None else arrival, periods)
-                jitter_var = self.jitter.variance if arrival is None else 0.0
-                rows = kernels.gate_kernel(t, z, measuring, kf.x, kf.P, b.t, b.t_accepted, b.counts, self._R0,
-                                     float(jitter_var), self._R, self._gate, self._reinit_after, self._v_var0,
-                                     verdict)  # fmt: skip
-        if rows == 3:
-            self._z[:, 0] = z
-            kf.update(self._z, R=self._R, H=self._H)
-        elif rows:
-            take = [i for i in range(3) if verdict[i] == kernels.UPDATE]
-            kf.update(np.array([[z[i]] for i in take]), R=self._R[np.ix_(take, take)], H=self._H[take])
         out, stale, rejected = np.empty((4, 3)), np.empty(3, dtype=np.bool_), np.empty(3, dtype=np.bool_)
-        kernels.finish_kernel(float(t_now), t, verdict, kf.x, kf.P, b.t, b.t_accepted, b.counts, self._g, self._max_age,
-                              out, stale, rejected)  # fmt: skip
+        moved = kernels.leg_step_kernel(float(t_now), t, z, measuring, int(periods),
+                                        math.nan if arrival is None else float(arrival), self.x, self.P, b.t,
+                                        b.t_accepted, b.counts, self._F, self._Q, self._R, self.jitter.state,
+                                        self._settings, self._verdict, out, stale, rejected)  # fmt: skip
+        if moved == kernels.NOT_FINITE:
+            bad = next(float(d) for d, m in zip(z, measuring, strict=True) if m and not math.isfinite(d))
+            raise ValueError(f"displacement {bad!r} is not finite; the codec must reject such a frame")
         return LegEstimate(positions=out[0], velocities=out[1], stale=stale, rejected=rejected,
                            position_sigmas=tuple(out[2].tolist()), ages=tuple(out[3].tolist()))  # type: ignore[arg-type]
 

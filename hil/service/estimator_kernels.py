@@ -1,8 +1,9 @@
 """The estimator's policy around filterpy's algebra, compiled: the per-HDU arithmetic of one step, for n HDUs at once.
 
 :mod:`hil.service.estimator` states the rules (timestamps, gating, re-initialisation, extrapolation, staleness);
-these kernels are those rules and nothing else, and filterpy's ``KalmanFilter.predict``/``update`` still does the
-filter between them. A step is three calls:
+these kernels are those rules. The leg's filter runs them with the algebra in one call (:func:`leg_step_kernel`, at
+the end); :class:`~hil.service.estimator.HduEstimator` with filterpy's ``KalmanFilter.predict``/``update`` between
+them, in three calls:
 
 1. :func:`advance_kernel`: the frame's values checked, each HDU's time to the measurement's, and its blocks of F and
    Q for the step;
@@ -177,3 +178,96 @@ def finish_kernel(t_now: float, t_meas: float, verdict: NDArray[np.int64], x: Ar
         out[2, i] = math.sqrt(P[j, j] + 2.0 * h * P[j, j + 1] + h * h * P[j + 1, j + 1] + gh * gh)
         out[3, i] = a
         stale[i] = a > max_age
+
+
+# ---- the filter's algebra, compiled (what filterpy's KalmanFilter.predict/update do, on the 2×2 blocks) ----------
+# The leg's F, Q, H and R are block diagonal (one block per HDU), so P stays block diagonal and the 6-state
+# filter's algebra is each HDU's 2-state filter: written out here per block, in filterpy's order of operations
+# (x ← F·x, P ← F·P·Fᵀ + Q; y = z − H·x, S = H·P·Hᵀ + R, K = P·Hᵀ/S, x ← x + K·y, Joseph form
+# P ← (I − K·H)·P·(I − K·H)ᵀ + K·R·Kᵀ). tests/test_filter_reference.py drives filterpy's KalmanFilter with the same
+# F, Q, H and R beside it for 10⁵ steps.
+
+# settings of :func:`leg_step_kernel`: indices into its ``settings`` array
+S_ACCEL_VAR, S_R0, S_GATE, S_REINIT_AFTER, S_V_VAR0, S_G, S_MAX_AGE = 0, 1, 2, 3, 4, 5, 6
+# the arrival-jitter state (:class:`hil.service.estimator.ArrivalJitter`): indices into its array
+J_ALPHA, J_MAX_PERIODS, J_PERIOD, J_DEVIATION_SQ, J_INTERVALS, J_LAST = 0, 1, 2, 3, 4, 5
+
+
+@numba.njit(cache=True)
+def jitter_add(jitter: Array, t: float, periods: int) -> None:
+    """ArrivalJitter.add on its state array: a frame arrived at t, ``periods`` sender periods after the previous one
+    (0: unknown, not an interval); NaN period and last mean none yet."""
+    last = jitter[J_LAST]
+    if not math.isnan(last) and t > last and 1 <= periods <= jitter[J_MAX_PERIODS]:
+        interval = (t - last) / periods
+        jitter[J_INTERVALS] += 1.0
+        if math.isnan(jitter[J_PERIOD]):
+            jitter[J_PERIOD] = interval
+        else:
+            deviation = interval - jitter[J_PERIOD]
+            jitter[J_DEVIATION_SQ] += jitter[J_ALPHA] * (deviation * deviation - jitter[J_DEVIATION_SQ])
+            jitter[J_PERIOD] += jitter[J_ALPHA] * deviation
+    jitter[J_LAST] = t if math.isnan(last) else max(last, t)
+
+
+@numba.njit(cache=True)
+def predict_blocks(x: Array, P: Array, F: Array, Q: Array) -> None:
+    """x ← F·x, P ← F·P·Fᵀ + Q on each HDU's block (F = [[1, dt], [0, 1]] as :func:`advance_blocks` wrote it)."""
+    for i in range(x.shape[0] // 2):
+        j = 2 * i
+        dt = F[j, j + 1]
+        x[j, 0] = x[j, 0] + dt * x[j + 1, 0]
+        p00, p01, p10, p11 = P[j, j], P[j, j + 1], P[j + 1, j], P[j + 1, j + 1]
+        a00, a01 = p00 + dt * p10, p01 + dt * p11  # F·P
+        P[j, j] = a00 + a01 * dt + Q[j, j]
+        P[j, j + 1] = a01 + Q[j, j + 1]
+        P[j + 1, j] = p10 + p11 * dt + Q[j + 1, j]
+        P[j + 1, j + 1] = p11 + Q[j + 1, j + 1]
+
+
+@numba.njit(cache=True)
+def update_block(i: int, z: float, r: float, x: Array, P: Array) -> None:
+    """The measurement z of HDU i's position with variance r folded into its block (H = [1, 0], Joseph form)."""
+    j = 2 * i
+    p00, p01, p10, p11 = P[j, j], P[j, j + 1], P[j + 1, j], P[j + 1, j + 1]
+    y = z - x[j, 0]
+    si = 1.0 / (p00 + r)
+    k0, k1 = p00 * si, p10 * si
+    x[j, 0] = x[j, 0] + k0 * y
+    x[j + 1, 0] = x[j + 1, 0] + k1 * y
+    a00, a01 = (1.0 - k0) * p00, (1.0 - k0) * p01  # (I − K·H)·P
+    a10, a11 = p10 - k1 * p00, p11 - k1 * p01
+    P[j, j] = a00 * (1.0 - k0) + k0 * r * k0
+    P[j, j + 1] = a01 - a00 * k1 + k0 * r * k1
+    P[j + 1, j] = a10 * (1.0 - k0) + k1 * r * k0
+    P[j + 1, j + 1] = a11 - a10 * k1 + k1 * r * k1
+
+
+@numba.njit(cache=True)
+def leg_step_kernel(t_now: float, t_meas: float, z: Array, measuring: NDArray[np.bool_], periods: int, arrival: float,
+                    x: Array, P: Array, t_state: Array, t_accepted: Array, counts: NDArray[np.int64], F: Array,
+                    Q: Array, R: Array, jitter: Array, settings: Array, verdict: NDArray[np.int64], out: Array,
+                    stale: NDArray[np.bool_], rejected: NDArray[np.bool_]) -> int:  # fmt: skip
+    """One step of the leg's filter: the frame (z taken at ``t_meas``; NaN: no frame this cycle) folded in by the
+    rules and the algebra above, then every HDU at ``t_now`` (:func:`finish_kernel`'s outputs). ``arrival``: the
+    frame's arrival when ``t_meas`` came from its counter (NaN: ``t_meas`` is the arrival, and R grows by the arrival
+    jitter). Returns NOT_FINITE (nothing touched: a valid value is not finite) or what :func:`advance_kernel` found."""
+    moved = NO_MEASUREMENT
+    if not math.isnan(t_meas):
+        moved = advance_kernel(t_meas, z, measuring, t_state, F, Q, settings[S_ACCEL_VAR])
+        if moved == NOT_FINITE:
+            return moved
+        if moved == STEPPED:
+            predict_blocks(x, P, F, Q)
+        if moved != NO_MEASUREMENT:
+            timed_by_arrival = math.isnan(arrival)
+            jitter_add(jitter, t_meas if timed_by_arrival else arrival, periods)
+            jitter_var = 0.5 * jitter[J_DEVIATION_SQ] if timed_by_arrival else 0.0
+            gate_kernel(t_meas, z, measuring, x, P, t_state, t_accepted, counts, settings[S_R0], jitter_var, R,
+                        settings[S_GATE], int(settings[S_REINIT_AFTER]), settings[S_V_VAR0], verdict)  # fmt: skip
+            for i in range(t_state.shape[0]):
+                if verdict[i] == UPDATE:
+                    update_block(i, z[i], R[i, i], x, P)
+    finish_kernel(t_now, t_meas, verdict, x, P, t_state, t_accepted, counts, settings[S_G], settings[S_MAX_AGE], out,
+                  stale, rejected)  # fmt: skip
+    return moved
