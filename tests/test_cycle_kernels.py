@@ -11,7 +11,7 @@ from hil.leg.drive import drive_constants, hdu_displacement, joint_angle
 from hil.leg.kinematics import foot_position
 from hil.leg.params import LEG
 from hil.leg.valve import supply_flow
-from hil.service import cycle_kernels
+from hil.service import cycle_call, cycle_kernels
 from hil.service.accounting import EnergyAccountant
 from hil.service.closed_loop import run_lockstep
 from hil.service.config import Config
@@ -122,5 +122,6 @@ def test_a_run_compiles_nothing_after_the_warm_up() -> None:
     config = replace(Config(), control=replace(Config().control, rate_hz=500.0))
     run_lockstep(config, 1.0)
     for kernel in (cycle_kernels.servo_kernel, cycle_kernels.energy_kernel, cycle_kernels.foot_kernel,
-                   cycle_kernels.displacement_kernel, cycle_kernels.angle_kernel):
+                   cycle_kernels.displacement_kernel, cycle_kernels.angle_kernel, cycle_call.cycle_kernel,
+                   cycle_call.frames_kernel, cycle_call.command_kernel):
         assert len(kernel.signatures) == 1, (kernel, kernel.signatures)

@@ -187,7 +187,7 @@ def test_fuzzed_frames_are_counted_exactly_and_only_valid_values_reach_the_contr
     assert np.array_equal(fb.p2, np.asarray(oracle.last_valid[IDS[RodPressures]].p2))
     assert fb.firmware == oracle.last_valid[IDS[FirmwareStatus]]
     # what the filter gets next is exactly the accepted displacements, in order: nothing else
-    assert [tuple(d.tolist()) for _, d, *_ in fb.dx_frames] == oracle.accepted_dx
+    assert [tuple(d) for d in fb.dx_frames.z[: fb.dx_frames.n].tolist()] == oracle.accepted_dx
 
 
 def test_a_fuzzed_burst_through_the_cycle_faults_and_never_commands() -> None:

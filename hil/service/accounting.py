@@ -91,8 +91,20 @@ class EnergyAccountant:
         """p_s·q_s per HDU, W: the supply's power at valve command u (V) and measured pressures (the numpy form)."""
         return self.leg.hdu.p_s * supply_flow(u, p1, p2, self.leg.hdu, self.leg.oil)
 
+    def kernel_arrays(self) -> tuple[Array, ...]:
+        """The tables, state (updated in place) and outputs :func:`energy_kernel` takes after its inputs (for the
+        control cycle's one compiled call, hil.service.cycle_call)."""
+        return (self._v, self._tables, self.z, self._lugre_k, self._hdu_k, self._totals, self._power)
+
+    def record(self) -> dict[str, list[float] | bool]:
+        """The /energy record's fields: the last interval's powers and the totals."""
+        P, E = self._power.tolist(), self._totals.tolist()
+        return {"p_valve": P[0], "p_pipe": P[1], "p_fric": P[2], "p_hyd_meas": P[3], "p_drawn": P[4],
+                "e_valve": E[0], "e_pipe": E[1], "e_fric": E[2], "e_hyd_meas": E[3], "e_drawn": E[4],
+                "pressures_valid": self.pressures_valid}  # fmt: skip
+
     def update(self, v: Array, p1: Array, p2: Array, u: Array, dt: float,
-               pressures_ok: bool) -> dict[str, list[float]]:  # fmt: skip
+               pressures_ok: bool) -> dict[str, list[float] | bool]:  # fmt: skip
         """Account one interval of length ``dt`` at filtered velocity ``v`` (3,), measured pressures p1, p2 and the
         valve command ``u`` (3, V) the valves held through it; returns the /energy record fields."""
         leg, tot = self.leg, self.totals
@@ -101,10 +113,7 @@ class EnergyAccountant:
         power = self._power
         if dt > 0.0 and energy_kernel(v, p1, p2, u, float(dt), pressures_ok, self._v, self._tables, self.z,
                                       self._lugre_k, self._hdu_k, self._totals, power):  # fmt: skip
-            P, E = power.tolist(), self._totals.tolist()
-            return {"p_valve": P[0], "p_pipe": P[1], "p_fric": P[2], "p_hyd_meas": P[3], "p_drawn": P[4],
-                    "e_valve": E[0], "e_pipe": E[1], "e_fric": E[2], "e_hyd_meas": E[3], "e_drawn": E[4],
-                    "pressures_valid": self.pressures_valid}  # fmt: skip
+            return self.record()
         if dt <= 0.0:  # nothing elapsed (the first frame): report the totals, no power
             v = np.zeros(3)
             dt = 0.0
@@ -123,10 +132,5 @@ class EnergyAccountant:
         tot.valve += p_valve * dt
         tot.pipe += p_pipe * dt
         tot.friction += p_fric * dt
-        return {
-            "p_valve": p_valve.tolist(), "p_pipe": p_pipe.tolist(), "p_fric": p_fric.tolist(),
-            "p_hyd_meas": p_piston.tolist(), "p_drawn": p_drawn.tolist(),
-            "e_valve": tot.valve.tolist(), "e_pipe": tot.pipe.tolist(), "e_fric": tot.friction.tolist(),
-            "e_hyd_meas": tot.piston.tolist(), "e_drawn": tot.drawn.tolist(),
-            "pressures_valid": self.pressures_valid,
-        }  # fmt: skip
+        power[:] = p_valve, p_pipe, p_fric, p_piston, p_drawn
+        return self.record()

@@ -45,13 +45,15 @@ from hil.codec import (
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
+from hil.service import cycle_call
 from hil.service.accounting import EnergyAccountant
 from hil.service.config import Config
-from hil.service.cycle_kernels import angle_kernel, displacement_kernel, foot_kernel, warm_up
-from hil.service.estimator import LegEstimate, LegEstimator
+from hil.service.cycle_call import DONE, GIVEN, HOLD, TRACK, FrameBuffer, cycle_kernel
+from hil.service.cycle_kernels import angle_kernel, foot_kernel, warm_up
+from hil.service.estimator import LegEstimator
 from hil.service.frame_clock import SenderClock
 from hil.service.lifecycle import Lifecycle, Observations, State
-from hil.service.servo import LegServo, Setpoint
+from hil.service.servo import LegServo
 from hil.service.trajectory_source import TrajectorySource
 
 if TYPE_CHECKING:
@@ -87,15 +89,27 @@ class Feedback:
     dx: Array | None = None  # (3,) m piston displacements
     dx_time: float | None = None
     # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one at its
-    # sampling time; with the sender's periods since the frame before (the counter's step, 0 when unknown) and its
-    # arrival when the sampling time came from the counter (None: timed by its arrival), for the filter's
-    # arrival-jitter estimate
-    dx_frames: list[tuple[float, Array, NDArray[np.bool_], int, float | None]] = field(default_factory=list)
+    # sampling time (hil.service.cycle_call.FrameBuffer)
+    dx_frames: FrameBuffer = field(default_factory=FrameBuffer)
     sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
     p1: Array = field(default_factory=lambda: np.full(3, np.nan))
     p2: Array = field(default_factory=lambda: np.full(3, np.nan))
     p_time: float | None = None
     firmware: FirmwareStatus | None = None
+
+
+@dataclass
+class Plan:
+    """The setpoint's Python part of one cycle (Controller._plan): how the compiled call makes the HDU setpoint
+    (hil.service.cycle_call HOLD, GIVEN or TRACK), the joint angles (the network's, or the approach's), the desired
+    foot, whether the network's answer is valid; tracking: the sample and how far behind the last target is."""
+
+    mode: int
+    theta: Array
+    X_des: Array
+    ok: bool
+    k: int = 0
+    behind: int = 0
 
 
 @dataclass(frozen=True)
@@ -105,13 +119,6 @@ class CycleOutput:
     records: dict[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``)
     events: list[dict[str, Any]]
     stages_us: dict[str, float]
-
-
-def _following_error(x_ref: Array, x_hat: Array) -> float:
-    """max |x_ref − x̂| over the HDUs, 0.0 when some entry is not finite (as np.max's NaN would be), in plain floats:
-    numpy's dispatch on 3-vectors costs more than the arithmetic."""
-    errors = [abs(a - b) for a, b in zip(x_ref.tolist(), x_hat.tolist(), strict=True)]
-    return max(errors) if all(math.isfinite(e) for e in errors) else 0.0
 
 
 def _finite_or_zero(v: Array) -> Array:
@@ -194,13 +201,19 @@ class Controller:
         self.following_error = 0.0  # m, this cycle's largest |s_ref − ŝ| while commanding
         self._firmware_restarts = 0  # the receiver's count of Booting rising edges already acted on
         self._firmware_restarted = False  # a restart seen; cleared once the firmware stops saying Booting
-        self._accounted_to: float | None = None
-        self._energy_ns = 0  # time spent in the accounting during this cycle's filter stage
         # the valve command the rig holds since this service's last cycle (null until it sends one): what the
         # accounting's drawn power takes for the interval up to each displacement frame of the next cycle
         self._u_held = np.zeros(3)
-        self._energy_record: dict[str, Any] = self.accounting.update(np.zeros(3), np.zeros(3), np.zeros(3),
-                                                                     self._u_held, 0.0, True)  # fmt: skip
+        # the compiled call's own arrays (hil.service.cycle_call), allocated once: the estimate at now (position,
+        # velocity, σ, age), its flags, the accounting's scalars (accounted to, NaN before the first frame;
+        # pressures valid), the setpoint, the results
+        self._est = np.zeros((4, 3))
+        self._stale, self._rejected = np.ones(3, dtype=np.bool_), np.zeros(3, dtype=np.bool_)
+        self._acc = np.array([math.nan, 1.0])
+        self._x_ref, self._v_ref, self._x_next, self._theta = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+        self._results = np.zeros(3)
+        self._foot_meas = np.zeros(2)  # the measured foot, for the records
+        self._no_dx = np.full(3, np.nan)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
         self._cue = getattr(solver, "cue", None)  # a planner's (hil.dp.planner): the sample its next step is for
@@ -209,7 +222,6 @@ class Controller:
         self._links = np.array(leg.geometry.links)
         self._L0 = leg.limits.L0
         self._foot = np.zeros(2)
-        self._no_acceleration = np.zeros(3)  # the servo law takes no acceleration feed-forward
         self._pressures_ok = (np.zeros(3, dtype=bool), np.ones(3, dtype=bool))  # by pressures_ok: False, True
         # "hold" (not commanding), "approach" (moving to the start pose), "settle" (holding it until the leg is
         # there), "track"
@@ -221,6 +233,7 @@ class Controller:
         self.path_energy: PathEnergyJob | None = None
         # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
+        self._warm_up_call()  # the compiled call likewise, on copies of its arrays
 
     # ---- requests from the shell -----------------------------------------------------------------------------
     def arm(self) -> None:
@@ -297,17 +310,13 @@ class Controller:
         # position loop does not need them); a displacement fault makes that HDU stale, which faults below
         sensor_failed = firmware is not None and firmware.fault_sensor
         pressures_ok = self._pressures_fresh(now) and not sensor_failed
-        est = self._estimate(now, pressures_ok)
-        t_est = clock()
-
-        x_ref, v_ref, theta, X_des, output_ok = self._setpoint(now if deadline is None else deadline, est.positions)
+        t_sample = now if deadline is None else deadline
+        plan = self._plan(t_sample)  # the setpoint's Python part: the network, the approach's quintic
         t_ik = clock()
 
-        if self._servo_at is not None and abs(now - self._servo_at - self.period) > IRREGULAR_PERIOD * self.period:
-            self.servo.forget_commands()  # a late cycle or skipped deadlines: its motion teaches the adaptation nothing
-        self._servo_at = now
-        out = self.servo.command(Setpoint(x_ref, v_ref, self._no_acceleration), est.positions, est.velocities,
-                                 fb.p1, fb.p2, self._pressures_ok[pressures_ok], self.period)  # fmt: skip
+        forget = self._servo_at is not None and abs(now - self._servo_at - self.period) > IRREGULAR_PERIOD * self.period
+        self._servo_at = now  # a late cycle or skipped deadlines (forget): its motion teaches the adaptation nothing
+        output_ok = self._compute(now, t_sample, plan, pressures_ok, forget)
         t_servo = clock()
 
         firmware_fault = firmware is not None and (
@@ -319,13 +328,14 @@ class Controller:
             self._firmware_restarts, self._firmware_restarted = restarts, True
         elif self._firmware_restarted and firmware is not None and not firmware.booting:
             self._firmware_restarted = False  # booted: a re-arm may now be granted
-        self.following_error = _following_error(x_ref, est.positions) if self.lifecycle.commands_allowed else 0.0
+        results = self._results
+        self.following_error = float(results[cycle_call.R_FOLLOWING_ERROR]) if self.lifecycle.commands_allowed else 0.0
         state = self.lifecycle.update(Observations(
-            t=now - self.t0, sensors_ready=self.estimator.initialised, stale=bool(est.stale.any()),
+            t=now - self.t0, sensors_ready=self.estimator.initialised, stale=bool(self._stale.any()),
             invalid_frames=invalid,
             firmware_fault=bool(firmware_fault), firmware_restarted=self._firmware_restarted,
             following_error=self.following_error, unsettled=bool(self.unsettled), motion_mismatch=self.motion_mismatch,
-            output_ok=output_ok and out.finite,
+            output_ok=output_ok and results[cycle_call.R_SERVO_FINITE] > 0.0,
             can_ok=self.can_ok, logging_ok=self.logging_ok, pressures_ok=not sensor_failed,
             detail=self.can_detail if not self.can_ok else self.unsettled,
         ))  # fmt: skip
@@ -334,18 +344,18 @@ class Controller:
             self.servo.reset()
             self._approach = self._motion_t0 = None
             self.unsettled = ""
+        servo_out = self.servo.kernel_out
         # the motion meant to happen: feed-forward and position error, not the integrator (it holds against leakage)
-        self._v_cmd = _finite_or_zero(out.v_star - out.integral) if active else np.zeros(3)
-        u = tuple(out.u.tolist()) if active else NULL_COMMAND
+        self._v_cmd = _finite_or_zero(servo_out[1] - servo_out[2]) if active else np.zeros(3)
+        u = tuple(servo_out[0].tolist()) if active else NULL_COMMAND
         sent = self._frames(active, u, now)
         self._u_held[:] = u
         t_write = clock()
 
-        records = self._records(now, est, x_ref, v_ref, theta, X_des, u, active, self._energy_record)
+        records = self._records(now, plan.theta, plan.X_des, u, active)
         t_records = clock()
-        energy_ns, self._energy_ns = self._energy_ns, 0
-        stages = {"read": (t_read - t_start) / 1e3, "filter": (t_est - t_read - energy_ns) / 1e3,
-                  "energy": energy_ns / 1e3, "ik": (t_ik - t_est) / 1e3, "servo": (t_servo - t_ik) / 1e3,
+        # "cycle": the compiled call (filter, energy, setpoint arithmetic, servo, following error, measured foot)
+        stages = {"read": (t_read - t_start) / 1e3, "ik": (t_ik - t_read) / 1e3, "cycle": (t_servo - t_ik) / 1e3,
                   "write": (t_write - t_servo) / 1e3, "records": (t_records - t_write) / 1e3}  # fmt: skip
         self.cycle += 1
         return CycleOutput(sent, state, records, self._events(), stages)
@@ -370,7 +380,7 @@ class Controller:
                 clock = self.frame_clock
                 sampled = t if clock is None else clock.observe(t, step)
                 arrival = t if clock is not None and clock.timed else None
-                fb.dx_frames.append((sampled, fb.dx, ~fb.sensor_fault, step or 0, arrival))
+                fb.dx_frames.add(sampled, frame.dx, ~fb.sensor_fault, step or 0, arrival)
             elif isinstance(frame, CapPressures):
                 fb.p1, fb.p_time = np.asarray(frame.p1, dtype=float), t
             elif isinstance(frame, RodPressures):
@@ -379,28 +389,79 @@ class Controller:
                 fb.firmware = frame
         return invalid
 
-    def _estimate(self, now: float, pressures_ok: bool) -> LegEstimate:
-        """Fold in every displacement frame of the cycle at its sampling time and account the energy between
-        consecutive frames; the estimate is extrapolated to now (the filter stays at the newest sample).
+    def _compute(self, now: float, t: float, plan: Plan, pressures_ok: bool, forget: bool) -> bool:
+        """The cycle's arithmetic after decode, one compiled call (hil.service.cycle_call.cycle_kernel): every
+        displacement frame of the cycle folded in at its sampling time with the energy accounted between
+        consecutive frames (accounting per feedback frame, not per cycle, keeps it independent of the control rate:
+        at 5 Hz the rig still reports at 1 kHz), the estimate extrapolated to now (the filter stays at the newest
+        sample), the setpoint of ``plan``, the servo law, the following error and the measured foot. Returns
+        whether the setpoint is finite. A second call only where the first needs Python: a velocity beyond the
+        accounting's tables, and the first cycle of the approach (it starts from this cycle's estimate)."""
+        start = plan.mode == GIVEN and self._approach is None
+        frames, command = self._kernel_args(now, plan, pressures_ok, forget)
+        done = cycle_kernel(*frames, *command[:11], *command[14:], start)
+        if done != DONE or start:
+            self._frames_in_numpy(now, done, pressures_ok)
+            if start:
+                self._start_approach(t, plan)
+                command = (plan.mode, np.ascontiguousarray(plan.theta, dtype=np.float64), *command[2:])
+            cycle_call.command_kernel(*command)
+        self.feedback.dx_frames.clear()
+        if self._acc[cycle_call.ACC_PRESSURES_VALID] == 0.0:  # a failed pressure sensor: the measured terms unknown
+            self.accounting.pressures_valid = False
+            self._acc[cycle_call.ACC_PRESSURES_VALID] = 1.0
+        if self.phase == "settle":
+            self._settle(t)
+        if plan.mode == TRACK:
+            self._x_ref_prev, self._k_ref = self._x_next.copy(), plan.k + 1
+            return plan.ok and self._results[cycle_call.R_SETPOINT_FINITE] > 0.0
+        return plan.ok
 
-        Accounting per feedback frame (not per cycle) keeps it independent of the control rate: at 5 Hz the rig
-        still reports at 1 kHz. With no frame this cycle the estimate is extrapolated and nothing is accounted.
-        """
-        fb = self.feedback
-        if not fb.dx_frames:
-            return self.estimator.step(now, None, None)
-        est = None
-        for t, dx, valid, periods, arrival in fb.dx_frames:
-            est = self.estimator.step(now, t, dx, valid, periods, arrival)
-            if self._accounted_to is not None and t > self._accounted_to:
-                t_energy = time.perf_counter_ns()  # timed apart from the filter: two stages in the /timing record
-                self._energy_record = self.accounting.update(est.velocities, fb.p1, fb.p2, self._u_held,
-                                                             t - self._accounted_to, pressures_ok)  # fmt: skip
-                self._energy_ns += time.perf_counter_ns() - t_energy
-            self._accounted_to = t if self._accounted_to is None else max(t, self._accounted_to)
-        fb.dx_frames.clear()
-        assert est is not None
-        return est
+    def _kernel_args(self, now: float, plan: Plan | None, pressures_ok: bool,
+                     forget: bool) -> tuple[tuple[Any, ...], tuple[Any, ...]]:  # fmt: skip
+        """The arguments of :func:`~hil.service.cycle_call.frames_kernel` (less ``start``) and of
+        :func:`~hil.service.cycle_call.command_kernel` (none for the command without a ``plan``): the parts' own
+        arrays, passed as they are (updated in place)."""
+        fb, buf = self.feedback, self.feedback.dx_frames
+        frames = (float(now), buf.n, buf.t, buf.z, buf.valid, buf.periods, buf.arrival, *self.estimator.kernel_arrays(),
+                  self._est, self._stale, self._rejected, self._acc, fb.p1, fb.p2, self._u_held, pressures_ok,
+                  *self.accounting.kernel_arrays())  # fmt: skip
+        if plan is None:
+            return frames, ()
+        x_prev = self._x_ref_prev if self._x_ref_prev is not None else self._x_next
+        dx = fb.dx if fb.dx is not None else self._no_dx
+        theta = np.ascontiguousarray(plan.theta, dtype=np.float64)
+        command = (plan.mode, theta, self._L0, self._drive, plan.behind, self._x_ref_prev is not None, x_prev,
+                   self.period, self._x_ref, self._v_ref, self._x_next, self._est, fb.p1, fb.p2,
+                   self._pressures_ok[pressures_ok], forget, *self.servo.kernel_arrays(), dx, self._links,
+                   self._foot_meas, self._results)  # fmt: skip
+        return frames, command
+
+    def _warm_up_call(self) -> None:
+        """Compile (or load) the compiled call for the argument types the cycle passes, on copies of its arrays."""
+        frames, command = self._kernel_args(0.0, Plan(TRACK, np.zeros(3), np.zeros(2), True), True, False)
+        frames, command = (tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+                           for args in (frames, command))  # fmt: skip
+        cycle_kernel(*frames, *command[:11], *command[14:], True)
+        cycle_call.frames_kernel(frames[0], frames[1], 0, *frames[2:])
+        cycle_call.command_kernel(*command)
+
+    def _frames_in_numpy(self, now: float, done: int, pressures_ok: bool) -> None:
+        """The rest of the cycle's frames after the compiled call stopped at one (``done``): its energy by the model
+        in numpy (a velocity beyond the tables), then the frames after it; a valid value that is not finite is
+        refused (the codec must reject such a frame)."""
+        fb, buf, acc = self.feedback, self.feedback.dx_frames, self._acc
+        while done != DONE:
+            if done <= -2:
+                f = -2 - done
+                bad = next(float(d) for d, m in zip(buf.z[f], buf.valid[f], strict=True) if m and not math.isfinite(d))
+                buf.clear()
+                raise ValueError(f"displacement {bad!r} is not finite; the codec must reject such a frame")
+            t, to = float(buf.t[done]), float(acc[cycle_call.ACC_TO])
+            self.accounting.update(self._est[1].copy(), fb.p1, fb.p2, self._u_held, t - to, pressures_ok)
+            acc[cycle_call.ACC_TO] = max(t, to)
+            frames = self._kernel_args(now, None, pressures_ok, False)[0]
+            done = cycle_call.frames_kernel(frames[0], frames[1], done + 1, *frames[2:])
 
     def _check_frozen(self, dx: tuple[float, ...] | Array, t: float) -> None:
         """Accumulate the motion the valves commanded since each HDU's reading last changed (plain floats: three
@@ -439,9 +500,10 @@ class Controller:
         return fb.p_time is not None and now - fb.p_time <= max_age and all(
             math.isfinite(a + b) for a, b in zip(fb.p1.tolist(), fb.p2.tolist(), strict=True))
 
-    def _setpoint(self, now: float, x_hat: Array) -> tuple[Array, Array, Array, Array, bool]:
-        """HDU position setpoint for now (the cycle's deadline), velocity feed-forward to the next one, joint angles,
-        desired foot."""
+    def _plan(self, t: float) -> Plan:
+        """The setpoint's Python part for t (the cycle's deadline): the network's joint angles and the desired foot;
+        holding, the approach's HDU setpoint (x_ref, v_ref), or tracking, the sample to take. The compiled call does
+        the rest (hil.service.cycle_call.command_kernel)."""
         T, traj = self.period, self.trajectory
         if self.lifecycle.state is not State.ACTIVE:
             # not moving: hold where the leg is (nothing is commanded anyway)
@@ -451,54 +513,62 @@ class Controller:
             theta, ok, _ = self.solver.step(X0[0], X0[1], X0[0], X0[1])
             self._x_ref_prev = None
             self.phase = "hold"
-            return x_hat.copy(), np.zeros(3), theta, X0, True
+            return Plan(HOLD, theta, X0, True)
         if self._motion_t0 is None:
             if self._approach is None:
                 theta0, ok = self.start_pose()
                 if not ok:
-                    return x_hat.copy(), np.zeros(3), theta0, X0, False
-                self._approach = Approach(x_hat.copy(), hdu_displacement(theta0, self.leg), self.leg,
-                                          self.config.control.approach_speed)  # fmt: skip
-                self._approach_t0 = now
-            t = now - self._approach_t0
-            x_ref, v_ref = self._approach.at(t, T)
-            theta = np.empty(3)
-            angle_kernel(x_ref, self._L0, self._drive, theta)
-            self.phase = "approach" if t < self._approach.duration else "settle"
-            if self.phase == "settle":
-                # the motion starts from the start pose, not from wherever a lagging leg is when the approach's
-                # time is up: hold the goal until the estimate is within the tolerance (bounded: then a fault)
-                control = self.config.control
-                off = float(np.max(np.abs(x_ref - x_hat)))
-                if off <= control.settle_tolerance:
-                    self._motion_t0 = now
-                    self._x_ref_prev, self._k_ref = x_ref, 0
-                elif t >= self._approach.duration + control.settle_timeout:
-                    self.unsettled = (f"the leg did not settle at the trajectory's start within "
-                                      f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
-                                      f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
-            foot_kernel(x_ref, self._L0, self._drive, self._links, self._foot)
-            return x_ref, v_ref, theta, self._foot.copy(), True
+                    return Plan(HOLD, theta0, traj.start, False)
+                return Plan(GIVEN, theta0, traj.start, True)  # from this cycle's estimate: _start_approach
+            plan = Plan(GIVEN, self._theta, self._foot, True)
+            self._approach_setpoint(t, plan)
+            return plan
         self.phase = "track"
-        k = round((now - self._motion_t0) / T)
+        k = round((t - self._motion_t0) / T)
         X_k, X_next = traj.at(k), traj.at(k + 1)
         if self._cue is not None:
             self._cue(k + 1)
         preview = traj.preview(k + 1, self.solver.offsets)  # the path ahead, for a policy network
         theta, ok, clamped = self.solver.step(X_k[0], X_k[1], X_next[0], X_next[1], preview, traj.trim(k + 1))
         self.clamped_cycles += clamped
-        x_next = np.empty(3)
-        displacement_kernel(theta, self._L0, self._drive, x_next)
-        # track the previous target now, and feed forward the velocity that reaches the next one in one period
-        x_ref = self._x_ref_prev if self._x_ref_prev is not None else x_next
-        behind = k - self._k_ref  # > 0 after skipped deadlines: the previous target is sample k - behind
-        if behind > 0:
-            # skip ahead to sample k (linear in HDU space between the two targets) instead of feeding forward the
-            # whole gap in one period: that was a 2-4x velocity burst after each overrun (500 Hz bench)
-            x_ref = x_ref + (x_next - x_ref) * (behind / (behind + 1))
-        v_ref = (x_next - x_ref) / T
-        self._x_ref_prev, self._k_ref = x_next, k + 1
-        return x_ref, v_ref, theta, X_k, ok and all(math.isfinite(x) for x in x_next.tolist())
+        # track the previous target now, and feed forward the velocity that reaches the next one in one period;
+        # behind > 0 after skipped deadlines: the previous target is sample k - behind, and the compiled call skips
+        # ahead to sample k (linear in HDU space between the two targets) instead of feeding forward the whole gap
+        # in one period: that was a 2-4x velocity burst after each overrun (500 Hz bench)
+        return Plan(TRACK, np.asarray(theta, dtype=np.float64), X_k, ok, k=k, behind=k - self._k_ref)
+
+    def _start_approach(self, t: float, plan: Plan) -> None:
+        """The approach's first cycle: a quintic from this cycle's estimate to the start pose (plan.theta)."""
+        self._approach = Approach(self._est[0].copy(), hdu_displacement(plan.theta, self.leg), self.leg,
+                                  self.config.control.approach_speed)  # fmt: skip
+        self._approach_t0 = t
+        plan.theta, plan.X_des = self._theta, self._foot
+        self._approach_setpoint(t, plan)
+
+    def _approach_setpoint(self, t: float, plan: Plan) -> None:
+        """The approach's setpoint at t into x_ref, v_ref, its joint angles and foot into plan."""
+        assert self._approach is not None
+        t = t - self._approach_t0
+        x_ref, v_ref = self._approach.at(t, self.period)
+        self._x_ref[:], self._v_ref[:] = x_ref, v_ref
+        angle_kernel(self._x_ref, self._L0, self._drive, self._theta)
+        self.phase = "approach" if t < self._approach.duration else "settle"
+        foot_kernel(self._x_ref, self._L0, self._drive, self._links, self._foot)
+        plan.theta, plan.X_des = self._theta.copy(), self._foot.copy()
+
+    def _settle(self, t: float) -> None:
+        """The motion starts from the start pose, not from wherever a lagging leg is when the approach's time is
+        up: hold the goal until the estimate is within the tolerance (bounded: then a fault)."""
+        assert self._approach is not None
+        control = self.config.control
+        off = float(np.max(np.abs(self._x_ref - self._est[0])))
+        if off <= control.settle_tolerance:
+            self._motion_t0 = t
+            self._x_ref_prev, self._k_ref = self._x_ref.copy(), 0
+        elif t - self._approach_t0 >= self._approach.duration + control.settle_timeout:
+            self.unsettled = (f"the leg did not settle at the trajectory's start within "
+                              f"{control.settle_timeout:g} s of the approach ({off * 1e3:.2f} mm from it, "
+                              f"tolerance {control.settle_tolerance * 1e3:g} mm)")  # fmt: skip
 
     def _frames(self, active: bool, u: tuple[float, float, float], now: float,
                 force_heartbeat: bool = False) -> list[EncodedFrame]:  # fmt: skip
@@ -549,20 +619,22 @@ class Controller:
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
                 "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip
 
-    def _records(self, now: float, est: Any, x_ref: Array, v_ref: Array, theta: Array, X_des: Array,
-                 u: tuple[float, float, float], active: bool, energy: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    def _records(self, now: float, theta: Array, X_des: Array, u: tuple[float, float, float],
+                 active: bool) -> dict[str, dict[str, Any]]:  # fmt: skip
         t = now - self._t()
         base = {"cycle": self.cycle, "t": t}
         fb = self.feedback
-        dx = fb.dx if fb.dx is not None else np.full(3, np.nan)
-        # the actual foot from forward kinematics of the measured displacements (not the filter's estimate)
-        foot_kernel(dx, self._L0, self._drive, self._links, self._foot)
-        actual = self._foot
+        dx = fb.dx if fb.dx is not None else self._no_dx
+        est, x_ref, v_ref = self._est, self._x_ref, self._v_ref
+        # the actual foot: forward kinematics of the measured displacements (not the filter's estimate), by the
+        # compiled call
+        actual = self._foot_meas
+        energy = self.accounting.record()
         lc = self.lifecycle
         desired = X_des.tolist()
         return {
-            "/state": {**base, "s_meas": dx.tolist(), "s_filt": est.positions.tolist(),
-                       "v_filt": est.velocities.tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
+            "/state": {**base, "s_meas": dx.tolist(), "s_filt": est[0].tolist(),
+                       "v_filt": est[1].tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
             "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
                           "v_ref": v_ref.tolist(), "foot_desired": desired},
             "/command": {**base, "u": list(u), "enabled": active, **self._adapted()},

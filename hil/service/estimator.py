@@ -337,6 +337,13 @@ class LegEstimator:
         return LegEstimate(positions=out[0], velocities=out[1], stale=stale, rejected=rejected,
                            position_sigmas=tuple(out[2].tolist()), ages=tuple(out[3].tolist()))  # type: ignore[arg-type]
 
+    def kernel_arrays(self) -> tuple[Array, ...]:
+        """The state and work arrays :func:`~hil.service.estimator_kernels.leg_step_kernel` takes after its frame's
+        arguments, up to its outputs (for the control cycle's one compiled call, hil.service.cycle_call)."""
+        b = self._blocks
+        return (self.x, self.P, b.t, b.t_accepted, b.counts, self._F, self._Q, self._R, self.jitter.state,
+                self._settings, self._verdict)  # fmt: skip
+
     @property
     def counters(self) -> tuple[EstimatorCounters, EstimatorCounters, EstimatorCounters]:
         return tuple(h.counters for h in self.hdus)  # type: ignore[return-value]

@@ -269,6 +269,17 @@ class LegServo:
                               p1_ext, p2_ext, p1_ret, p2_ret, h.C_ip])  # fmt: skip
         self._out = np.zeros((16, 3))
 
+    def kernel_arrays(self) -> tuple[Array, ...]:
+        """The state (updated in place), constants and output :func:`servo_kernel` takes after its inputs (for the
+        control cycle's one compiled call, hil.service.cycle_call)."""
+        return (self.integral, self.flow_gain, self.offset, self.leakage, self.last, self._gains, self._hdu,
+                self._out)  # fmt: skip
+
+    @property
+    def kernel_out(self) -> Array:
+        """The last compiled step's output rows (servo_kernel's ``out``: u, v*, integral, saturated, ...)."""
+        return self._out
+
     def reset(self) -> None:
         """Forget the integrator and the adapted values (call whenever commands stop: inactive, fault)."""
         self.integral = np.zeros(3)
