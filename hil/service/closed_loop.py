@@ -297,11 +297,11 @@ def run_lockstep(config: Config, seconds: float, firmware: FirmwareConfig | None
 
 def _log(logger: McapLogger | None, telemetry: TelemetryPublisher | None, out: CycleOutput, t: float) -> None:
     t_ns = int(t * 1e9)
-    for channel, record in out.records.items():
+    if out.records:  # built and encoded on the writer threads (hil.service.cycle_records)
         if logger is not None:
-            logger.submit(channel, t_ns, record)
+            logger.submit_records(t_ns, out.records)
         if telemetry is not None:
-            telemetry.submit(channel, record)
+            telemetry.submit_records(out.records)
     for event in out.events:
         if logger is not None:
             logger.submit("/events", t_ns, event)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -45,11 +45,12 @@ from hil.codec import (
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
-from hil.service import cycle_call
+from hil.service import cycle_call, cycle_records
 from hil.service.accounting import EnergyAccountant
 from hil.service.config import Config
 from hil.service.cycle_call import DONE, GIVEN, HOLD, TRACK, FrameBuffer, cycle_kernel
 from hil.service.cycle_kernels import angle_kernel, foot_kernel, warm_up
+from hil.service.cycle_records import COLUMNS, CycleRecords, RecordRing
 from hil.service.estimator import LegEstimator
 from hil.service.frame_clock import SenderClock
 from hil.service.lifecycle import Lifecycle, Observations, State
@@ -116,9 +117,15 @@ class Plan:
 class CycleOutput:
     frames: list[EncodedFrame]
     state: State
-    records: dict[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``)
+    records: Mapping[str, dict[str, Any]]  # channel → record (the /events channel is a list in ``events``):
+    # CycleRecords from a cycle, built when read
     events: list[dict[str, Any]]
     stages_us: dict[str, float]
+
+
+def _floats(v: Any) -> Array:
+    """v as the compiled call takes it: a contiguous float64 array (no copy when it is one)."""
+    return np.ascontiguousarray(v, dtype=np.float64)
 
 
 def _finite_or_zero(v: Array) -> Array:
@@ -213,6 +220,7 @@ class Controller:
         self._x_ref, self._v_ref, self._x_next, self._theta = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
         self._results = np.zeros(3)
         self._foot_meas = np.zeros(2)  # the measured foot, for the records
+        self._ring = RecordRing()  # the records' numbers, a row per cycle (hil.service.cycle_records)
         self._no_dx = np.full(3, np.nan)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
@@ -352,7 +360,7 @@ class Controller:
         self._u_held[:] = u
         t_write = clock()
 
-        records = self._records(now, plan.theta, plan.X_des, u, active)
+        records = self._records(now, active)
         t_records = clock()
         # "cycle": the compiled call (filter, energy, setpoint arithmetic, servo, following error, measured foot)
         stages = {"read": (t_read - t_start) / 1e3, "ik": (t_ik - t_read) / 1e3, "cycle": (t_servo - t_ik) / 1e3,
@@ -399,13 +407,15 @@ class Controller:
         accounting's tables, and the first cycle of the approach (it starts from this cycle's estimate)."""
         start = plan.mode == GIVEN and self._approach is None
         frames, command = self._kernel_args(now, plan, pressures_ok, forget)
-        done = cycle_kernel(*frames, *command[:11], *command[14:], start)
+        row = self._ring.row(self.cycle)
+        done = cycle_kernel(*frames, *command[:11], *command[14:], _floats(plan.X_des), row, COLUMNS, start)
         if done != DONE or start:
             self._frames_in_numpy(now, done, pressures_ok)
             if start:
                 self._start_approach(t, plan)
-                command = (plan.mode, np.ascontiguousarray(plan.theta, dtype=np.float64), *command[2:])
+                command = (plan.mode, _floats(plan.theta), *command[2:])
             cycle_call.command_kernel(*command)
+            cycle_call.record_kernel(*self._record_args(row, plan))
         self.feedback.dx_frames.clear()
         if self._acc[cycle_call.ACC_PRESSURES_VALID] == 0.0:  # a failed pressure sensor: the measured terms unknown
             self.accounting.pressures_valid = False
@@ -430,19 +440,31 @@ class Controller:
             return frames, ()
         x_prev = self._x_ref_prev if self._x_ref_prev is not None else self._x_next
         dx = fb.dx if fb.dx is not None else self._no_dx
-        theta = np.ascontiguousarray(plan.theta, dtype=np.float64)
+        theta = _floats(plan.theta)
         command = (plan.mode, theta, self._L0, self._drive, plan.behind, self._x_ref_prev is not None, x_prev,
                    self.period, self._x_ref, self._v_ref, self._x_next, self._est, fb.p1, fb.p2,
                    self._pressures_ok[pressures_ok], forget, *self.servo.kernel_arrays(), dx, self._links,
                    self._foot_meas, self._results)  # fmt: skip
         return frames, command
 
+    def _record_args(self, row: Array, plan: Plan) -> tuple[Any, ...]:
+        """The arguments of :func:`~hil.service.cycle_call.record_kernel` (where cycle_kernel did not call it)."""
+        fb, servo = self.feedback, self.servo
+        dx = fb.dx if fb.dx is not None else self._no_dx
+        accounting, estimator = self.accounting.kernel_arrays(), self.estimator.kernel_arrays()
+        return (row, COLUMNS, dx, self._est, fb.p1, fb.p2, _floats(plan.theta), self._x_ref, self._v_ref,
+                _floats(plan.X_des), self._foot_meas, servo.kernel_out[0], servo.flow_gain, servo.offset, servo.leakage,
+                accounting[-1], accounting[-2], estimator[4])  # power, totals, counts  # fmt: skip
+
     def _warm_up_call(self) -> None:
         """Compile (or load) the compiled call for the argument types the cycle passes, on copies of its arrays."""
         frames, command = self._kernel_args(0.0, Plan(TRACK, np.zeros(3), np.zeros(2), True), True, False)
         frames, command = (tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
                            for args in (frames, command))  # fmt: skip
-        cycle_kernel(*frames, *command[:11], *command[14:], True)
+        row = np.zeros(self._ring.rows.shape[1])
+        cycle_kernel(*frames, *command[:11], *command[14:], np.zeros(2), row, COLUMNS, True)
+        record = self._record_args(row, Plan(TRACK, np.zeros(3), np.zeros(2), True))
+        cycle_call.record_kernel(*(a.copy() if isinstance(a, np.ndarray) else a for a in record))
         cycle_call.frames_kernel(frames[0], frames[1], 0, *frames[2:])
         cycle_call.command_kernel(*command)
 
@@ -619,36 +641,23 @@ class Controller:
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
                 "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip
 
-    def _records(self, now: float, theta: Array, X_des: Array, u: tuple[float, float, float],
-                 active: bool) -> dict[str, dict[str, Any]]:  # fmt: skip
-        t = now - self._t()
-        base = {"cycle": self.cycle, "t": t}
-        fb = self.feedback
-        dx = fb.dx if fb.dx is not None else self._no_dx
-        est, x_ref, v_ref = self._est, self._x_ref, self._v_ref
-        # the actual foot: forward kinematics of the measured displacements (not the filter's estimate), by the
-        # compiled call
-        actual = self._foot_meas
-        energy = self.accounting.record()
+    def _records(self, now: float, active: bool) -> CycleRecords:
+        """This cycle's records: its row of numbers (written by the compiled call; here only what came after it,
+        the null command and the servo's nominal values when not commanding) and the facts that are not numbers.
+        The channels' dictionaries are built by their readers (hil.service.cycle_records)."""
+        row = self._ring.rows[self.cycle % self._ring.capacity]
+        if not active:
+            servo = self.servo
+            row[cycle_records.U] = NULL_COMMAND
+            row[cycle_records.FLOW_GAIN] = servo.flow_gain.ravel()
+            row[cycle_records.OFFSET] = servo.offset
+            row[cycle_records.LEAKAGE] = servo.leakage
+        self._ring.written(self.cycle)
         lc = self.lifecycle
-        desired = X_des.tolist()
-        return {
-            "/state": {**base, "s_meas": dx.tolist(), "s_filt": est[0].tolist(),
-                       "v_filt": est[1].tolist(), "p1": fb.p1.tolist(), "p2": fb.p2.tolist()},
-            "/setpoint": {**base, "theta": np.asarray(theta).tolist(), "s_ref": x_ref.tolist(),
-                          "v_ref": v_ref.tolist(), "foot_desired": desired},
-            "/command": {**base, "u": list(u), "enabled": active, **self._adapted()},
-            "/foot": {**base, "desired": list(desired), "actual": actual.tolist(), "tracking": self.phase == "track",
-                      "phase": self.phase},
-            "/energy": {**base, **energy, **self._path_energy()},
-            "/health": {**base, "state": lc.state.value, "fault": lc.fault.value if lc.fault else None,
-                        "fault_detail": lc.fault_detail, "rejected": self.receiver.counters.as_dict(),
-                        "degraded": lc.degraded, "degraded_causes": list(lc.degraded_causes),
-                        "log_dropped": self.log_dropped, "telemetry_dropped": self.telemetry_dropped,
-                        "spikes_rejected": self.estimator.spikes_rejected,
-                        "frame_timing": "counter" if self.frame_clock is not None and self.frame_clock.timed
-                                        else "arrival",
-                        "following_error": self.following_error,
-                        "clamped_cycles": self.clamped_cycles, "preview": self._preview()},
-        }  # fmt: skip
-
+        facts = (active, self.phase, lc.state.value, lc.fault.value if lc.fault else None, lc.fault_detail,
+                 self.receiver.counters.as_dict(), lc.degraded, list(lc.degraded_causes), self.log_dropped,
+                 self.telemetry_dropped,
+                 "counter" if self.frame_clock is not None and self.frame_clock.timed else "arrival",
+                 self.clamped_cycles, self._preview(), self.accounting.pressures_valid, self._path_energy(),
+                 self.following_error)  # fmt: skip
+        return CycleRecords(self._ring, self.cycle, now - self._t(), facts)

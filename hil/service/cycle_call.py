@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.service.cycle_kernels import displacement_kernel, energy_kernel, foot_kernel, servo_kernel
-from hil.service.estimator_kernels import NOT_FINITE, leg_step_kernel
+from hil.service.estimator_kernels import NOT_FINITE, REJECTED, leg_step_kernel
 
 Array = NDArray[np.float64]
 
@@ -131,10 +131,11 @@ def cycle_kernel(now: float, n: int, frame_t: Array, frame_z: Array, frame_valid
                  x_prev: Array, period: float, x_ref: Array, v_ref: Array, x_next: Array,
                  servo_pressures_ok: NDArray[np.bool_], forget: bool, integral: Array, flow_gain: Array,
                  offset: Array, leakage: Array, last: Array, gains: Array, servo_hdu: Array, servo_out: Array,
-                 dx_meas: Array, links: Array, foot: Array, results: Array, estimate_only: bool) -> int:  # fmt: skip
+                 dx_meas: Array, links: Array, foot: Array, results: Array, X_des: Array, row: Array,
+                 columns: NDArray[np.int64], estimate_only: bool) -> int:  # fmt: skip
     """:func:`frames_kernel` then, unless it stopped early or ``estimate_only`` (the caller needs this cycle's
-    estimate for its setpoint), :func:`command_kernel`: a cycle's arithmetic in one call. Returns frames_kernel's
-    verdict; the command stage ran when it is DONE and not ``estimate_only``."""
+    estimate for its setpoint), :func:`command_kernel` and :func:`record_kernel`: a cycle's arithmetic in one call.
+    Returns frames_kernel's verdict; the command stage ran when it is DONE and not ``estimate_only``."""
     # from frame 0 (n * 0: an int64 as the Python caller's, not the literal 0: one specialisation of frames_kernel)
     done = frames_kernel(now, n, n * 0, frame_t, frame_z, frame_valid, frame_periods, frame_arrival, x, P, t_state,
                          t_accepted, counts, F, Q, R, jitter, settings, verdict, est, stale, rejected, acc, p1, p2,
@@ -143,6 +144,8 @@ def cycle_kernel(now: float, n: int, frame_t: Array, frame_z: Array, frame_valid
         command_kernel(mode, theta, L0, drive, behind, has_prev, x_prev, period, x_ref, v_ref, x_next, est, p1, p2,
                        servo_pressures_ok, forget, integral, flow_gain, offset, leakage, last, gains, servo_hdu,
                        servo_out, dx_meas, links, foot, results)  # fmt: skip
+        record_kernel(row, columns, dx_meas, est, p1, p2, theta, x_ref, v_ref, X_des, foot, servo_out[0], flow_gain,
+                      offset, leakage, power, totals, counts)  # fmt: skip
     return done
 
 
@@ -207,7 +210,7 @@ def record_kernel(row: Array, columns: NDArray[np.int64], dx: Array, est: Array,
         for k in range(5):
             row[c[14] + 3 * k + i] = power[k, i]
             row[c[15] + 3 * k + i] = totals[k, i]
-        row[c[16] + i] = counts[i, 1]  # REJECTED
+        row[c[16] + i] = counts[i, REJECTED]
     for i in range(2):
         row[c[8] + i] = X_des[i]
         row[c[9] + i] = foot[i]

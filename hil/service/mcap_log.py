@@ -1,6 +1,7 @@
 """MCAP log of the control cycle, written beside the cycle, never blocking it.
 
-The cycle thread calls `McapLogger.submit(channel, log_time_ns, record)`: one append to a bounded queue, a drop that
+The cycle thread calls `McapLogger.submit(channel, log_time_ns, record)` (or `submit_records` with a cycle's
+records, whose dictionaries this thread builds: hil.service.cycle_records): one append to a bounded queue, a drop that
 is counted when the queue is full or the log is degraded; never an exception, never a wait on I/O. A background
 thread encodes the records as JSON (schemas in `hil.service.schemas`) and writes them with the mcap `Writer`.
 
@@ -35,6 +36,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from hil.service import schemas
+from hil.service.cycle_records import RecordsLostError
 
 log = logging.getLogger(__name__)
 
@@ -194,7 +196,8 @@ class McapLogger:
         self.run_id = run_id or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self._open_file = open_file
-        self._queue: collections.deque[tuple[str, int, dict[str, Any]]] = collections.deque()
+        # (channel, log time, record), or ("", log time, a cycle's records: CycleRecords, built here)
+        self._queue: collections.deque[tuple[str, int, Any]] = collections.deque()
         self._lock = threading.Lock()  # keeps the queue bound and the drop count exact with several producers
         self._idle = threading.Condition()
         self._stopping = threading.Event()
@@ -227,6 +230,18 @@ class McapLogger:
                     self._dropped += 1
                 return False
             self._queue.append((channel, log_time_ns, record))
+            self._accepted += 1
+            return True
+
+    def submit_records(self, log_time_ns: int, records: Mapping[str, dict[str, Any]]) -> bool:
+        """Queue a cycle's records (channel → record, hil.service.cycle_records.CycleRecords): one entry, whose
+        dictionaries the writer thread builds and encodes. False when they were dropped (and counted, each)."""
+        with self._lock:
+            if not self._accepting or self._degraded or len(self._queue) >= self.settings.queue_size:
+                if self.settings.enabled:
+                    self._dropped += len(records)
+                return False
+            self._queue.append(("", log_time_ns, records))
             self._accepted += 1
             return True
 
@@ -270,7 +285,11 @@ class McapLogger:
         while True:
             handled = 0
             while self._queue:
-                self._write(*self._queue.popleft())
+                channel, log_time_ns, record = self._queue.popleft()
+                if channel:
+                    self._write(channel, log_time_ns, record)
+                else:
+                    self._write_records(log_time_ns, record)
                 handled += 1
             if handled:
                 with self._idle:
@@ -299,6 +318,17 @@ class McapLogger:
             self._reject(f"{channel}: {exc}")
             return
         self._guarded(self._add, channel_id, log_time_ns, data)
+
+    def _write_records(self, log_time_ns: int, records: Mapping[str, dict[str, Any]]) -> None:
+        channels = list(records)
+        for k, channel in enumerate(channels):
+            try:
+                record = records[channel]
+            except RecordsLostError:  # the writer was more than the record ring behind the cycle
+                with self._lock:
+                    self._dropped += len(channels) - k
+                return
+            self._write(channel, log_time_ns, record)
 
     def _add(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         assert self._writer is not None

@@ -27,6 +27,7 @@ import numpy as np
 from hil.codec import CODEC, EncodedFrame, HduDisplacement
 from hil.service.control.server import ControlServer
 from hil.service.controller import Controller, CycleOutput
+from hil.service.cycle_records import CycleRecords
 from hil.service.lifecycle import FaultReason, State
 from hil.service.mcap_log import McapLogger
 from hil.service.pacing import bare_loop, next_slot
@@ -226,14 +227,15 @@ class Service:
 
     def _publish(self, out: CycleOutput, now: float) -> None:
         t_ns = int((now + self._wall_offset) * 1e9)
+        # the records' dictionaries are built and encoded on the writer threads (hil.service.cycle_records)
         if self.logger is not None:
-            for channel, record in out.records.items():
-                self.logger.submit(channel, t_ns, record)
+            if out.records:
+                self.logger.submit_records(t_ns, out.records)
             for event in out.events:
                 self.logger.submit("/events", t_ns, event)
         if self.telemetry is not None:
-            for channel, record in out.records.items():
-                self.telemetry.submit(channel, record)
+            if out.records:
+                self.telemetry.submit_records(out.records)
             for event in out.events:
                 self.telemetry.submit("/events", event)
         for event in out.events:
@@ -382,7 +384,9 @@ class Service:
         stages = dict(out.stages_us)
         stages["publish"] = (c2 - c1) * 1e6
         self.timing.add_stages(stages)
-        timing_record = {"cycle": out.records["/health"]["cycle"], "t": out.records["/health"]["t"],
+        records = out.records
+        assert isinstance(records, CycleRecords)  # a cycle's (stop() has none)
+        timing_record = {"cycle": records.cycle, "t": records.t,
                          "period_us": self.timing.periods_us[-1] if self.timing.periods_us else 0.0,
                          "jitter_us": self.timing.jitter_us[-1] if self.timing.jitter_us else 0.0,
                          "compute_us": (c2 - c0) * 1e6, "stages_us": stages, "overruns": self.timing.overruns}

@@ -1,7 +1,8 @@
 """Zenoh telemetry beside the control cycle, never blocking it.
 
 The cycle calls `TelemetryPublisher.submit(channel, record)` with a channel of `hil.service.schemas.CHANNELS`
-("/state", "/energy", ...). Decimation is done here, not by the caller: periodic channels keep only their latest
+("/state", "/energy", ...), or `submit_records` with a cycle's records (hil.service.cycle_records: the
+dictionaries of the cycles this thread publishes are built here, the others never). Decimation is done here, not by the caller: periodic channels keep only their latest
 record (one slot per channel, a newer record replaces an unpublished one and is counted as superseded), and a
 background thread publishes the slots at `rate_hz`. `/events` records are queued (bounded; a full queue drops and
 counts) and every one is published. Each channel is published as JSON on the key `<key_prefix><channel>`,
@@ -16,10 +17,12 @@ are then ignored.
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import logging
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,7 @@ from typing import Any
 import zenoh
 
 from hil.service import schemas
+from hil.service.cycle_records import RecordsLostError
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +120,7 @@ class TelemetryPublisher:
         self.settings = settings
         self._lock = threading.Lock()
         self._latest: dict[str, dict[str, Any]] = {}
+        self._latest_cycle: Mapping[str, dict[str, Any]] | None = None  # built here, at the publishing rate
         self._events: collections.deque[dict[str, Any]] = collections.deque()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
@@ -148,6 +153,16 @@ class TelemetryPublisher:
             else:
                 self._rejected += 1
                 return False
+            return True
+
+    def submit_records(self, records: Mapping[str, dict[str, Any]]) -> bool:
+        """Hand over a cycle's records (channel → record, hil.service.cycle_records.CycleRecords): the publisher
+        thread builds the dictionaries of the latest cycle it publishes only; never blocks."""
+        with self._lock:
+            if not self._accepting:
+                return False
+            self._superseded += len(records) if self._latest_cycle is not None else 0
+            self._latest_cycle = records
             return True
 
     def wait_for_subscribers(self, channels: tuple[str, ...], timeout: float) -> bool:
@@ -206,10 +221,15 @@ class TelemetryPublisher:
             deadline = max(deadline + period, time.monotonic())  # skip ahead after a stall, no burst
             with self._lock:
                 latest, self._latest = self._latest, {}
+                cycle, self._latest_cycle = self._latest_cycle, None
                 events = list(self._events)
                 self._events.clear()
             for record in events:
                 self._put(EVENTS, record)
+            if cycle is not None:
+                # RecordsLostError: more than the record ring behind the cycle; a newer cycle comes
+                with contextlib.suppress(RecordsLostError):
+                    latest = {**{channel: cycle[channel] for channel in cycle}, **latest}
             for channel, record in latest.items():
                 self._put(channel, record)
             if stopping:
