@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from hil.service import cycle_records
-from hil.service.cycle_records import CycleRecords, RecordRing, RecordsLostError
+from hil.cycle import cycle_records
+from hil.cycle.cycle_records import CycleRecords, RecordRing, RecordsLostError
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from hil.service import estimator_kernels as kernels
-from hil.service.estimator import ArrivalJitter, EstimatorSettings, FilterBlocks, LegEstimator
+from hil.cycle import estimator_kernels as kernels
+from hil.cycle.estimator import ArrivalJitter, EstimatorSettings, FilterBlocks, LegEstimator
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 
@@ -30,8 +30,8 @@ def _inverse_diagonal(S: np.ndarray) -> np.ndarray:
 
 class FilterpyLeg:
     """The leg's filter with filterpy doing the algebra: one 6-state ``KalmanFilter`` predicted with the F and Q that
-    :func:`~hil.service.estimator_kernels.advance_kernel` writes and updated with the accepted rows of H and the R
-    that :func:`~hil.service.estimator_kernels.gate_kernel` writes (the estimator before its algebra was compiled)."""
+    :func:`~hil.cycle.estimator_kernels.advance_kernel` writes and updated with the accepted rows of H and the R
+    that :func:`~hil.cycle.estimator_kernels.gate_kernel` writes (the estimator before its algebra was compiled)."""
 
     def __init__(self, settings: EstimatorSettings) -> None:
         self.kf = KalmanFilter(dim_x=6, dim_z=3)

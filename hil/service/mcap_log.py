@@ -1,7 +1,7 @@
 """MCAP log of the control cycle, written beside the cycle, never blocking it.
 
 The cycle thread calls `McapLogger.submit(channel, log_time_ns, record)` (or `submit_records` with a cycle's
-records, whose dictionaries this thread builds: hil.service.cycle_records): one append to a bounded queue, a drop that
+records, whose dictionaries this thread builds: hil.cycle.cycle_records): one append to a bounded queue, a drop that
 is counted when the queue is full or the log is degraded; never an exception, never a wait on I/O. A background
 thread encodes the records as JSON (schemas in `hil.service.schemas`) and writes them with the mcap `Writer`.
 
@@ -35,8 +35,8 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from hil.cycle.cycle_records import RecordsLostError
 from hil.service import schemas
-from hil.service.cycle_records import RecordsLostError
 
 log = logging.getLogger(__name__)
 
@@ -234,7 +234,7 @@ class McapLogger:
             return True
 
     def submit_records(self, log_time_ns: int, records: Mapping[str, dict[str, Any]]) -> bool:
-        """Queue a cycle's records (channel → record, hil.service.cycle_records.CycleRecords): one entry, whose
+        """Queue a cycle's records (channel → record, hil.cycle.cycle_records.CycleRecords): one entry, whose
         dictionaries the writer thread builds and encodes. False when they were dropped (and counted, each)."""
         with self._lock:
             if not self._accepting or self._degraded or len(self._queue) >= self.settings.queue_size:

@@ -1,12 +1,13 @@
 """Zenoh telemetry beside the control cycle, never blocking it.
 
 The cycle calls `TelemetryPublisher.submit(channel, record)` with a channel of `hil.service.schemas.CHANNELS`
-("/state", "/energy", ...), or `submit_records` with a cycle's records (hil.service.cycle_records: the
-dictionaries of the cycles this thread publishes are built here, the others never). Decimation is done here, not by the caller: periodic channels keep only their latest
-record (one slot per channel, a newer record replaces an unpublished one and is counted as superseded), and a
-background thread publishes the slots at `rate_hz`. `/events` records are queued (bounded; a full queue drops and
-counts) and every one is published. Each channel is published as JSON on the key `<key_prefix><channel>`,
-e.g. `eiknn/leg/state`, with `CongestionControl.DROP`, so a slow or absent subscriber never holds the thread back.
+("/state", "/energy", ...), or `submit_records` with a cycle's records (hil.cycle.cycle_records: the dictionaries of
+the cycles this thread publishes are built here, the others never). Decimation is done here, not by the caller:
+periodic channels keep only their latest record (one slot per channel, a newer record replaces an unpublished one
+and is counted as superseded), and a background thread publishes the slots at `rate_hz`. `/events` records are
+queued (bounded; a full queue drops and counts) and every one is published. Each channel is published as JSON on the
+key `<key_prefix><channel>`, e.g. `eiknn/leg/state`, with `CongestionControl.DROP`, so a slow or absent subscriber
+never holds the thread back.
 
 Network: multicast and gossip scouting are always off, and the endpoints are explicit (`tcp/127.0.0.1:7447` by
 default): nothing leaves the machine unless the operator names an endpoint. With `config_file` (JSON5, e.g. TLS and
@@ -29,8 +30,8 @@ from typing import Any
 
 import zenoh
 
+from hil.cycle.cycle_records import RecordsLostError
 from hil.service import schemas
-from hil.service.cycle_records import RecordsLostError
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +157,7 @@ class TelemetryPublisher:
             return True
 
     def submit_records(self, records: Mapping[str, dict[str, Any]]) -> bool:
-        """Hand over a cycle's records (channel → record, hil.service.cycle_records.CycleRecords): the publisher
+        """Hand over a cycle's records (channel → record, hil.cycle.cycle_records.CycleRecords): the publisher
         thread builds the dictionaries of the latest cycle it publishes only; never blocks."""
         with self._lock:
             if not self._accepting:

@@ -42,23 +42,23 @@ from hil.codec import (
     RollingCounter,
     ValveCommand,
 )
+from hil.cycle import cycle_call, cycle_records
+from hil.cycle.accounting import EnergyAccountant
+from hil.cycle.cycle_call import DONE, GIVEN, HOLD, TRACK, FrameBuffer, cycle_kernel
+from hil.cycle.cycle_kernels import angle_kernel, foot_kernel, warm_up
+from hil.cycle.cycle_records import COLUMNS, CycleRecords, RecordRing
+from hil.cycle.estimator import LegEstimator
+from hil.cycle.frame_clock import SenderClock
+from hil.cycle.lifecycle import Lifecycle, Observations, State
+from hil.cycle.servo import LegServo
+from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
-from hil.service import cycle_call, cycle_records
-from hil.service.accounting import EnergyAccountant
-from hil.service.config import Config
-from hil.service.cycle_call import DONE, GIVEN, HOLD, TRACK, FrameBuffer, cycle_kernel
-from hil.service.cycle_kernels import angle_kernel, foot_kernel, warm_up
-from hil.service.cycle_records import COLUMNS, CycleRecords, RecordRing
-from hil.service.estimator import LegEstimator
-from hil.service.frame_clock import SenderClock
-from hil.service.lifecycle import Lifecycle, Observations, State
-from hil.service.servo import LegServo
-from hil.service.trajectory_source import TrajectorySource
 
-if TYPE_CHECKING:
-    from hil.service.leg_check import LegCheck
+if TYPE_CHECKING:  # the service's types, named in signatures only: the cycle imports nothing of the shell
+    from hil.cycle.leg_check import LegCheck
+    from hil.service.config import Config
     from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
@@ -78,7 +78,7 @@ _HEARTBEAT_STATE = {
 }
 NULL_COMMAND = (0.0, 0.0, 0.0)
 # a cycle whose time since the last one is off the period by more than this fraction is irregular: the servo's
-# adaptation skips the two periods it spans (hil.service.servo.LegServo.forget_commands); scheduling jitter is less
+# adaptation skips the two periods it spans (hil.cycle.servo.LegServo.forget_commands); scheduling jitter is less
 IRREGULAR_PERIOD = 0.25
 ADAPT_MIN_RATE_HZ = 50.0  # Hz: below it the servo's adaptation is off (Controller.__init__ says why)
 
@@ -90,7 +90,7 @@ class Feedback:
     dx: Array | None = None  # (3,) m piston displacements
     dx_time: float | None = None
     # every displacement frame of this cycle, in arrival order: the filter and the accounting take each one at its
-    # sampling time (hil.service.cycle_call.FrameBuffer)
+    # sampling time (hil.cycle.cycle_call.FrameBuffer)
     dx_frames: FrameBuffer = field(default_factory=FrameBuffer)
     sensor_fault: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(3, dtype=bool))
     p1: Array = field(default_factory=lambda: np.full(3, np.nan))
@@ -102,7 +102,7 @@ class Feedback:
 @dataclass
 class Plan:
     """The setpoint's Python part of one cycle (Controller._plan): how the compiled call makes the HDU setpoint
-    (hil.service.cycle_call HOLD, GIVEN or TRACK), the joint angles (the network's, or the approach's), the desired
+    (hil.cycle.cycle_call HOLD, GIVEN or TRACK), the joint angles (the network's, or the approach's), the desired
     foot, whether the network's answer is valid; tracking: the sample and how far behind the last target is."""
 
     mode: int
@@ -175,10 +175,10 @@ class Controller:
         # command applied within the period it was computed in, the PI loop e⁺ = (1 − kp·T)·e − T·∫ is deadbeat at
         # kp·T = 1 and stays well damped, with room for a ±20 % flow-model error, for kp·T ≤ 0.8 and ki·T² ≤ 0.05;
         # at low rates (the paper's 5 Hz) the configured gains are capped to keep it so. At ≥ 100 Hz the configured
-        # gains (hydraulic limit, hil.service.servo) are far below these caps.
+        # gains (hydraulic limit, hil.cycle.servo) are far below these caps.
         gains = config.servo
         T = self.period
-        # the adaptation learns over two periods (hil.service.servo): below ADAPT_MIN_RATE_HZ that window spans the
+        # the adaptation learns over two periods (hil.cycle.servo): below ADAPT_MIN_RATE_HZ that window spans the
         # motion it should learn from, and at 10 Hz (the VM rig's rate) it took the foot from 1.7 to 3.8 % of the path
         # off it, its leakage term alone to 6 % at half speed (tests/test_rig_check.py): the nominal law drives there
         self.servo = LegServo(replace(gains, kp=min(gains.kp, 0.8 / T), ki=min(gains.ki, 0.05 / T**2)), leg,
@@ -211,7 +211,7 @@ class Controller:
         # the valve command the rig holds since this service's last cycle (null until it sends one): what the
         # accounting's drawn power takes for the interval up to each displacement frame of the next cycle
         self._u_held = np.zeros(3)
-        # the compiled call's own arrays (hil.service.cycle_call), allocated once: the estimate at now (position,
+        # the compiled call's own arrays (hil.cycle.cycle_call), allocated once: the estimate at now (position,
         # velocity, σ, age), its flags, the accounting's scalars (accounted to, NaN before the first frame;
         # pressures valid), the setpoint, the results
         self._est = np.zeros((4, 3))
@@ -220,7 +220,7 @@ class Controller:
         self._x_ref, self._v_ref, self._x_next, self._theta = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
         self._results = np.zeros(3)
         self._foot_meas = np.zeros(2)  # the measured foot, for the records
-        self._ring = RecordRing()  # the records' numbers, a row per cycle (hil.service.cycle_records)
+        self._ring = RecordRing()  # the records' numbers, a row per cycle (hil.cycle.cycle_records)
         self._no_dx = np.full(3, np.nan)
         X0 = trajectory.start
         self.solver.step(X0[0], X0[1], X0[0], X0[1])  # loads the compiled kernels now, not in the first cycle
@@ -239,7 +239,7 @@ class Controller:
         self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
         # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
         self.path_energy: PathEnergyJob | None = None
-        # the leg it runs and the one its model was trained on (hil.service.leg_check); None: not checked
+        # the leg it runs and the one its model was trained on (hil.cycle.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
         self._warm_up_call()  # the compiled call likewise, on copies of its arrays
 
@@ -398,7 +398,7 @@ class Controller:
         return invalid
 
     def _compute(self, now: float, t: float, plan: Plan, pressures_ok: bool, forget: bool) -> bool:
-        """The cycle's arithmetic after decode, one compiled call (hil.service.cycle_call.cycle_kernel): every
+        """The cycle's arithmetic after decode, one compiled call (hil.cycle.cycle_call.cycle_kernel): every
         displacement frame of the cycle folded in at its sampling time with the energy accounted between
         consecutive frames (accounting per feedback frame, not per cycle, keeps it independent of the control rate:
         at 5 Hz the rig still reports at 1 kHz), the estimate extrapolated to now (the filter stays at the newest
@@ -429,8 +429,8 @@ class Controller:
 
     def _kernel_args(self, now: float, plan: Plan | None, pressures_ok: bool,
                      forget: bool) -> tuple[tuple[Any, ...], tuple[Any, ...]]:  # fmt: skip
-        """The arguments of :func:`~hil.service.cycle_call.frames_kernel` (less ``start``) and of
-        :func:`~hil.service.cycle_call.command_kernel` (none for the command without a ``plan``): the parts' own
+        """The arguments of :func:`~hil.cycle.cycle_call.frames_kernel` (less ``start``) and of
+        :func:`~hil.cycle.cycle_call.command_kernel` (none for the command without a ``plan``): the parts' own
         arrays, passed as they are (updated in place)."""
         fb, buf = self.feedback, self.feedback.dx_frames
         frames = (float(now), buf.n, buf.t, buf.z, buf.valid, buf.periods, buf.arrival, *self.estimator.kernel_arrays(),
@@ -448,7 +448,7 @@ class Controller:
         return frames, command
 
     def _record_args(self, row: Array, plan: Plan) -> tuple[Any, ...]:
-        """The arguments of :func:`~hil.service.cycle_call.record_kernel` (where cycle_kernel did not call it)."""
+        """The arguments of :func:`~hil.cycle.cycle_call.record_kernel` (where cycle_kernel did not call it)."""
         fb, servo = self.feedback, self.servo
         dx = fb.dx if fb.dx is not None else self._no_dx
         accounting, estimator = self.accounting.kernel_arrays(), self.estimator.kernel_arrays()
@@ -525,7 +525,7 @@ class Controller:
     def _plan(self, t: float) -> Plan:
         """The setpoint's Python part for t (the cycle's deadline): the network's joint angles and the desired foot;
         holding, the approach's HDU setpoint (x_ref, v_ref), or tracking, the sample to take. The compiled call does
-        the rest (hil.service.cycle_call.command_kernel)."""
+        the rest (hil.cycle.cycle_call.command_kernel)."""
         T, traj = self.period, self.trajectory
         if self.lifecycle.state is not State.ACTIVE:
             # not moving: hold where the leg is (nothing is commanded anyway)
@@ -636,7 +636,7 @@ class Controller:
         return {"path_model_P": table.at(k), "path_t": k * self.period}
 
     def _adapted(self) -> dict[str, list[float]]:
-        """/command's adapted servo values after this cycle (hil.service.servo; nominal while not commanding)."""
+        """/command's adapted servo values after this cycle (hil.cycle.servo; nominal while not commanding)."""
         servo = self.servo
         return {"flow_gain_extend": servo.flow_gain[0].tolist(), "flow_gain_retract": servo.flow_gain[1].tolist(),
                 "velocity_offset": servo.offset.tolist(), "leakage_factor": servo.leakage.tolist()}  # fmt: skip
@@ -644,7 +644,7 @@ class Controller:
     def _records(self, now: float, active: bool) -> CycleRecords:
         """This cycle's records: its row of numbers (written by the compiled call; here only what came after it,
         the null command and the servo's nominal values when not commanding) and the facts that are not numbers.
-        The channels' dictionaries are built by their readers (hil.service.cycle_records)."""
+        The channels' dictionaries are built by their readers (hil.cycle.cycle_records)."""
         row = self._ring.rows[self.cycle % self._ring.capacity]
         if not active:
             servo = self.servo

@@ -18,7 +18,7 @@ Robustness, in the order the cycle meets it:
   the time predicted over, so the gate widens on its own.
 - *staleness*: the estimate is flagged ``stale`` once the last accepted measurement is older than ``max_age_s``;
   the lifecycle decides what a stale estimate means (the policy lives there, not here).
-- *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.service.frame_clock`, which times
+- *arrival jitter*: a reading timed by its arrival (the fallback of :mod:`hil.cycle.frame_clock`, which times
   it by its counter) and arriving δ after it was sampled while the piston moves at v reads v·δ off.
   :class:`ArrivalJitter` learns the scatter σ_t of the arrivals about the sender's fixed period, and the leg's filter
   adds σ_t²·v̂² to R (and so to the gate) for such readings. With exact timestamps it adds nothing; in the VM rig
@@ -28,7 +28,7 @@ filterpy's ``KalmanFilter`` is the filter's reference and design tool; its predi
 the size (a dozen tiny ``numpy.dot`` calls and defensive copies), more than the rest of the control cycle's
 arithmetic together. So the leg keeps its three HDUs in one 6-state filter whose F, Q, H and R are block diagonal
 (results identical to three 2-state filters), and its whole step, the rules above and filterpy's algebra on the
-2×2 blocks, is one compiled call (:func:`hil.service.estimator_kernels.leg_step_kernel`): 1.2e-14 from filterpy's
+2×2 blocks, is one compiled call (:func:`hil.cycle.estimator_kernels.leg_step_kernel`): 1.2e-14 from filterpy's
 ``KalmanFilter`` with the same F, Q, H and R over 10⁵ steps of counter-timed frames with gaps and bunches
 (tests/test_filter_reference.py). :class:`HduEstimator` runs filterpy itself on one HDU, with the same rules.
 :func:`measure` prints the figure for the three HDUs of a leg.
@@ -44,8 +44,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from hil.service import estimator_kernels as kernels
-from hil.service.tuning import EstimatorSettings
+from hil.cycle import estimator_kernels as kernels
+from hil.cycle.tuning import EstimatorSettings
 
 Array = NDArray[np.float64]
 
@@ -76,7 +76,7 @@ class ArrivalJitter:
     Each interval is divided by the sender's periods it spans (from the frame counter, so a dropped frame is not
     jitter). Independent delays δ on consecutive frames give var(interval) = 2·var(δ), so σ_t² is half the running
     mean square deviation of the interval from the running period. The state is one array (``state``), which the
-    leg's compiled filter step updates in place (:func:`hil.service.estimator_kernels.jitter_add`).
+    leg's compiled filter step updates in place (:func:`hil.cycle.estimator_kernels.jitter_add`).
     """
 
     def __init__(self, alpha: float = 0.05, max_periods: int = 8) -> None:
@@ -135,7 +135,7 @@ def _inverse_diagonal(S: Array) -> Array:
 
 
 class FilterBlocks:
-    """The policy's state of the HDU blocks of one filter (the arrays :mod:`hil.service.estimator_kernels` works
+    """The policy's state of the HDU blocks of one filter (the arrays :mod:`hil.cycle.estimator_kernels` works
     on): each HDU's filter time (NaN before its first measurement), its newest accepted measurement's time and its
     counts."""
 
@@ -175,7 +175,7 @@ class HduStatus:
 class HduEstimator:
     """Filter of one HDU on its own 2-state filterpy filter. Feed it ``update(t, z)`` for each decoded displacement,
     ``predict(t)`` when none came. The rules are the compiled ones of the leg's filter
-    (:mod:`hil.service.estimator_kernels`, on one block): the two cannot drift apart."""
+    (:mod:`hil.cycle.estimator_kernels`, on one block): the two cannot drift apart."""
 
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()) -> None:
         self.settings = settings
@@ -280,7 +280,7 @@ class LegEstimator:
     Their states are the blocks of one 6-state filter (x (6, 1), P (6, 6), arrays this object owns). F, Q, H and R
     are block diagonal, so P stays block diagonal (its off-block entries are exact zeros) and the result is the three
     independent 2-state filters'. The rules and filterpy's algebra run compiled on the three HDUs at once
-    (:func:`hil.service.estimator_kernels.leg_step_kernel`); filterpy's ``KalmanFilter`` with the same F, Q, H and R
+    (:func:`hil.cycle.estimator_kernels.leg_step_kernel`); filterpy's ``KalmanFilter`` with the same F, Q, H and R
     is the reference it is held to (tests/test_filter_reference.py), and :class:`HduEstimator` runs filterpy itself.
     """
 
@@ -318,7 +318,7 @@ class LegEstimator:
         than the last one, and is folded in at its own time). ``periods``: the sender's periods since its previous
         frame (the frame counter's step; 0 when unknown), for the arrival-jitter estimate. ``arrival``: when the
         frame arrived, given when ``t_meas`` is its sampling time from the sender's schedule
-        (:mod:`hil.service.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
+        (:mod:`hil.cycle.frame_clock`): then the arrival scatter is learnt from it but adds nothing to R; None:
         ``t_meas`` is the arrival and R grows by the scatter."""
         b = self._blocks
         t, z, measuring = math.nan, self._nothing, self._all
@@ -338,8 +338,8 @@ class LegEstimator:
                            position_sigmas=tuple(out[2].tolist()), ages=tuple(out[3].tolist()))  # type: ignore[arg-type]
 
     def kernel_arrays(self) -> tuple[Array, ...]:
-        """The state and work arrays :func:`~hil.service.estimator_kernels.leg_step_kernel` takes after its frame's
-        arguments, up to its outputs (for the control cycle's one compiled call, hil.service.cycle_call)."""
+        """The state and work arrays :func:`~hil.cycle.estimator_kernels.leg_step_kernel` takes after its frame's
+        arguments, up to its outputs (for the control cycle's one compiled call, hil.cycle.cycle_call)."""
         b = self._blocks
         return (self.x, self.P, b.t, b.t_accepted, b.counts, self._F, self._Q, self._R, self.jitter.state,
                 self._settings, self._verdict)  # fmt: skip

@@ -3,8 +3,8 @@ the leg's filter at its own sampling time with the energy accounted between cons
 from the solver's joint angles, the servo law with its adaptation and the valve inversion, the following error and
 the measured foot for the records.
 
-:func:`cycle_kernel` calls the kernels that define each step (:mod:`hil.service.estimator_kernels`,
-:mod:`hil.service.cycle_kernels`), in the order :class:`~hil.service.controller.Controller` had them as separate
+:func:`cycle_kernel` calls the kernels that define each step (:mod:`hil.cycle.estimator_kernels`,
+:mod:`hil.cycle.cycle_kernels`), in the order :class:`~hil.cycle.controller.Controller` had them as separate
 calls; the state lives in arrays the controller's parts own (the filter's x, P and counts, the LuGre state and
 energy totals, the servo's integrator and adapted values), updated in place. Why one call: each numba dispatch from
 Python costs microseconds on this machine's loaded cores, and the numpy glue between them (arrays made, copied and
@@ -20,8 +20,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.service.cycle_kernels import displacement_kernel, energy_kernel, foot_kernel, servo_kernel
-from hil.service.estimator_kernels import NOT_FINITE, REJECTED, leg_step_kernel
+from hil.cycle.cycle_kernels import displacement_kernel, energy_kernel, foot_kernel, servo_kernel
+from hil.cycle.estimator_kernels import NOT_FINITE, REJECTED, leg_step_kernel
 
 Array = NDArray[np.float64]
 
@@ -190,7 +190,7 @@ class FrameBuffer:
 def record_kernel(row: Array, columns: NDArray[np.int64], dx: Array, est: Array, p1: Array, p2: Array, theta: Array,
                   x_ref: Array, v_ref: Array, X_des: Array, foot: Array, u: Array, flow_gain: Array, offset: Array,
                   leakage: Array, power: Array, totals: Array, counts: NDArray[np.int64]) -> None:  # fmt: skip
-    """The cycle's numbers into its record row (hil.service.cycle_records: ``columns`` are the fields' first
+    """The cycle's numbers into its record row (hil.cycle.cycle_records: ``columns`` are the fields' first
     columns in its FIELDS order)."""
     c = columns
     for i in range(3):

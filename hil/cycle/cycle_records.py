@@ -1,10 +1,10 @@
 """The cycle's records as one row of numbers in a preallocated ring, turned into the channels' dictionaries by
 whoever reads them: the MCAP writer and the Zenoh publisher on their own threads, not the cycle thread.
 
-The compiled call (:func:`hil.service.cycle_call.command_kernel`) writes the numbers of a cycle into its row; the
+The compiled call (:func:`hil.cycle.cycle_call.command_kernel`) writes the numbers of a cycle into its row; the
 controller adds the few that come after it (the command sent, the nominal servo values after a reset) and the
 non-numeric facts (state, fault, phase, counters) as a tuple. :class:`CycleRecords` is the mapping channel → record
-that :class:`~hil.service.controller.CycleOutput` carries: a channel's dictionary is built when it is first read, so
+that :class:`~hil.cycle.controller.CycleOutput` carries: a channel's dictionary is built when it is first read, so
 the telemetry (decimated) builds only the cycles it publishes and the lockstep tools only the channels they read.
 
 A row is overwritten ``capacity`` cycles later (8 s at 1 kHz, the MCAP queue's own bound): a reader that comes later

@@ -1,8 +1,8 @@
 """The estimator's policy around filterpy's algebra, compiled: the per-HDU arithmetic of one step, for n HDUs at once.
 
-:mod:`hil.service.estimator` states the rules (timestamps, gating, re-initialisation, extrapolation, staleness);
+:mod:`hil.cycle.estimator` states the rules (timestamps, gating, re-initialisation, extrapolation, staleness);
 these kernels are those rules. The leg's filter runs them with the algebra in one call (:func:`leg_step_kernel`, at
-the end); :class:`~hil.service.estimator.HduEstimator` with filterpy's ``KalmanFilter.predict``/``update`` between
+the end); :class:`~hil.cycle.estimator.HduEstimator` with filterpy's ``KalmanFilter.predict``/``update`` between
 them, in three calls:
 
 1. :func:`advance_kernel`: the frame's values checked, each HDU's time to the measurement's, and its blocks of F and
@@ -16,7 +16,7 @@ Why compiled: in Python the same rules cost more than filterpy itself (three HDU
 reads and writes each, lists turned into arrays every cycle: LegEstimator.step 168 -> 144 µs p50 inside the 1 kHz
 lockstep loop, filterpy's predict + update 97 µs of it; measured with perf_counter_ns spans on the loaded build
 machine). The arithmetic is written in the order the Python had it (no fastmath): the estimates and the closed-loop
-runs came out the same to the bit. The standalone :class:`~hil.service.estimator.HduEstimator` runs the same
+runs came out the same to the bit. The standalone :class:`~hil.cycle.estimator.HduEstimator` runs the same
 kernels on one block, so tests/test_estimator.py holds both to the rules, and tests/test_estimator_kernels.py the
 leg's filter to three independent HDU filters.
 
@@ -189,7 +189,7 @@ def finish_kernel(t_now: float, t_meas: float, verdict: NDArray[np.int64], x: Ar
 
 # settings of :func:`leg_step_kernel`: indices into its ``settings`` array
 S_ACCEL_VAR, S_R0, S_GATE, S_REINIT_AFTER, S_V_VAR0, S_G, S_MAX_AGE = 0, 1, 2, 3, 4, 5, 6
-# the arrival-jitter state (:class:`hil.service.estimator.ArrivalJitter`): indices into its array
+# the arrival-jitter state (:class:`hil.cycle.estimator.ArrivalJitter`): indices into its array
 J_ALPHA, J_MAX_PERIODS, J_PERIOD, J_DEVIATION_SQ, J_INTERVALS, J_LAST = 0, 1, 2, 3, 4, 5
 
 
