@@ -40,8 +40,8 @@ def frames_kernel(now: float, n: int, start: int, frame_t: Array, frame_z: Array
                   t_accepted: Array, counts: NDArray[np.int64], F: Array, Q: Array, R: Array, jitter: Array,
                   settings: Array, verdict: NDArray[np.int64], est: Array, stale: NDArray[np.bool_],
                   rejected: NDArray[np.bool_], acc: Array, p1: Array, p2: Array, u_held: Array, pressures_ok: bool,
-                  grid: Array, tables: Array, lugre_z: Array, lugre: Array, energy_hdu: Array, totals: Array,
-                  power: Array) -> int:  # fmt: skip
+                  grid: Array, tables: Array, lugre_z: Array, lugre: Array, energy_hdu: Array, lines: Array,
+                  totals: Array, power: Array) -> int:  # fmt: skip
     """Frames ``start`` to n − 1 of the cycle (time, z, valid, the counter's step, arrival: NaN when timed by it)
     into the filter, each estimate at ``now`` into ``est`` (4, 3); after each, the energy over the interval since the
     newest frame accounted so far (Controller._estimate's rule). With no frame (n = 0) the estimate is extrapolated."""
@@ -63,7 +63,7 @@ def frames_kernel(now: float, n: int, start: int, frame_t: Array, frame_z: Array
             if not pressures_ok:
                 acc[ACC_PRESSURES_VALID] = 0.0
             if not energy_kernel(est[1], p1, p2, u_held, t - to, pressures_ok, grid, tables, lugre_z, lugre,
-                                 energy_hdu, totals, power):  # fmt: skip
+                                 energy_hdu, lines, totals, power):  # fmt: skip
                 return f  # beyond the tables: the caller evaluates the model, then goes on from f + 1
         acc[ACC_TO] = t if math.isnan(to) else max(t, to)
     return DONE
@@ -126,9 +126,9 @@ def cycle_kernel(now: float, n: int, frame_t: Array, frame_z: Array, frame_valid
                  t_accepted: Array, counts: NDArray[np.int64], F: Array, Q: Array, R: Array, jitter: Array,
                  settings: Array, verdict: NDArray[np.int64], est: Array, stale: NDArray[np.bool_],
                  rejected: NDArray[np.bool_], acc: Array, p1: Array, p2: Array, u_held: Array, pressures_ok: bool,
-                 grid: Array, tables: Array, lugre_z: Array, lugre: Array, energy_hdu: Array, totals: Array,
-                 power: Array, mode: int, theta: Array, L0: float, drive: Array, behind: int, has_prev: bool,
-                 x_prev: Array, period: float, x_ref: Array, v_ref: Array, x_next: Array,
+                 grid: Array, tables: Array, lugre_z: Array, lugre: Array, energy_hdu: Array, lines: Array,
+                 totals: Array, power: Array, mode: int, theta: Array, L0: float, drive: Array, behind: int,
+                 has_prev: bool, x_prev: Array, period: float, x_ref: Array, v_ref: Array, x_next: Array,
                  servo_pressures_ok: NDArray[np.bool_], forget: bool, integral: Array, flow_gain: Array,
                  offset: Array, leakage: Array, last: Array, gains: Array, servo_hdu: Array, servo_out: Array,
                  dx_meas: Array, links: Array, foot: Array, results: Array, X_des: Array, row: Array,
@@ -139,7 +139,8 @@ def cycle_kernel(now: float, n: int, frame_t: Array, frame_z: Array, frame_valid
     # from frame 0 (n * 0: an int64 as the Python caller's, not the literal 0: one specialisation of frames_kernel)
     done = frames_kernel(now, n, n * 0, frame_t, frame_z, frame_valid, frame_periods, frame_arrival, x, P, t_state,
                          t_accepted, counts, F, Q, R, jitter, settings, verdict, est, stale, rejected, acc, p1, p2,
-                         u_held, pressures_ok, grid, tables, lugre_z, lugre, energy_hdu, totals, power)  # fmt: skip
+                         u_held, pressures_ok, grid, tables, lugre_z, lugre, energy_hdu, lines, totals,
+                         power)  # fmt: skip
     if done == DONE and not estimate_only:
         command_kernel(mode, theta, L0, drive, behind, has_prev, x_prev, period, x_ref, v_ref, x_next, est, p1, p2,
                        servo_pressures_ok, forget, integral, flow_gain, offset, leakage, last, gains, servo_hdu,
