@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil.cycle import cycle_kernels
+from hil.cycle import cycle_call, cycle_kernels
 from hil.cycle.accounting import EnergyAccountant
 from hil.cycle.servo import LegServo, ServoGains, Setpoint, limit_setpoint, servo_law
 from hil.leg.drive import drive_constants, hdu_displacement, joint_angle
@@ -122,5 +122,6 @@ def test_a_run_compiles_nothing_after_the_warm_up() -> None:
     config = replace(Config(), control=replace(Config().control, rate_hz=500.0))
     run_lockstep(config, 1.0)
     for kernel in (cycle_kernels.servo_kernel, cycle_kernels.energy_kernel, cycle_kernels.foot_kernel,
-                   cycle_kernels.displacement_kernel, cycle_kernels.angle_kernel):
+                   cycle_kernels.displacement_kernel, cycle_kernels.angle_kernel, cycle_call.cycle_kernel,
+                   cycle_call.frames_kernel, cycle_call.command_kernel):
         assert len(kernel.signatures) == 1, (kernel, kernel.signatures)

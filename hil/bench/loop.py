@@ -43,11 +43,12 @@ BARE_MAX_S = 10.0
 STARTUP_TIMEOUT_S = 120.0  # a cold numba cache on a loaded 2-core machine takes tens of seconds
 
 # Controller stages (hil.cycle.controller) and the runner's publish, by the names the issue uses.
-# "ik" is the whole setpoint (trajectory, EIKNN, drive map); "write" runs from the servo's end to the frames encoded,
-# so it holds the lifecycle update too.
+# "ik" is the setpoint's Python part (trajectory, EIKNN network, the approach); "cycle" the one compiled call
+# (filter, energy, setpoint arithmetic, servo, following error, measured foot: hil.cycle.cycle_call); "write" runs
+# from its end to the frames encoded, so it holds the lifecycle update too. The older names stay for older logs.
 STAGE_NAMES = {"read": "receive/decode", "filter": "filter", "estimate_energy": "filter + energy",
-               "ik": "setpoint (network)", "servo": "servo", "write": "lifecycle + encode", "energy": "energy",
-               "records": "records", "publish": "MCAP + telemetry"}  # fmt: skip
+               "ik": "setpoint (network)", "cycle": "compiled call", "servo": "servo", "write": "lifecycle + encode",
+               "energy": "energy", "records": "records", "publish": "MCAP + telemetry"}  # fmt: skip
 
 
 class NamespaceError(Exception):

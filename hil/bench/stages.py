@@ -2,10 +2,12 @@
 
     python -m hil.bench.stages [--rate 1000] [--seconds 4]
 
-The stages are the controller's own timers (``CycleOutput.stages_us``): read (validate and decode), filter
-(sampling times and the Kalman filter), energy, ik (setpoint: trajectory, EIKNN, drive map), servo, write (lifecycle
-and encoding), records. The first 0.5 s (approach, settling) is left out. The rig runs in the same process between
-cycles, so a loaded machine shows in the p99 more than in the p50: read the p50 first.
+The stages are the controller's own timers (``CycleOutput.stages_us``): read (validate, decode, sampling times), ik
+(the setpoint's Python part: trajectory, EIKNN network, the approach), cycle (the one compiled call: filter, energy,
+setpoint arithmetic, servo, following error, measured foot; hil.cycle.cycle_call), write (lifecycle and encoding),
+records (the cycle's record facts; the channels' dictionaries are built by their readers). The first 0.5 s
+(approach, settling) is left out. The rig runs in the same process between cycles, so a loaded machine shows in the
+p99 more than in the p50: read the p50 first.
 """
 
 from __future__ import annotations
