@@ -106,7 +106,7 @@ def test_the_checker_finds_a_circle_and_reads_relative_imports() -> None:
     assert "hil.leg.params" in edges["hil.leg.kinematics"]  # absolute
     assert "hil.service.runner" in edges["hil.service.run"]  # inside a function
     assert "firmware_sim.warmup" in edges["firmware_sim.main"]
-    assert "hil.service.config" in edges["hil.cycle.controller"]  # under TYPE_CHECKING: still drawn
+    assert "hil.cycle.leg_check" in edges["hil.cycle.controller"]  # under TYPE_CHECKING: still drawn
 
 
 def test_no_import_circle_in_hil_or_firmware_sim() -> None:
@@ -142,16 +142,6 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("hil.sim",),
     ("hil.bench", "hil.identify", "hil.view"),
 )
-# The cycle names two of the service's types in its signatures (the configuration it is built from, the energy
-# comparison job the service hands it), under TYPE_CHECKING only: nothing of the shell is imported at run time.
-# Each such edge is listed here; a new one, or one of these imported at run time, fails.
-TYPE_ONLY_UP = {
-    ("hil.cycle.controller", "hil.service.config"),
-    ("hil.cycle.controller", "hil.service.path_energy"),
-    ("hil.cycle.trajectory_source", "hil.service.config"),
-}
-
-
 def floor(name: str) -> int:
     best, level = "", 0
     for i, prefixes in enumerate(FLOORS):
@@ -167,17 +157,6 @@ def upward(edges: dict[str, set[str]]) -> list[str]:
                   if floor(b) > floor(a))  # fmt: skip
 
 
-def type_only(path: Path) -> set[str]:
-    """The modules imported under ``if TYPE_CHECKING:`` in a file (absolute imports: the package uses no others)."""
-    found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
-            for inner in node.body:
-                if isinstance(inner, ast.ImportFrom) and inner.module:
-                    found.add(inner.module)
-    return found
-
-
 def test_the_floor_checker_finds_an_upward_import() -> None:
     assert floor("hil.leg.params") == 0 and floor("firmware_sim.main") == 1 and floor("hil.cycle.servo") == 2
     assert floor("hil.service.control.core") == 3 and floor("hil.sim.demo") == 4 and floor("hil.view.cli") == 5
@@ -189,10 +168,6 @@ def test_the_floor_checker_finds_an_upward_import() -> None:
 
 def test_no_import_from_a_lower_floor_to_a_higher_one() -> None:
     edges = graph()
-    known = modules()
-    for a, b in TYPE_ONLY_UP:
-        assert b in type_only(known[a]), f"{a} imports {b} at run time: the cycle must not need the shell"
-        edges[a] = edges[a] - {b}
     found = upward(edges)
     assert found == [], "upward imports (floors in tests/test_import_graph.py): " + "; ".join(found)
 

@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,15 +52,14 @@ from hil.cycle.frame_clock import SenderClock
 from hil.cycle.lifecycle import Lifecycle, Observations, State
 from hil.cycle.path_record import PathChange
 from hil.cycle.servo import LegServo
+from hil.cycle.settings import CycleConfig
 from hil.cycle.trajectory_source import TrajectorySource
 from hil.eiknn import EiknnSolver
 from hil.leg.drive import drive_constants, hdu_displacement
 from hil.leg.params import Leg
 
-if TYPE_CHECKING:  # the service's types, named in signatures only: the cycle imports nothing of the shell
+if TYPE_CHECKING:
     from hil.cycle.leg_check import LegCheck
-    from hil.service.config import Config
-    from hil.service.path_energy import PathEnergyJob
 
 Array = NDArray[np.float64]
 
@@ -82,6 +81,19 @@ NULL_COMMAND = (0.0, 0.0, 0.0)
 # adaptation skips the two periods it spans (hil.cycle.servo.LegServo.forget_commands); scheduling jitter is less
 IRREGULAR_PERIOD = 0.25
 ADAPT_MIN_RATE_HZ = 50.0  # Hz: below it the servo's adaptation is off (Controller.__init__ says why)
+
+
+class PathEnergyTable(Protocol):
+    def at(self, k: int) -> dict[str, float | None]:
+        """Energy (J) each method spends from the start of the motion to control sample k."""
+        ...
+
+
+class PathEnergySource(Protocol):
+    """The methods' energy on the known path, computed beside the cycle (``hil.service.path_energy.PathEnergyJob``
+    is one); ``get`` returns None until the result is there, and never blocks."""
+
+    def get(self) -> PathEnergyTable | None: ...
 
 
 @dataclass
@@ -161,7 +173,7 @@ class Approach:
 class Controller:
     """The controller's pure core. ``step(now, frames)`` once per period; ``arm``/``disarm``/``rearm``/``stop``."""
 
-    def __init__(self, config: Config, solver: EiknnSolver, trajectory: TrajectorySource,
+    def __init__(self, config: CycleConfig, solver: EiknnSolver, trajectory: TrajectorySource,
                  leg: Leg | None = None) -> None:  # fmt: skip
         leg = config.leg if leg is None else leg  # the configured leg ([model] leg), unless told another
         self.config, self.solver, self.trajectory, self.leg = config, solver, trajectory, leg
@@ -240,7 +252,7 @@ class Controller:
         self.state_before_stop: State | None = None
         self._notes: list[dict[str, Any]] = []  # /events records from the shell (commands), out with the next cycle
         # the methods' energy on the known path, computed beside the service (hil.service.path_energy); None: not
-        self.path_energy: PathEnergyJob | None = None
+        self.path_energy: PathEnergySource | None = None
         # the leg it runs and the one its model was trained on (hil.cycle.leg_check); None: not checked
         self.leg_check: LegCheck | None = None
         # the path or its timing changed since the last cycle's output: set where that happens (start, load, a

@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.cycle.settings import TrajectorySettings
 from hil.leg.params import LEG, Leg
 from hil.trajectory import FootTrajectory, quintic_line, random_piecewise, read_trajectory_csv, swing_gait
 from hil.trajectory.excite import excite_path
 
-if TYPE_CHECKING:  # the service's settings type, named in a signature only
+if TYPE_CHECKING:
     from hil.eiknn.start_search import StartChoice
     from hil.eiknn.trim_search import AccelTrim
-    from hil.service.config import TrajectorySettings
 
 Array = NDArray[np.float64]
 TABLE8_DURATION = 2.0  # s per pass of a Table-8 line when the configuration gives none

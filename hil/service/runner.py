@@ -33,7 +33,7 @@ from hil.service.mcap_log import McapLogger
 from hil.service.pacing import bare_loop, next_slot
 from hil.service.path_publisher import PathPublisher
 from hil.service.rate_check import BARE_S, RateCheck
-from hil.service.realtime import RealtimeClaim, claim, release
+from hil.service.realtime import RealtimeClaim, RealtimeSettings, claim, release
 from hil.service.telemetry import TelemetryPublisher
 
 log = logging.getLogger("hil.service")
@@ -256,7 +256,8 @@ class Service:
                 self.control.start(self.telemetry.session)
         self.paths.start(self.telemetry.session if self.telemetry is not None else None)
         # after the logger and publisher threads started: they must not inherit the cycle's CPU and priority
-        self.realtime = claim(self.controller.config.control.realtime)
+        control = self.controller.config.control
+        self.realtime = claim(RealtimeSettings(control.cpu_affinity, control.realtime_priority))
         for refusal in self.realtime.refused:
             log.warning("real-time scheduling: %s; the loop runs without it", refusal)
         if self.rate_check is not None:
