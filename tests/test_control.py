@@ -30,8 +30,13 @@ G_CSV = "t,x,y\n0,0.16,-0.62\n1.5,0.10,-0.62\n"
 
 
 def _config(**trajectory: Any) -> Any:
+    """The shipped configuration at RATE, without the two searches a path's load runs beside the cycle: the path
+    energy comparison (a DP over the path) and the acceleration trim. They were 80 % of this file's CPU (88 s of
+    the suite's), and the rules here do not depend on them; a load with both runs in tests/test_control_process.py
+    (the lab workflow, the shipped configuration) and the VM scenarios, each search in its own tests."""
     config = load_config()
-    return replace(config, control=replace(config.control, rate_hz=RATE),
+    control = replace(config.control, rate_hz=RATE, energy_comparison=False, trim="none")
+    return replace(config, control=control,
                    trajectory=replace(config.trajectory, **{"loop": False, **trajectory}))  # fmt: skip
 
 
