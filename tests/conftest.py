@@ -6,15 +6,19 @@ groups, each run by one worker in file order:
 - ``timed`` (the default): real-time loops, processes that talk over buses and Zenoh, figures of wall time. They run
   one at a time at normal priority, as the whole suite did before.
 - ``compute``: the files marked ``pytestmark = pytest.mark.compute`` (lockstep runs, offline tools, codec, model:
-  nothing in them depends on when it runs). Their worker runs at idle priority (SCHED_IDLE, in its own session and
-  so its own autogroup, which is set to nice 19 where the kernel has autogroups): it takes the second core while
-  the timed tests leave it idle and gives it back at once when they want it.
+  nothing in them depends on when it runs). Their worker runs in its own session (so its own autogroup, where the
+  kernel groups by session) under SCHED_BATCH: a share of the CPU like any other session's, and the timed tests'
+  threads preempt it whenever they wake. It ran at idle priority (SCHED_IDLE, autogroup nice 19) until a busy
+  hour starved it: with six other sessions busy on the 2-core machine (load average 8-9) a lockstep test of 8 s of
+  CPU (tests/test_control.py) ran into pytest-timeout's 300 s, and the suite did not finish in 13 minutes. The
+  timed tests judge their real-time figures against the host's measured speed (tests/host_speed.py), the
+  neighbour included.
 
 Not every untimed file is marked: the timed worker also runs a few (test_evaluate, test_baselines), so that the
 two workers finish together.
 
 A test marked ``quiet`` (a comparison of p99 cycle times) runs at the end of the timed group and only once the
-compute worker has finished: an idle-priority neighbour still shares the caches and the memory bus, and that
+compute worker has finished: a neighbour that gives way still shares the caches and the memory bus, and that
 comparison is noisy enough alone (its two identical conditions differ by up to 30 % in some runs here, with and
 without a neighbour; it skips beyond 25 %). Without xdist (``-n 0`` or ``-p no:xdist``) every test runs in
 one process in file order, as before. On the 2-core build machine the suite took 408 s in one process and 268 s
@@ -42,7 +46,7 @@ class _Worker:
     """What this process knows of the run (each xdist worker has its own)."""
 
     has_compute_tests: bool = False  # the run has compute tests (every worker collects the whole run)
-    yielded: bool = False  # this worker runs them, at idle priority
+    yielded: bool = False  # this worker runs them, in its own session under SCHED_BATCH
     run_dir: Path | None = None  # the folder the run's workers share (None outside xdist)
 
 
@@ -73,13 +77,12 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def _yield_the_cpu() -> None:
-    """This worker (and every process it starts) runs only when the timed worker leaves a core idle."""
+    """This worker (and every process it starts) gives way to the timed worker's wake-ups, not its share of the CPU:
+    at idle priority a busy machine starved it (the module's docstring)."""
     with contextlib.suppress(OSError):
-        os.setsid()  # a session of its own: an autogroup of its own, where the kernel groups by session
-    with contextlib.suppress(OSError):
-        Path("/proc/self/autogroup").write_text("19")  # that group's weight against the timed worker's
+        os.setsid()  # a session of its own: an autogroup of its own (nice 0), where the kernel groups by session
     with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
