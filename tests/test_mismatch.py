@@ -7,7 +7,9 @@ active and never sends an unvalidated command. RELIABILITY.md carries the table 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import replace
+from typing import Any
 
 import pytest
 
@@ -16,13 +18,34 @@ from firmware_sim.plant import PlantConfig
 from hil.codec import CODEC, FirmwareStatus
 from hil.leg.drive import joint_angle
 from hil.leg.params import LEG
+from hil.service import path_start
 from hil.service.closed_loop import HOME_DISPLACEMENT
 from hil.service.config import load_config
 from hil.service.mismatch import BOUND_PCT, RANGES, TRAJECTORIES, Case, cases, rig_leg, run_case
+from hil.service.path_start import path_trim as search_path_trim
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
 
 CASES = cases()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_trim_search_per_path() -> Iterator[None]:
+    """The service plans its path (the acceleration trim's search, 44 % of a run's CPU) from the path and its own
+    model, never from the rig it drives: every case on one trajectory has the same plan. So each distinct plan is
+    searched once, by the service's own function, and handed to the other cases' controllers (about 55 s of CPU
+    fewer for the campaign's 44 runs; the search is deterministic: a budget of rollouts, no clock)."""
+    searched: dict[str, Any] = {}
+
+    def path_trim_once(source: Any, net: Any, config: Any, leg: Any = LEG) -> Any:
+        key = repr((source.trajectory.name, source.loop, len(source.samples), source.start_theta1, config, leg))
+        if key not in searched:
+            searched[key] = search_path_trim(source, net, config, leg)
+        return searched[key]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(path_start, "path_trim", path_trim_once)
+        yield
 
 
 def test_the_grid_covers_every_range_alone_and_combined() -> None:
