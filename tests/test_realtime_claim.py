@@ -47,7 +47,7 @@ def test_a_cpu_the_process_may_not_use_is_refused_with_the_reason() -> None:
 
 def test_the_fields_are_checked() -> None:
     c = parse_config({"control": {"cpu_affinity": [1, 0, 1], "realtime_priority": 50}})
-    assert c.control.realtime == RealtimeSettings((0, 1), 50)
+    assert (c.control.cpu_affinity, c.control.realtime_priority) == ((0, 1), 50)  # sorted, without repeats
     with pytest.raises(ConfigError, match=r"control\.cpu_affinity.*list of CPU numbers"):
         parse_config({"control": {"cpu_affinity": 1}})
     with pytest.raises(ConfigError, match=r"control\.cpu_affinity"):
