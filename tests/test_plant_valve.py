@@ -34,7 +34,7 @@ def test_inverse_round_trip() -> None:
     p2 = rng.uniform(0.0, 7.0e6, 2000)
     u = valve_command_for_flow(v, p1, p2)
     assert np.all(np.abs(u) < H.u_max)  # inside range, so the round trip is exact
-    q1, q2 = valve_flows(u, p1, p2, lines=None)  # the inverse is the bare valve's (the servo adapts for the line)
+    q1, q2 = valve_flows(u, p1, p2, lines=None)  # the bare valve's inverse (lines=None on both sides)
     receiving = np.where(v >= 0, q1, -q2)
     want = np.where(v >= 0, H.A1 * v, H.A2 * np.abs(v))
     np.testing.assert_allclose(receiving, want, rtol=0, atol=1e-9 * H.A1)

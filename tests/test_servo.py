@@ -17,7 +17,7 @@ from hil.cycle.servo import (
     nominal_pressures,
     servo_law,
 )
-from hil.leg.params import LEG
+from hil.leg.params import LEG, Lines
 from hil.leg.valve import no_load_speeds, valve_flows
 
 pytestmark = pytest.mark.compute  # nothing here is timed by the wall clock (tests/conftest.py)
@@ -28,10 +28,12 @@ ZERO = np.zeros(3)
 FF_ONLY = ServoGains(kp=0.0)
 
 
-def feed_forward(v: np.ndarray, p1: np.ndarray, p2: np.ndarray, ok: np.ndarray = OK, gains: ServoGains = FF_ONLY):
-    """The command for v alone: no leakage term (κ̂ = 0), so what it opens is the valve law inverted."""
+def feed_forward(v: np.ndarray, p1: np.ndarray, p2: np.ndarray, ok: np.ndarray = OK, gains: ServoGains = FF_ONLY,
+                 lines: Lines | None = LEG.lines):  # fmt: skip
+    """The command for v alone: no leakage term (κ̂ = 0), so what it opens is the valve law inverted (through the
+    leg's lines; None: the bare valve)."""
     x = np.full(3, 0.035)
-    return servo_law(gains, Setpoint(x, v, ZERO), x, v, p1, p2, ok, ZERO, 1e-3, leakage=ZERO)
+    return servo_law(gains, Setpoint(x, v, ZERO), x, v, p1, p2, ok, ZERO, 1e-3, leakage=ZERO, lines=lines)
 
 
 def test_inversion_reproduces_the_requested_flow_through_the_forward_law() -> None:
@@ -43,7 +45,7 @@ def test_inversion_reproduces_the_requested_flow_through_the_forward_law() -> No
         p2 = rng.uniform(0.0, HDU.p_s - 1e6, 3)
         out = feed_forward(v, p1, p2)
         inside = ~out.saturated
-        q1, q2 = valve_flows(out.u, p1, p2, lines=None)  # the servo inverts the bare valve (its gain adapts the line)
+        q1, q2 = valve_flows(out.u, p1, p2)  # the servo inverts the valve through its chamber's line, as the rig has it
         want = np.where(v >= 0.0, HDU.A1 * v, HDU.A2 * v)  # into chamber 1, or out of 2 (negative) when retracting
         got = np.where(v >= 0.0, q1, q2)
         np.testing.assert_allclose(got[inside], want[inside], rtol=1e-9, atol=1e-18)
@@ -55,7 +57,7 @@ def test_area_and_load_pressure_change_the_command() -> None:
     v = np.array([0.05, -0.05, 0.05])
     p1 = np.array([3e6, 3e6, 6e6])
     p2 = np.array([3e6, 3e6, 3e6])
-    u = feed_forward(v, p1, p2).u
+    u = feed_forward(v, p1, p2, lines=None).u  # the bare valve's ratios (the lines' drop grows with the flow)
     # retraction needs less flow (A2 < A1) at the same drop
     assert abs(u[1]) / u[0] == pytest.approx(HDU.A2 / HDU.A1, rel=1e-12)
     # a loaded cap side (smaller drop p_s − p1) needs a wider opening

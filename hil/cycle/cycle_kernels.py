@@ -20,6 +20,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.energy.hydraulics import line_drop_kernel
 from hil.leg.valve import metered_flow_kernel
 
 Array = NDArray[np.float64]
@@ -39,7 +40,8 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
 
     gains: kp, kv, ki, ff, dp_floor, i_max, position_margin, adapt_rate, adapt_speed, gain_min, gain_max,
     offset_max, the largest γ·T, adapt_coupling, offset_rate, leak_rate, leak_max, λ's time constant; hdu: stroke,
-    v_max, A1, A2, p_s, K_q, K_xv, u_max, p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors), C_ip.
+    v_max, A1, A2, p_s, K_q, K_xv, u_max, p1_ext, p2_ext, p1_ret, p2_ret (nominal pressures for failed sensors), C_ip,
+    then the two chambers' line coefficients (hil.leg.valve.valve_lines: chamber 1's 8, chamber 2's 8).
     """
     kp, kv, ki, ff, dp_floor, i_max, margin = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
     rate, s2, g_min, g_max, d_max, step_max = gains[7], gains[8] ** 2, gains[9], gains[10], gains[11], gains[12]
@@ -117,6 +119,8 @@ def servo_kernel(x_ref: Array, v_ref: Array, x_hat: Array, v_hat: Array, p1: Arr
         # valve_command_for_flow of g
         area = A1 if ext else A2
         drop = p_s - q1 if ext else p_s - q2
+        # less the supply edge's line drop at the flow asked for (hdu[13:29]: valve_lines, row 0 then row 1)
+        drop = drop - line_drop_kernel(abs(area * g), hdu[13:21] if ext else hdu[21:29])[0]
         if drop < dp_floor:  # np.maximum: NaN stays NaN
             drop = dp_floor
         u = area * g / (K_q * math.sqrt(drop)) / K_xv

@@ -79,8 +79,8 @@ from numpy.typing import NDArray
 
 from hil.cycle.cycle_kernels import servo_kernel
 from hil.cycle.tuning import ServoGains
-from hil.leg.params import LEG, Hdu, Leg, Limits, Oil
-from hil.leg.valve import flow_gain, valve_command_for_flow
+from hil.leg.params import LEG, Hdu, Leg, Limits, Lines, Oil
+from hil.leg.valve import flow_gain, valve_command_for_flow, valve_lines
 
 Array = NDArray[np.float64]
 
@@ -175,6 +175,7 @@ def servo_law(
     offset: Array | None = None,
     last: Array | None = None,
     leakage: Array | None = None,
+    lines: Lines | None = LEG.lines,
 ) -> ServoOutput:
     """Valve commands for one cycle (pure). ``sp`` should already be limited (:func:`limit_setpoint`);
     ``pressures_ok[i]`` False makes HDU i use :func:`nominal_pressures`. Last cycle's state: ``integral``,
@@ -225,7 +226,7 @@ def servo_law(
     q = q + kappa * lam_now
     ext = q >= 0.0
     g = q / np.where(ext, theta[0], theta[1])
-    u = valve_command_for_flow(g, p1, p2, hdu, oil, gains.dp_floor)
+    u = valve_command_for_flow(g, p1, p2, hdu, oil, gains.dp_floor, lines)
     finite = np.isfinite(u)
     all_finite = bool(finite.all())
     if not all_finite:
@@ -266,7 +267,8 @@ class LegServo:
                                 g.adapt_speed, g.gain_min, g.gain_max, g.offset_max, ADAPT_STEP_MAX, g.adapt_coupling,
                                 g.offset_rate, g.leak_rate, g.leak_max, LEAK_FILTER_S])  # fmt: skip
         self._hdu = np.array([lim.stroke, lim.v_max, h.A1, h.A2, h.p_s, flow_gain(h, leg.oil), h.K_xv, h.u_max,
-                              p1_ext, p2_ext, p1_ret, p2_ret, h.C_ip])  # fmt: skip
+                              p1_ext, p2_ext, p1_ret, p2_ret, h.C_ip,
+                              *valve_lines(leg.lines, leg.oil).ravel()])  # fmt: skip
         self._out = np.zeros((16, 3))
 
     def kernel_arrays(self) -> tuple[Array, ...]:

@@ -21,9 +21,10 @@ with the plausible LuGre Coulomb force as well +0.379 / −0.296 m/s (:func:`no_
 
 :func:`valve_flow_kernel` is plain arithmetic that runs element-wise on numpy arrays and compiles with numba on
 floats (the plant); :func:`valve_flows` is it on commands and pressures; :func:`supply_flow` its supply-side edge
-(what the service's energy accounting draws from the supply); :func:`valve_command_for_flow` is the bare valve's
-inverse for the controller's feed-forward (the line's drop is left to the servo's adapted flow gain: it lowers the
-supply the valve sees by 0.3 MPa at 0.1 m/s on nominal oil).
+(what the service's energy accounting draws from the supply); :func:`valve_command_for_flow` is its inverse for
+the controller's feed-forward, through the model leg's lines (explicit: the flow is given; the line lowers the supply
+the valve sees by 0.3 MPa at 0.1 m/s on nominal oil, which a law that ignored it left to the servo's adaptation, off
+below 50 Hz).
 """
 
 from __future__ import annotations
@@ -131,20 +132,26 @@ def valve_command_for_flow(
     hdu: Hdu = LEG.hdu,
     oil: Oil = LEG.oil,
     dp_floor: float = DP_FLOOR,
+    lines: Lines | None = None,
 ) -> Array:
     """Valve command u (V) that makes the *receiving* chamber's flow match a desired piston velocity v (m/s).
 
     Extension (v ≥ 0): q1 = A1·v through the P→A edge, whose drop is p_s − p1.
     Retraction (v < 0): −q2 = A2·|v| through the P→B edge, whose drop is p_s − p2.
     The drop is floored at ``dp_floor`` (Pa) so the division stays finite when the measured pressure reaches p_s;
-    the result is clipped to ±u_max. Exact inverse of :func:`valve_flows` wherever the drop exceeds the floor and
-    the command is within range.
+    the result is clipped to ±u_max. ``lines``: the edge sees the drop less its chamber's line drop at the flow
+    asked for (explicit: the flow is given), the inverse of :func:`valve_flows` with those lines; None: the bare
+    valve. Exact inverse wherever the drop exceeds the floor and the command is within range.
     """
     v = np.asarray(v, dtype=float)
     K_q = flow_gain(hdu, oil)
     ext = v >= 0.0
     area = np.where(ext, hdu.A1, hdu.A2)
     drop = np.where(ext, hdu.p_s - np.asarray(p1, dtype=float), hdu.p_s - np.asarray(p2, dtype=float))
+    if lines is not None:
+        c = valve_lines(lines, oil)
+        q = np.abs(area * v)
+        drop = drop - np.where(ext, line_drop_kernel(q, c[0])[0], line_drop_kernel(q, c[1])[0])
     x_v = area * v / (K_q * np.sqrt(np.maximum(drop, dp_floor)))
     return np.clip(x_v / hdu.K_xv, -hdu.u_max, hdu.u_max)
 
