@@ -20,7 +20,7 @@ import zenoh
 from hil.cycle.path_record import PathChange, path_record
 from hil.service import schemas
 from hil.service.mcap_log import McapLogger
-from hil.service.telemetry import TelemetryPublisher
+from hil.service.telemetry import TelemetryPublisher, TelemetrySettings
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ class PathPublisher:
         """The publisher of a run with this logger and telemetry (either may be None or disabled)."""
         settings = telemetry.settings if telemetry is not None and telemetry.settings.enabled else None
         if settings is None:
-            return cls("eiknn/leg", logger, None)
+            return cls(TelemetrySettings().key_prefix, logger, None)  # the telemetry's own default prefix
         return cls(settings.key_prefix, logger, telemetry, settings.rate_hz)
 
     # ---- cycle side --------------------------------------------------------------------------------------------
